@@ -1,0 +1,224 @@
+"""The single source of truth for every hyper-parameter: Table I of the paper as defaults."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, fields
+from typing import Any
+
+ACTORS = ("spiking", "mlp")
+ACTIVATIONS = ("selu", "relu")
+CRITIC_LOSSES = ("quantile", "quantile_per_head", "tqc", "mse")
+DEVICES = ("auto", "cpu", "cuda")
+
+
+class ConfigError(ValueError):
+    """A configuration value is invalid; the message names the field and what is allowed."""
+
+
+@dataclass
+class Config:
+    """Hyper-parameters of QC_SANE and its ablations (defaults: Table I and the published code)."""
+
+    # --- schedule (Algorithm 1) ---
+    epochs: int = 100
+    """Number of epochs; the run lasts epochs * steps_per_epoch environment steps."""
+    steps_per_epoch: int = 10_000
+    """Environment steps per epoch (t_test): agents are tested and the winner selected after each."""
+    start_steps: int = 10_000
+    """Steps of uniformly random actions before the selected agent starts acting."""
+    update_after: int = 1_000
+    """Environment steps collected before the first gradient update."""
+    update_every: int = 50
+    """Steps between update rounds; each round runs update_every updates (one per step overall)."""
+    replay_size: int = 1_000_000
+    """Capacity of the replay buffer (transitions)."""
+    batch_size: int = 256
+    """Mini-batch size of every update."""
+    # --- SAC ---
+    gamma: float = 0.99
+    """Discount factor."""
+    tau: float = 0.005
+    """Polyak coefficient of the target critics: targ <- (1 - tau) targ + tau critic."""
+    alpha: float = 0.2
+    """Fixed entropy coefficient alpha_e."""
+    actor_lr: float = 1e-4
+    """Adam learning rate of the action-mean path (encoder, spiking layers, decoder; MLP trunk)."""
+    log_std_lr: float = 3e-4
+    """Adam learning rate of the log-std network."""
+    critic_lr: float = 3e-4
+    """Adam learning rate of the critics."""
+    # --- actor ---
+    actor: str = "spiking"
+    """Actor type: 'spiking' (PopSAN) or 'mlp' (plain SAC Gaussian actor)."""
+    encoder_pop_dim: int = 10
+    """Encoder neurons per observation dimension."""
+    decoder_pop_dim: int = 10
+    """Output-population neurons per action dimension."""
+    mean_range: tuple[float, float] = (-3.0, 3.0)
+    """Range over which the encoder receptive-field means are initialised evenly."""
+    encoder_std: float = math.sqrt(0.15)
+    """Initial standard deviation of the encoder receptive fields."""
+    spike_ts: int = 5
+    """Spike time steps per forward pass."""
+    hidden_sizes: tuple[int, ...] = (256, 256)
+    """Hidden layer sizes of the spiking network, the log-std MLP and the critics."""
+    activation: str = "selu"
+    """Activation of every non-spiking hidden layer: 'selu' (normalised, QC_SANE) or 'relu'."""
+    n_agents: int = 3
+    """Number n of agents in the actor ensemble."""
+    # --- critics ---
+    n_critics: int = 2
+    """Number m of critics (and target critics)."""
+    critic_loss: str = "quantile"
+    """'quantile' (paper eq. 2-3), 'quantile_per_head', 'tqc' or 'mse' (plain SAC)."""
+    quantiles: tuple[float, ...] = (0.1, 0.5, 0.9)
+    """Quantile levels kappa of the critic heads (quantile and quantile_per_head losses)."""
+    tqc_quantiles: int = 25
+    """Atoms per critic for the 'tqc' loss (levels (2k+1)/(2c))."""
+    drop_per_net: int = 2
+    """Top target atoms dropped per critic for the 'tqc' loss."""
+    # --- evaluation and normalisation ---
+    num_test_episodes: int = 10
+    """Deterministic test episodes n_e per agent at the end of every epoch."""
+    obs_clip: float = 3.0
+    """Normalised observations are clipped to [-obs_clip, obs_clip]."""
+    norm_update_every: int = 50
+    """Stored observations per block of the running mean/variance update."""
+    max_ep_len: int = 1000
+    """Longest episode; reaching it is a truncation, not a terminal."""
+    # --- run ---
+    seed: int = 0
+    """Seed of torch, numpy, the action sampler and the environment resets."""
+    device: str = "auto"
+    """'auto' (CUDA when available), 'cpu' or 'cuda'."""
+    fast: bool = True
+    """Use the fused layer-by-layer update (same function as the step-by-step one; see bench)."""
+
+    def __post_init__(self) -> None:
+        self.mean_range = tuple(float(x) for x in self.mean_range)  # type: ignore[assignment]
+        self.hidden_sizes = tuple(int(x) for x in self.hidden_sizes)
+        self.quantiles = tuple(float(x) for x in self.quantiles)
+        self.validate()
+
+    # ------------------------------------------------------------------ validation
+    def validate(self) -> None:
+        """Raise ConfigError naming the first invalid field and the allowed values."""
+        positive_ints = (
+            "epochs steps_per_epoch update_every replay_size batch_size encoder_pop_dim "
+            "decoder_pop_dim spike_ts n_agents n_critics tqc_quantiles num_test_episodes "
+            "norm_update_every max_ep_len"
+        ).split()
+        for name in positive_ints:
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ConfigError(f"{name} must be a positive integer, got {value!r}")
+        for name in ("start_steps", "update_after", "drop_per_net"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ConfigError(f"{name} must be a non-negative integer, got {value!r}")
+        for name, allowed in (
+            ("actor", ACTORS),
+            ("activation", ACTIVATIONS),
+            ("critic_loss", CRITIC_LOSSES),
+            ("device", DEVICES),
+        ):
+            if getattr(self, name) not in allowed:
+                raise ConfigError(f"{name} must be one of {', '.join(allowed)}; got {getattr(self, name)!r}")
+        if not 0.0 <= self.gamma <= 1.0:
+            raise ConfigError(f"gamma must be in [0, 1], got {self.gamma}")
+        if not 0.0 < self.tau <= 1.0:
+            raise ConfigError(f"tau must be in (0, 1], got {self.tau}")
+        for name in ("alpha",):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("actor_lr", "log_std_lr", "critic_lr", "encoder_std", "obs_clip"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"{name} must be > 0, got {getattr(self, name)}")
+        if len(self.mean_range) != 2 or not self.mean_range[0] < self.mean_range[1]:
+            raise ConfigError(f"mean_range must be two numbers (low, high) with low < high, got {self.mean_range}")
+        if not self.hidden_sizes or any(h < 1 for h in self.hidden_sizes):
+            raise ConfigError(f"hidden_sizes must be one or more positive integers, got {self.hidden_sizes}")
+        if not self.quantiles or any(not 0.0 < k < 1.0 for k in self.quantiles):
+            raise ConfigError(f"quantiles must be one or more levels kappa in (0, 1), got {self.quantiles}")
+        if self.critic_loss == "tqc" and self.drop_per_net >= self.tqc_quantiles:
+            raise ConfigError(
+                f"drop_per_net must be smaller than tqc_quantiles ({self.tqc_quantiles}), got {self.drop_per_net}"
+            )
+        if self.batch_size > self.replay_size:
+            raise ConfigError(f"batch_size ({self.batch_size}) must not exceed replay_size ({self.replay_size})")
+
+    # ------------------------------------------------------------------ derived values
+    @property
+    def total_steps(self) -> int:
+        """Environment steps of the whole run."""
+        return self.epochs * self.steps_per_epoch
+
+    @property
+    def n_heads(self) -> int:
+        """Outputs c of every critic network under the chosen loss."""
+        if self.critic_loss == "mse":
+            return 1
+        if self.critic_loss == "tqc":
+            return self.tqc_quantiles
+        return len(self.quantiles)
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def preset(cls, name: str, **overrides: Any) -> Config:
+        """The named configuration of the paper's ablation, with field overrides."""
+        if name not in PRESETS:
+            raise ConfigError(f"preset must be one of {', '.join(PRESETS)}; got {name!r}")
+        return cls.from_dict({**PRESETS[name], **overrides})
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> Config:
+        """Build from a mapping (JSON/YAML); unknown keys are refused by name."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ConfigError(f"unknown config field(s): {', '.join(unknown)}; known: {', '.join(sorted(known))}")
+        return cls(**values)
+
+    def replace(self, **overrides: Any) -> Config:
+        """A validated copy with some fields changed."""
+        return self.from_dict({**self.to_dict(), **overrides})
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-serialisable mapping of every field."""
+        out = dataclasses.asdict(self)
+        for key, value in out.items():
+            if isinstance(value, tuple):
+                out[key] = list(value)
+        return out
+
+    def to_json(self) -> str:
+        """The config as indented JSON."""
+        return json.dumps(self.to_dict(), indent=2)
+
+
+def field_docs() -> dict[str, str]:
+    """One-line docstring of every Config field, read from this module's source."""
+    import ast
+    import inspect
+
+    tree = ast.parse(inspect.getsource(Config))
+    docs: dict[str, str] = {}
+    body = tree.body[0].body  # type: ignore[attr-defined]
+    for node, nxt in zip(body, body[1:]):
+        if isinstance(node, ast.AnnAssign) and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant):
+            docs[node.target.id] = str(nxt.value.value)  # type: ignore[union-attr]
+    return docs
+
+
+# The ablations of Fig. 4: each add-on is applied to PopSAN on its own; qc-sane has all three.
+PRESETS: dict[str, dict[str, Any]] = {
+    "qc-sane": dict(actor="spiking", activation="selu", critic_loss="quantile", n_agents=3),
+    "popsan": dict(actor="spiking", activation="relu", critic_loss="mse", n_agents=1),
+    "popsan-selu": dict(actor="spiking", activation="selu", critic_loss="mse", n_agents=1),
+    "popsan-quantile": dict(actor="spiking", activation="relu", critic_loss="quantile", n_agents=1),
+    "popsan-ensemble": dict(actor="spiking", activation="relu", critic_loss="mse", n_agents=3),
+    "sac": dict(actor="mlp", activation="relu", critic_loss="mse", n_agents=1, actor_lr=3e-4),
+}

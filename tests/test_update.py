@@ -1,0 +1,119 @@
+"""One update step: what it changes, what it leaves, the ensemble and selection, every preset."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from conftest import random_batch
+
+from qcsane import losses
+from qcsane.agent import QCSANE
+from qcsane.config import PRESETS, Config
+from qcsane.envs import space_spec
+
+SMALL = dict(hidden_sizes=(32, 32), batch_size=16, replay_size=100, device="cpu")
+
+
+@pytest.mark.parametrize("loss", ["quantile", "quantile_per_head", "tqc", "mse"])
+def test_update_changes_every_trainable_parameter_and_moves_targets_by_tau(walker_spec, loss) -> None:
+    agent = QCSANE(walker_spec, Config.preset("qc-sane", critic_loss=loss, **SMALL)).to(torch.float64)
+    actor0 = {k: v.clone() for k, v in agent.actor.state_dict().items()}
+    critic0 = {k: v.clone() for k, v in agent.critic.state_dict().items()}
+    target0 = {k: v.clone() for k, v in agent.critic_target.state_dict().items()}
+    agent.update(random_batch(walker_spec, 16))
+    for name, p in agent.actor.named_parameters():
+        for m in range(agent.config.n_agents):
+            assert not torch.equal(p[m], actor0[name][m]), f"agent {m} parameter {name} did not change"
+    for name, p in agent.critic.named_parameters():
+        for j in range(agent.config.n_critics):
+            assert not torch.equal(p[j], critic0[name][j]), f"critic {j} parameter {name} did not change"
+    for name, p in agent.critic_target.named_parameters():
+        assert p.grad is None, f"target parameter {name} received a gradient"
+        expected = target0[name] + agent.config.tau * (agent.critic.state_dict()[name] - target0[name])
+        torch.testing.assert_close(p, expected, rtol=0, atol=1e-15)
+
+
+def test_actor_loss_does_not_touch_critic_gradients(walker_spec) -> None:
+    """After an update the critics hold the gradient of the critic loss alone."""
+    cfg = Config.preset("qc-sane", **SMALL)
+    agent, ref = QCSANE(walker_spec, cfg), QCSANE(walker_spec, cfg)
+    batch = random_batch(walker_spec, 16)
+    noise = agent.draw_noise(16)
+    agent.update(batch, noise)
+    b = ref.batch_to_tensors(batch)
+    with torch.no_grad():
+        a2, logp2 = ref.actor(b["next_obs"].unsqueeze(0), eps=noise["next"], member=0)
+        y = losses.critic_target(
+            ref.critic_target(b["next_obs"], a2[0]),
+            b["rew"],
+            b["done"],
+            logp2[0],
+            cfg.gamma,
+            cfg.alpha,
+            cfg.critic_loss,
+        )
+    losses.critic_loss(ref.critic(b["obs"], b["act"]), y, cfg.critic_loss, ref.kappa).backward()
+    for p, q in zip(agent.critic.parameters(), ref.critic.parameters()):
+        torch.testing.assert_close(p.grad, q.grad, rtol=1e-5, atol=1e-7)
+
+
+def test_update_is_deterministic_given_seed_and_noise(walker_spec) -> None:
+    a = QCSANE(walker_spec, Config.preset("qc-sane", seed=3, **SMALL))
+    b = QCSANE(walker_spec, Config.preset("qc-sane", seed=3, **SMALL))
+    batch = random_batch(walker_spec, 16)
+    noise = a.draw_noise(16)
+    a.update(batch, noise)
+    b.update(batch, noise)
+    for pa, pb in zip(a.actor.parameters(), b.actor.parameters()):
+        assert torch.equal(pa, pb)
+
+
+def test_fast_and_stepwise_updates_agree(walker_spec) -> None:
+    fast = QCSANE(walker_spec, Config.preset("qc-sane", seed=1, fast=True, **SMALL)).to(torch.float64)
+    slow = QCSANE(walker_spec, Config.preset("qc-sane", seed=1, fast=False, **SMALL)).to(torch.float64)
+    for step in range(3):
+        batch = random_batch(walker_spec, 16, seed=step)
+        noise = fast.draw_noise(16)
+        fast.update(batch, noise)
+        slow.update(batch, noise)
+    for (name, pf), ps in zip(fast.actor.named_parameters(), slow.actor.parameters()):
+        torch.testing.assert_close(pf, ps, rtol=1e-9, atol=1e-12, msg=name)
+
+
+def test_agents_differ_and_select_switches_the_acting_agent(walker_spec) -> None:
+    agent = QCSANE(walker_spec, Config.preset("qc-sane", **SMALL))
+    obs = np.zeros((1, walker_spec.obs_dim), dtype=np.float32) + 0.3
+    acts = [agent.act_normalized(obs, deterministic=True, member=i) for i in range(3)]
+    assert not np.allclose(acts[0], acts[1]) and not np.allclose(acts[1], acts[2])
+    assert agent.selected == 0
+    np.testing.assert_array_equal(agent.act_normalized(obs, True), acts[0])
+    assert agent.select([1.0, 5.0, 2.0]) == 1
+    np.testing.assert_array_equal(agent.act_normalized(obs, True), acts[1])
+    with pytest.raises(ValueError, match="one return per agent"):
+        agent.select([1.0, 2.0])
+
+
+def test_critic_target_uses_the_selected_agent(walker_spec) -> None:
+    batch = random_batch(walker_spec, 16)
+    results = []
+    for sel in (0, 2):
+        agent = QCSANE(walker_spec, Config.preset("qc-sane", seed=5, **SMALL))
+        agent.selected = sel
+        agent.update(batch, agent.draw_noise(16))
+        results.append([p.clone() for p in agent.critic.parameters()])
+    assert any(not torch.equal(a, b) for a, b in zip(*results))
+
+
+@pytest.mark.parametrize("preset", list(PRESETS))
+def test_every_preset_builds_and_updates_on_mujoco_spaces(preset) -> None:
+    env = gym.make("Hopper-v5")
+    spec = space_spec(env, "Hopper-v5")
+    agent = QCSANE(spec, Config.preset(preset, **SMALL))
+    stats = agent.update(random_batch(spec, 16))
+    assert all(torch.isfinite(v) for v in stats.values())
+    obs, _ = env.reset(seed=0)
+    action, _ = agent.predict(obs, deterministic=False)
+    assert env.action_space.contains(action.astype(np.float32))
+    env.close()
