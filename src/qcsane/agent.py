@@ -89,6 +89,7 @@ class QCSANE:
         self.kappa = torch.tensor(c.quantiles, device=self.device)
         self.normalizer = RunningNormalizer(s.obs_dim, c.norm_update_every, c.obs_clip)
         self.selected = 0
+        self._policies: dict[int, Any] = {}
         self._build_optimizers()
 
     def _build_optimizers(self) -> None:
@@ -113,6 +114,7 @@ class QCSANE:
             net.to(dtype)
         self.kappa = self.kappa.to(dtype)
         self._build_optimizers()
+        self._policies.clear()
         return self
 
     @property
@@ -201,6 +203,24 @@ class QCSANE:
         action, _ = self.actor(x, deterministic=deterministic, with_logprob=False)
         return action.cpu().numpy()
 
+    def act_fast(self, obs: np.ndarray, deterministic: bool) -> np.ndarray:
+        """The selected agent's actions for normalised obs [B, obs]: NumPy on CPU, torch elsewhere.
+
+        Same function as :meth:`act_normalized` (same noise stream too); used by predict and
+        by the training loop, where one observation at a time is the case.
+        """
+        if self.device.type != "cpu":
+            return self.act_normalized(obs, deterministic)
+        policy = self._policies.get(self.selected)
+        if policy is None:
+            from qcsane.policy import NumpyPolicy
+
+            policy = self._policies[self.selected] = NumpyPolicy(self.actor, self.selected, self.config.activation)
+        dtype = np.float64 if self.dtype == torch.float64 else np.float32
+        x = np.asarray(obs, dtype=dtype)
+        eps = None if deterministic else torch.randn(x.shape[0], self.spec.act_dim, dtype=self.dtype).numpy()
+        return policy.act(x, eps)
+
     def predict(
         self,
         observation: np.ndarray,
@@ -218,7 +238,7 @@ class QCSANE:
         if not np.all(np.isfinite(obs)):
             raise ValueError("observation contains NaN or inf")
         batch = self.normalizer.normalize(obs.reshape(-1, self.spec.obs_dim))
-        action = self.act_normalized(batch, deterministic)
+        action = self.act_fast(batch, deterministic)
         return (action[0] if single else action), state
 
     # ------------------------------------------------------------------ training

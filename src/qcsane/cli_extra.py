@@ -1,0 +1,12 @@
+"""Subcommands beyond training: benchmarks and the paper's studies."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the extra subcommands to the ``qcsane`` parser."""
+    from qcsane import bench
+
+    bench.register(sub)

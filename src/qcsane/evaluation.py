@@ -1,0 +1,127 @@
+"""Deterministic test episodes, batched: one policy forward per step for every running episode.
+
+An evaluation is a list of *episodes*, each given by (agent, reset seed, optional
+observation corruption). :func:`run_episodes` runs them all side by side;
+:func:`run_episodes_sequential` is the definition it must reproduce, one episode at a time.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+
+from qcsane.envs import make_env
+
+# An observation corruption: (raw obs of one env, that episode's noise generator) -> obs.
+Corruption = Callable[[np.ndarray, np.random.Generator], np.ndarray]
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One test episode: which agent acts, the reset seed, and an optional sensor fault."""
+
+    agent: int
+    seed: int
+    corruption: Corruption | None = None
+    noise_seed: int = 0
+
+
+def episode_seed(*keys: int) -> int:
+    """A reset seed derived from integer keys (run seed, epoch, episode index, ...)."""
+    return int(np.random.SeedSequence([int(k) for k in keys]).generate_state(1)[0])
+
+
+def epoch_test_episodes(n_agents: int, num_episodes: int, run_seed: int, epoch: int) -> list[Episode]:
+    """The end-of-epoch test: every agent plays the same num_episodes seeds (common random numbers)."""
+    seeds = [episode_seed(run_seed, 1, epoch, j) for j in range(num_episodes)]
+    return [Episode(i, s) for i in range(n_agents) for s in seeds]
+
+
+def run_episodes(
+    agent,
+    env_id: str,
+    episodes: Sequence[Episode],
+    max_ep_len: int,
+    envs: list[gym.Env] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Returns and lengths of ``episodes``, all run together with batched deterministic actions.
+
+    At each step the active episodes are grouped by agent into an [n, k, obs] block (k the
+    largest group, padded), so the whole ensemble acts in one stacked forward pass.
+    ``envs`` may supply reusable environments (at least len(episodes)).
+    """
+    count = len(episodes)
+    own = envs is None
+    envs = envs if envs is not None else [make_env(env_id, max_episode_steps=max_ep_len) for _ in range(count)]
+    n_agents = agent.config.n_agents
+    obs_dim = agent.spec.obs_dim
+    rngs = [np.random.default_rng(ep.noise_seed) for ep in episodes]
+    obs = np.zeros((count, obs_dim))
+    for k, ep in enumerate(episodes):
+        obs[k] = _observe(envs[k].reset(seed=ep.seed)[0], ep, rngs[k])
+    returns, lengths = np.zeros(count), np.zeros(count, dtype=np.int64)
+    active = np.ones(count, dtype=bool)
+    members = np.array([ep.agent for ep in episodes])
+    try:
+        while active.any():
+            idx = np.flatnonzero(active)
+            actions = _batched_actions(agent, agent.normalizer.normalize(obs[idx]), members[idx], n_agents)
+            for a, k in zip(actions, idx):
+                o, r, terminated, truncated, _ = envs[k].step(a)
+                returns[k] += r
+                lengths[k] += 1
+                if terminated or truncated:
+                    active[k] = False
+                else:
+                    obs[k] = _observe(o, episodes[k], rngs[k])
+    finally:
+        if own:
+            for env in envs:
+                env.close()
+    return returns, lengths
+
+
+def _observe(raw: np.ndarray, ep: Episode, rng: np.random.Generator) -> np.ndarray:
+    return raw if ep.corruption is None else ep.corruption(raw, rng)
+
+
+def _batched_actions(agent, obs_norm: np.ndarray, members: np.ndarray, n_agents: int) -> np.ndarray:
+    """Deterministic actions for rows of obs_norm, row r acted on by agent members[r]."""
+    if n_agents == 1 or np.all(members == members[0]):
+        return agent.act_normalized(obs_norm, deterministic=True, member=int(members[0]))
+    groups = [np.flatnonzero(members == i) for i in range(n_agents)]
+    width = max(len(g) for g in groups)
+    block = np.zeros((n_agents, width, obs_norm.shape[1]), dtype=obs_norm.dtype)
+    for i, g in enumerate(groups):
+        block[i, : len(g)] = obs_norm[g]
+    acts = agent.act_all(block, deterministic=True)
+    out = np.empty((len(members), acts.shape[-1]), dtype=acts.dtype)
+    for i, g in enumerate(groups):
+        out[g] = acts[i, : len(g)]
+    return out
+
+
+def run_episodes_sequential(
+    agent, env_id: str, episodes: Sequence[Episode], max_ep_len: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """The definition: each episode alone, one observation per forward pass."""
+    env = make_env(env_id, max_episode_steps=max_ep_len)
+    returns, lengths = np.zeros(len(episodes)), np.zeros(len(episodes), dtype=np.int64)
+    try:
+        for k, ep in enumerate(episodes):
+            rng = np.random.default_rng(ep.noise_seed)
+            o = _observe(env.reset(seed=ep.seed)[0], ep, rng)
+            while True:
+                a = agent.act_normalized(agent.normalizer.normalize(o[None]), deterministic=True, member=ep.agent)[0]
+                o, r, terminated, truncated, _ = env.step(a)
+                returns[k] += r
+                lengths[k] += 1
+                if terminated or truncated:
+                    break
+                o = _observe(o, ep, rng)
+    finally:
+        env.close()
+    return returns, lengths

@@ -1,0 +1,36 @@
+"""The NumPy acting path computes the same function as the torch actor."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from qcsane.agent import QCSANE
+from qcsane.config import Config
+
+
+@pytest.mark.parametrize("preset", ["qc-sane", "popsan", "sac"])
+def test_numpy_policy_equals_torch_actor(walker_spec, preset) -> None:
+    agent = QCSANE(walker_spec, Config.preset(preset, hidden_sizes=(64, 64), device="cpu")).to(torch.float64)
+    rng = np.random.default_rng(0)
+    obs = rng.standard_normal((32, walker_spec.obs_dim)).clip(-3, 3)
+    for member in range(agent.config.n_agents):
+        agent.selected = member
+        torch_det = agent.act_normalized(obs, deterministic=True)
+        np.testing.assert_allclose(agent.act_fast(obs, deterministic=True), torch_det, rtol=1e-9, atol=1e-12)
+        torch.manual_seed(7)
+        torch_sto = agent.act_normalized(obs, deterministic=False)
+        torch.manual_seed(7)
+        np.testing.assert_allclose(agent.act_fast(obs, deterministic=False), torch_sto, rtol=1e-9, atol=1e-12)
+
+
+def test_numpy_policy_sees_optimiser_steps(walker_spec) -> None:
+    from conftest import random_batch
+
+    agent = QCSANE(walker_spec, Config(hidden_sizes=(32, 32), batch_size=16, replay_size=64))
+    obs = np.full((1, walker_spec.obs_dim), 0.5, dtype=np.float32)
+    agent.act_fast(obs, True)  # builds the cached policy
+    for _ in range(30):
+        agent.update(random_batch(walker_spec, 16))
+    np.testing.assert_allclose(agent.act_fast(obs, True), agent.act_normalized(obs, True), rtol=1e-5, atol=1e-6)
