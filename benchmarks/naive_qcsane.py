@@ -36,7 +36,12 @@ class PopSANAgent(nn.Module):
     def __init__(self, obs_dim, act_dim, pop_in, pop_out, hidden, spike_ts, activation, act_limit):
         super().__init__()
         self.obs_dim, self.act_dim, self.pop_out, self.spike_ts, self.act_limit = (
-            obs_dim, act_dim, pop_out, spike_ts, act_limit)
+            obs_dim,
+            act_dim,
+            pop_out,
+            spike_ts,
+            act_limit,
+        )
         self.mean = nn.Parameter(torch.zeros(1, obs_dim, pop_in))
         self.std = nn.Parameter(torch.zeros(1, obs_dim, pop_in))
         sizes = [obs_dim * pop_in, *hidden, act_dim * pop_out]
@@ -88,8 +93,17 @@ class NaiveQCSANE:
         self.config, self.selected, self.kappa = c, fast.selected, fast.kappa
         limit = fast.actor.act_limit
         self.agents = [
-            PopSANAgent(s.obs_dim, s.act_dim, c.encoder_pop_dim, c.decoder_pop_dim, c.hidden_sizes, c.spike_ts,
-                        c.activation, limit) for _ in range(c.n_agents)
+            PopSANAgent(
+                s.obs_dim,
+                s.act_dim,
+                c.encoder_pop_dim,
+                c.decoder_pop_dim,
+                c.hidden_sizes,
+                c.spike_ts,
+                c.activation,
+                limit,
+            )
+            for _ in range(c.n_agents)
         ]
         sizes = [s.obs_dim + s.act_dim, *c.hidden_sizes, c.n_heads]
         self.critics = [mlp(sizes, c.activation) for _ in range(c.n_critics)]
@@ -133,8 +147,9 @@ class NaiveQCSANE:
             y = losses.critic_target(heads, rew, done, logp2, c.gamma, c.alpha, c.critic_loss, c.drop_per_net)
         loss_q = 0.0
         for q in self.critics:
-            loss_q = loss_q + losses.critic_loss(q(torch.cat([obs, act], -1)).unsqueeze(0), y, c.critic_loss,
-                                                 self.kappa)
+            loss_q = loss_q + losses.critic_loss(
+                q(torch.cat([obs, act], -1)).unsqueeze(0), y, c.critic_loss, self.kappa
+            )
         self.q_opt.zero_grad()
         loss_q.backward()
         self.q_opt.step()
@@ -143,8 +158,9 @@ class NaiveQCSANE:
         for i, agent in enumerate(self.agents):
             a, logp = agent(obs, noise["pi"][i])
             heads = torch.stack([q(torch.cat([obs, a], -1)) for q in self.critics])
-            loss_pi = losses.actor_loss(losses.actor_values(heads, c.critic_loss).unsqueeze(0), logp.unsqueeze(0),
-                                        c.alpha)
+            loss_pi = losses.actor_loss(
+                losses.actor_values(heads, c.critic_loss).unsqueeze(0), logp.unsqueeze(0), c.alpha
+            )
             self.pi_opts[i].zero_grad()
             loss_pi.backward()
             self.pi_opts[i].step()

@@ -35,10 +35,12 @@ def test_fast_update_equals_naive_update(walker_spec, loss) -> None:
         torch.testing.assert_close(agent.layers[0].weight, fast.actor.snn[0].weight[i], rtol=1e-7, atol=1e-9)
         torch.testing.assert_close(agent.mean[0], fast.actor.encoder_mean[i], rtol=1e-7, atol=1e-9)
         torch.testing.assert_close(agent.decoder.weight[:, 0], fast.actor.decoder_weight[i], rtol=1e-7, atol=1e-9)
-        torch.testing.assert_close(agent.log_std[0].weight, fast.actor.log_std_net.layers[0].weight[i], rtol=1e-7,
-                                   atol=1e-9)
+        torch.testing.assert_close(
+            agent.log_std[0].weight, fast.actor.log_std_net.layers[0].weight[i], rtol=1e-7, atol=1e-9
+        )
     for j, (q, t) in enumerate(zip(naive.critics, naive.targets)):
         for k, layer in enumerate(q[::2]):
             torch.testing.assert_close(layer.weight, fast.critic.net.layers[k].weight[j], rtol=1e-7, atol=1e-9)
-            torch.testing.assert_close(t[::2][k].weight, fast.critic_target.net.layers[k].weight[j], rtol=1e-7,
-                                       atol=1e-9)
+            torch.testing.assert_close(
+                t[::2][k].weight, fast.critic_target.net.layers[k].weight[j], rtol=1e-7, atol=1e-9
+            )

@@ -1,6 +1,8 @@
 """qcsane: QC_SANE, robust continuous control with spiking actor ensembles and quantile critics."""
 
-from qcsane.config import Config, ConfigError
-
 __version__ = "0.1.0"
-__all__ = ["Config", "ConfigError", "__version__"]
+
+from qcsane.agent import QCSANE  # noqa: E402
+from qcsane.config import Config, ConfigError  # noqa: E402
+
+__all__ = ["QCSANE", "Config", "ConfigError", "__version__"]

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from qcsane.config import PRESETS, Config, ConfigError, field_docs
+from qcsane.config import PRESETS, Config, field_docs
 
 
 class CLIError(Exception):
@@ -31,8 +31,9 @@ def add_config_flags(parser: argparse.ArgumentParser) -> None:
             item = float if isinstance(default[0], float) else int
             group.add_argument(flag, type=item, nargs="+", default=None, metavar="X", help=help_text)
         else:
-            group.add_argument(flag, type=type(default), default=None, metavar=type(default).__name__.upper(),
-                               help=help_text)
+            group.add_argument(
+                flag, type=type(default), default=None, metavar=type(default).__name__.upper(), help=help_text
+            )
 
 
 def load_config_file(path: str) -> dict[str, Any]:
@@ -95,14 +96,22 @@ def cmd_train(args: argparse.Namespace) -> int:
         env_id = args.env
         check_env_id(env_id)
     agent = QCSANE(env_id, config)
-    trainer = Trainer(agent, run_dir=out, progress=not args.no_progress, resume=bool(args.resume),
-                      overwrite=args.overwrite, tensorboard=not args.no_tensorboard)
+    trainer = Trainer(
+        agent,
+        run_dir=out,
+        progress=not args.no_progress,
+        resume=bool(args.resume),
+        overwrite=args.overwrite,
+        tensorboard=not args.no_tensorboard,
+    )
     total = args.total_steps if args.total_steps is not None else config.total_steps
     trainer.run(total)
     if trainer.rows:
         last = trainer.rows[-1]
-        print(f"done: step {last['step']}, selected agent {last['selected_agent']}, "
-              f"test return {last['eval_return_selected']:.2f} (best {trainer.best_return:.2f}); run directory {out}")
+        print(
+            f"done: step {last['step']}, selected agent {last['selected_agent']}, "
+            f"test return {last['eval_return_selected']:.2f} (best {trainer.best_return:.2f}); run directory {out}"
+        )
     return 0
 
 
@@ -123,16 +132,27 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     returns = returns.reshape(n, args.episodes)
     for i in range(n):
         mark = " (selected)" if i == agent.selected else ""
-        print(f"agent {i}{mark}: return {returns[i].mean():.2f} +- {returns[i].std():.2f} "
-              f"over {args.episodes} episodes, mean length {lengths.reshape(n, -1)[i].mean():.0f}")
+        print(
+            f"agent {i}{mark}: return {returns[i].mean():.2f} +- {returns[i].std():.2f} "
+            f"over {args.episodes} episodes, mean length {lengths.reshape(n, -1)[i].mean():.0f}"
+        )
     if args.video:
         from qcsane.video import record_video
 
         ret = record_video(agent, env_id, args.video, seed=seeds[0])
         print(f"video of the selected agent (return {ret:.2f}) written to {args.video}")
     if args.json:
-        print(json.dumps({"env": env_id, "selected": agent.selected, "returns": returns.tolist(),
-                          "mean": returns.mean(1).tolist(), "std": returns.std(1).tolist()}))
+        print(
+            json.dumps(
+                {
+                    "env": env_id,
+                    "selected": agent.selected,
+                    "returns": returns.tolist(),
+                    "mean": returns.mean(1).tolist(),
+                    "std": returns.std(1).tolist(),
+                }
+            )
+        )
     return 0
 
 
@@ -145,18 +165,24 @@ def cmd_info(args: argparse.Namespace) -> int:
     info = json.loads((run / "config.json").read_text())
     cfg = info["config"]
     print(f"run {run}: {info['env']['env_id']}, qcsane {info.get('qcsane_version')}, commit {info.get('git_commit')}")
-    print(f"  actor {cfg['actor']}, {cfg['n_agents']} agents, critic loss {cfg['critic_loss']} "
-          f"{cfg['quantiles'] if cfg['critic_loss'].startswith('quantile') else ''}, activation {cfg['activation']}, "
-          f"seed {cfg['seed']}")
+    print(
+        f"  actor {cfg['actor']}, {cfg['n_agents']} agents, critic loss {cfg['critic_loss']} "
+        f"{cfg['quantiles'] if cfg['critic_loss'].startswith('quantile') else ''}, activation {cfg['activation']}, "
+        f"seed {cfg['seed']}"
+    )
     if (run / "metrics.csv").exists():
         rows = read_csv(run / "metrics.csv")
         if rows:
             best = max(rows, key=lambda r: float(r["eval_return_selected"]))
             last = rows[-1]
-            print(f"  {len(rows)} epochs, step {last['step']} of {cfg['epochs'] * cfg['steps_per_epoch']}, "
-                  f"{float(last['time_s']):.0f} s, {float(last['fps']):.0f} steps/s")
-            print(f"  last test return {float(last['eval_return_selected']):.2f} (agent {last['selected_agent']}), "
-                  f"best {float(best['eval_return_selected']):.2f} at step {best['step']}")
+            print(
+                f"  {len(rows)} epochs, step {last['step']} of {cfg['epochs'] * cfg['steps_per_epoch']}, "
+                f"{float(last['time_s']):.0f} s, {float(last['fps']):.0f} steps/s"
+            )
+            print(
+                f"  last test return {float(last['eval_return_selected']):.2f} (agent {last['selected_agent']}), "
+                f"best {float(best['eval_return_selected']):.2f} at step {best['step']}"
+            )
     for name in ("model_best.pt", "model_last.pt", "checkpoint.json"):
         print(f"  {name}: {'yes' if (run / name).exists() else 'missing'}")
     return 0
@@ -203,13 +229,11 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    from qcsane.agent import ModelError
-    from qcsane.envs import EnvError
     from qcsane.train import TrainingError
 
     try:
         return int(args.func(args) or 0)
-    except (CLIError, ConfigError, EnvError, ModelError, TrainingError) as exc:
+    except (CLIError, ValueError, TrainingError) as exc:  # ConfigError, EnvError, ModelError are ValueErrors
         print(f"qcsane {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

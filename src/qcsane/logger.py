@@ -15,8 +15,9 @@ from qcsane.runio import atomic_write_bytes
 def git_commit() -> str | None:
     """The commit of the source tree qcsane runs from, if it is a git checkout."""
     try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True,
-                             text=True, timeout=5)
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True, text=True, timeout=5
+        )
     except (OSError, subprocess.SubprocessError):
         return None
     return out.stdout.strip() or None if out.returncode == 0 else None
@@ -68,8 +69,12 @@ class RunLogger:
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
         self._progress = Progress(
-            TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[fps]} steps/s"),
-            TimeRemainingColumn(), TextColumn("{task.fields[info]}"),
+            TextColumn("[bold]train"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("{task.fields[fps]} steps/s"),
+            TimeRemainingColumn(),
+            TextColumn("{task.fields[info]}"),
         )
         self._progress.start()
         self._task = self._progress.add_task("train", total=total, completed=step, fps="-", info="")

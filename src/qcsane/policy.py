@@ -92,4 +92,3 @@ class NumpyPolicy:
         if eps is not None:
             mu = mu + np.exp(np.clip(log_std, LOG_STD_MIN, LOG_STD_MAX)) * eps
         return self.act_limit * np.tanh(mu)
-

@@ -129,45 +129,46 @@ def encode(act: Tensor, spike_ts: int, layerwise: bool = True, c: NeuronConstant
 
 # ---------------------------------------------------------------------------- LIF
 class _LIFLayerwise(torch.autograd.Function):
-    """Current-based LIF over all T steps given the synaptic input of every step."""
+    """Current-based LIF over all T steps given the synaptic input of every step.
+
+    Written for few, large elementwise operators (the cost on a CPU is memory traffic):
+    the forward writes voltages and spikes straight into their [n, T, B, N] buffers, and
+    the backward folds the surrogate and reset terms into one coefficient per step.
+    """
 
     @staticmethod
     def forward(ctx, syn: Tensor, c: NeuronConstants) -> Tensor:  # type: ignore[override]
-        cur = torch.zeros_like(syn[:, 0])
-        volt = torch.zeros_like(cur)
-        spike = torch.zeros_like(cur)
         volts = torch.empty_like(syn)
-        spikes = torch.empty_like(syn)
-        for t in range(syn.shape[1]):
-            cur = cur * c.current_decay + syn[:, t]
-            volt = volt * c.voltage_decay * (1.0 - spike) + cur
-            spike = volt.gt(c.threshold).to(syn.dtype)
-            volts[:, t] = volt
-            spikes[:, t] = spike
-        ctx.save_for_backward(volts, spikes)
+        fired = torch.empty(syn.shape, dtype=torch.bool, device=syn.device)
+        cur = syn[:, 0].clone()
+        torch.add(cur, 0.0, out=volts[:, 0])  # c_0 = I_0, v_0 = c_0 (states start at zero)
+        torch.gt(volts[:, 0], c.threshold, out=fired[:, 0])
+        for t in range(1, syn.shape[1]):
+            cur = torch.add(syn[:, t], cur, alpha=c.current_decay)
+            keep = torch.where(fired[:, t - 1], 0.0, c.voltage_decay)  # b (1 - s_{t-1})
+            torch.addcmul(cur, volts[:, t - 1], keep, out=volts[:, t])
+            torch.gt(volts[:, t], c.threshold, out=fired[:, t])
+        ctx.save_for_backward(volts, fired)
         ctx.c = c
-        return spikes
+        return fired.to(syn.dtype)
 
     @staticmethod
     def backward(ctx, grad: Tensor):  # type: ignore[override]
         # v_{t+1} = b v_t (1 - s_t) + c_{t+1}: the reset term carries gradient to s_t as in
-        # the published code. ds_t = G_t - b v_t dv_{t+1}; dv_t = g_t ds_t + b (1 - s_t) dv_{t+1};
-        # dc_t = dv_t + a dc_{t+1}; dI_t = dc_t.
-        volts, spikes = ctx.saved_tensors
+        # the published code. With g_t the surrogate:
+        #   dv_t = g_t G_t + b (1 - s_t - g_t v_t) dv_{t+1};  dI_t = dc_t = dv_t + a dc_{t+1}
+        volts, fired = ctx.saved_tensors
         c = ctx.c
-        surrogate = ((volts - c.threshold).abs() < c.surrogate_window).to(grad.dtype)
+        surrogate = (volts - c.threshold).abs_().lt_(c.surrogate_window).to(grad.dtype)
+        coeff = torch.addcmul((~fired).to(grad.dtype), surrogate, volts, value=-1.0).mul_(c.voltage_decay)
+        grad_g = grad * surrogate
         d_syn = torch.empty_like(grad)
-        dv_next = torch.zeros_like(grad[:, 0])
-        dc_next = torch.zeros_like(dv_next)
-        for t in range(grad.shape[1] - 1, -1, -1):
-            if t == grad.shape[1] - 1:
-                dv = grad[:, t] * surrogate[:, t]
-            else:
-                bdv = c.voltage_decay * dv_next
-                dv = (grad[:, t] - volts[:, t] * bdv) * surrogate[:, t] + (1.0 - spikes[:, t]) * bdv
-            dc = dv + c.current_decay * dc_next
-            d_syn[:, t] = dc
-            dv_next, dc_next = dv, dc
+        T = grad.shape[1]
+        dv = grad_g[:, T - 1]
+        d_syn[:, T - 1] = dv
+        for t in range(T - 2, -1, -1):
+            dv = torch.addcmul(grad_g[:, t], dv, coeff[:, t])
+            torch.add(dv, d_syn[:, t + 1], alpha=c.current_decay, out=d_syn[:, t])
         return d_syn, None
 
 

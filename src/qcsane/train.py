@@ -21,7 +21,7 @@ import torch
 
 from qcsane.buffer import ReplayBuffer
 from qcsane.envs import make_env
-from qcsane.evaluation import epoch_test_episodes, episode_seed, run_episodes
+from qcsane.evaluation import episode_seed, epoch_test_episodes, run_episodes
 from qcsane.logger import RunLogger
 from qcsane.runio import atomic_write_bytes, atomic_write_json
 
@@ -35,8 +35,15 @@ class TrainingError(RuntimeError):
 class Trainer:
     """Runs Algorithm 1 for a :class:`~qcsane.agent.QCSANE` agent, optionally into a run directory."""
 
-    def __init__(self, agent, run_dir: str | Path | None = None, progress: bool = False, resume: bool = False,
-                 overwrite: bool = False, tensorboard: bool = True) -> None:
+    def __init__(
+        self,
+        agent,
+        run_dir: str | Path | None = None,
+        progress: bool = False,
+        resume: bool = False,
+        overwrite: bool = False,
+        tensorboard: bool = True,
+    ) -> None:
         self.agent, self.config = agent, agent.config
         c = self.config
         self.run_dir = Path(run_dir) if run_dir is not None else None
@@ -45,10 +52,12 @@ class Trainer:
                 raise TrainingError(f"run directory {self.run_dir} exists; pass resume or overwrite")
             shutil.rmtree(self.run_dir)
         self.env = make_env(agent.env_id, max_episode_steps=c.max_ep_len)
-        self.test_envs = [make_env(agent.env_id, max_episode_steps=c.max_ep_len)
-                          for _ in range(c.n_agents * c.num_test_episodes)]
-        self.buffer = ReplayBuffer(agent.spec.obs_dim, agent.spec.act_dim, c.replay_size, c.norm_update_every,
-                                   c.obs_clip)
+        self.test_envs = [
+            make_env(agent.env_id, max_episode_steps=c.max_ep_len) for _ in range(c.n_agents * c.num_test_episodes)
+        ]
+        self.buffer = ReplayBuffer(
+            agent.spec.obs_dim, agent.spec.act_dim, c.replay_size, c.norm_update_every, c.obs_clip
+        )
         self.buffer.normalizer = agent.normalizer  # the agent acts with the statistics it learns from
         self.env.action_space.seed(c.seed)
         self.sample_rng = np.random.default_rng(c.seed)
@@ -60,6 +69,10 @@ class Trainer:
         self.ep_ret, self.ep_len = 0.0, 0
         self.obs = self.env.reset(seed=episode_seed(c.seed, 0, 0))[0]
         self.rows: list[dict[str, Any]] = []
+        # running sums of the current epoch's update statistics (tensors: no device sync per update)
+        self.sums: dict[str, Any] = {}
+        self.n_updates = 0
+        self.train_returns: list[float] = []
         self.best_return = -np.inf
         self.elapsed = 0.0
         self._stop = False
@@ -80,8 +93,6 @@ class Trainer:
         in_main = _in_main_thread()
         if in_main:
             signal.signal(signal.SIGINT, self._request_stop)
-        sums: dict[str, Any] = {}
-        n_updates, train_returns = 0, []
         start, start_t = time.perf_counter(), self.t
         run_start, base_elapsed = start, self.elapsed
         self.logger.start(total, self.t)
@@ -101,23 +112,22 @@ class Trainer:
                 self.ep_len += 1
                 self.obs = next_obs
                 if terminated or truncated:
-                    train_returns.append(self.ep_ret)
+                    self.train_returns.append(self.ep_ret)
                     self.logger.scalar("train/episode_return", self.ep_ret, t + 1)
                     self._new_episode()
                 if t >= c.update_after and t % c.update_every == 0:
                     for _ in range(c.update_every):
                         stats = agent.update(self.buffer.sample(c.batch_size, self.sample_rng))
                         for k, v in stats.items():
-                            sums[k] = sums.get(k, 0.0) + v
-                    n_updates += c.update_every
+                            self.sums[k] = self.sums.get(k, 0.0) + v
+                    self.n_updates += c.update_every
                 self.t = t + 1
                 self.logger.advance(self.t)
                 if self.t % c.steps_per_epoch == 0 or self.t == total:
                     now = time.perf_counter()
                     self.elapsed = base_elapsed + now - run_start
                     fps = (self.t - start_t) / max(now - start, 1e-9)
-                    row = self._end_epoch(sums, n_updates, train_returns, fps)
-                    sums, n_updates, train_returns = {}, 0, []
+                    row = self._end_epoch(fps)
                     start, start_t = time.perf_counter(), self.t
                     if callback is not None and callback(row) is False:
                         break
@@ -143,8 +153,10 @@ class Trainer:
         self.obs = self.env.reset(seed=episode_seed(self.config.seed, 0, self.episode))[0]
 
     # ------------------------------------------------------------------ epochs
-    def _end_epoch(self, sums: dict[str, Any], n_updates: int, train_returns: list[float], fps: float):
+    def _end_epoch(self, fps: float) -> dict[str, Any]:
         c, agent = self.config, self.agent
+        sums, n_updates, train_returns = self.sums, self.n_updates, self.train_returns
+        self.sums, self.n_updates, self.train_returns = {}, 0, []
         epoch = (self.t - 1) // c.steps_per_epoch
         episodes = epoch_test_episodes(c.n_agents, c.num_test_episodes, c.seed, epoch)
         returns, _ = run_episodes(agent, agent.env_id, episodes, c.max_ep_len, envs=self.test_envs)
@@ -196,6 +208,9 @@ class Trainer:
             "ep_len": self.ep_len,
             "obs": np.asarray(self.obs),
             "rows": self.rows,
+            "epoch_sums": {k: float(v) for k, v in self.sums.items()},
+            "epoch_updates": self.n_updates,
+            "epoch_train_returns": list(self.train_returns),
             "best_return": self.best_return,
             "elapsed": self.elapsed,
             "rng": {
@@ -242,6 +257,8 @@ class Trainer:
         ts = state["trainer"]
         self.t, self.episode, self.rows = ts["t"], ts["episode"], ts["rows"]
         self.best_return, self.elapsed = ts["best_return"], ts["elapsed"]
+        self.sums, self.n_updates = dict(ts["epoch_sums"]), ts["epoch_updates"]
+        self.train_returns = list(ts["epoch_train_returns"])
         rng = ts["rng"]
         torch.set_rng_state(rng["torch"])
         if rng["cuda"] is not None and torch.cuda.is_available():
@@ -254,8 +271,10 @@ class Trainer:
         for a in ts["episode_actions"]:
             obs = self.env.step(a)[0]
         if not np.array_equal(np.asarray(obs), ts["obs"]):
-            raise TrainingError("cannot resume: replaying the episode did not reproduce the saved observation "
-                                "(is the environment deterministic given its reset seed?)")
+            raise TrainingError(
+                "cannot resume: replaying the episode did not reproduce the saved observation "
+                "(is the environment deterministic given its reset seed?)"
+            )
         self.obs, self.episode_actions = obs, list(ts["episode_actions"])
         self.ep_ret, self.ep_len = ts["ep_ret"], ts["ep_len"]
         self.env.action_space.np_random.bit_generator.state = rng["action_space"]

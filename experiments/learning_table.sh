@@ -1,0 +1,27 @@
+#!/usr/bin/env bash
+# The learning table of the README: QC_SANE, PopSAN and SAC, 2 seeds each, one run per core.
+# Usage: bash experiments/learning_table.sh [inverted_pendulum|reacher] [OUT]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+which=${1:-inverted_pendulum}
+out=${2:-runs/learning}
+export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
+case "$which" in
+  inverted_pendulum)
+    env=InvertedPendulum-v5
+    budget=(--total-steps 20000 --steps-per-epoch 2000 --start-steps 1000 --update-after 1000) ;;
+  reacher)
+    env=Reacher-v5
+    budget=(--total-steps "${REACHER_STEPS:-15000}" --steps-per-epoch 2500 --start-steps 2500 --update-after 1000) ;;
+  *) echo "unknown table $which" >&2; exit 2 ;;
+esac
+jobs=()
+for variant in qc-sane popsan sac; do
+  for seed in 0 1; do
+    jobs+=("$variant $seed")
+  done
+done
+printf '%s\n' "${jobs[@]}" | xargs -P 2 -L 1 bash -c '
+  .venv/bin/qcsane train --env '"$env"' --variant "$0" --seed "$1" --out '"$out"'/'"$env"'/"$0"-seed"$1" \
+    --overwrite --no-progress '"${budget[*]}"' > '"$out"'/'"$env"'-"$0"-seed"$1".log 2>&1'
+.venv/bin/python experiments/summarize.py "$out/$env"

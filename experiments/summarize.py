@@ -1,0 +1,44 @@
+"""Table of final and best test returns (mean and spread over seeds) for runs under a folder."""
+
+from __future__ import annotations
+
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from qcsane.logger import read_csv
+
+
+def main(root: str) -> None:
+    groups: dict[str, list[dict[str, float]]] = defaultdict(list)
+    for metrics in sorted(Path(root).glob("*/metrics.csv")):
+        rows = read_csv(metrics)
+        if not rows:
+            continue
+        variant = metrics.parent.name.rsplit("-seed", 1)[0]
+        returns = [float(r["eval_return_selected"]) for r in rows]
+        groups[variant].append(
+            {
+                "final": returns[-1],
+                "best": max(returns),
+                "steps": float(rows[-1]["step"]),
+                "time_min": float(rows[-1]["time_s"]) / 60,
+                "curve": returns,
+            }
+        )
+    print("| variant | seeds | steps | final test return (mean ± std) | best test return (mean ± std) | minutes/run |")
+    print("|---|---|---|---|---|---|")
+    for variant, runs in groups.items():
+        final = np.array([r["final"] for r in runs])
+        best = np.array([r["best"] for r in runs])
+        minutes = np.mean([r["time_min"] for r in runs])
+        print(
+            f"| {variant} | {len(runs)} | {int(runs[0]['steps'])} | {final.mean():.1f} ± {final.std():.1f} | "
+            f"{best.mean():.1f} ± {best.std():.1f} | {minutes:.1f} |"
+        )
+
+
+if __name__ == "__main__":
+    main(sys.argv[1])

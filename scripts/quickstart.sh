@@ -1,0 +1,8 @@
+#!/usr/bin/env bash
+# Set up, then train QC_SANE on InvertedPendulum-v5 for a few minutes and print where the run is.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/setup.sh
+.venv/bin/qcsane train --env InvertedPendulum-v5 --variant qc-sane --seed 0 --out runs/quickstart --overwrite \
+  --total-steps 6000 --steps-per-epoch 2000 --start-steps 1000 --update-after 1000 "$@"
+.venv/bin/qcsane evaluate runs/quickstart --episodes 5

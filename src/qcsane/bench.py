@@ -1,0 +1,223 @@
+"""``qcsane bench``: updates per second (fast vs published-structure baseline), FLOPs, peak, latency.
+
+Everything is measured in one process with one thread count, medians over repeats
+after warm-up. The baseline lives in ``benchmarks/naive_qcsane.py`` of the source tree.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import statistics
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from qcsane.agent import QCSANE
+from qcsane.config import Config
+from qcsane.envs import SpaceSpec
+
+NAIVE_PATH = Path(__file__).resolve().parents[2] / "benchmarks" / "naive_qcsane.py"
+
+
+def update_flops(config: Config, obs_dim: int, act_dim: int, batch: int) -> dict[str, float]:
+    """Matrix-product FLOPs of one update (2 per multiply-add; elementwise work not counted).
+
+    forward = 1x, a backward with weight and input gradients = 2x, input gradients only = 1x.
+    """
+    h = list(config.hidden_sizes)
+    snn = [obs_dim * config.encoder_pop_dim, *h, act_dim * config.decoder_pop_dim]
+    snn_macs = sum(i * o for i, o in zip(snn[:-1], snn[1:])) * config.spike_ts
+    if config.actor == "mlp":
+        snn_macs = sum(i * o for i, o in zip([obs_dim, *h][:-1], h)) + 2 * h[-1] * act_dim
+        log_std_macs = 0
+    else:
+        ls = [obs_dim, *h, act_dim]
+        log_std_macs = sum(i * o for i, o in zip(ls[:-1], ls[1:]))
+    q = [obs_dim + act_dim, *h, config.n_heads]
+    q_macs = sum(i * o for i, o in zip(q[:-1], q[1:]))
+    actor_fwd = 2 * batch * (snn_macs + log_std_macs)
+    critic_fwd = 2 * batch * q_macs * config.n_critics
+    n = config.n_agents
+    parts = {
+        "target_actor": actor_fwd,  # selected agent on s', no gradient
+        "target_critics": critic_fwd,
+        "critic_step": 3 * critic_fwd,
+        "actor_critics": 2 * n * critic_fwd,  # forward + input gradient, for every agent's actions
+        "actors_step": 3 * n * actor_fwd,
+    }
+    parts["total"] = sum(parts.values())
+    return parts
+
+
+def random_batch(spec: SpaceSpec, batch: int, seed: int = 0) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    return {
+        "obs": rng.standard_normal((batch, spec.obs_dim)).clip(-3, 3).astype(np.float32),
+        "act": rng.uniform(-1, 1, (batch, spec.act_dim)).astype(np.float32),
+        "rew": rng.standard_normal(batch).astype(np.float32),
+        "next_obs": rng.standard_normal((batch, spec.obs_dim)).clip(-3, 3).astype(np.float32),
+        "done": np.zeros(batch, dtype=np.float32),
+    }
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+
+
+def time_per_call(fn, device: torch.device, repeats: int, inner: int, warmup: int = 3) -> float:
+    """Median seconds per call over ``repeats`` blocks of ``inner`` calls."""
+    for _ in range(warmup):
+        fn()
+    _sync(device)
+    samples = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(inner):
+            fn()
+        _sync(device)
+        samples.append((time.perf_counter() - start) / inner)
+    return statistics.median(samples)
+
+
+def matmul_peak(device: torch.device, size: int = 1024, repeats: int = 5) -> float:
+    """Measured float32 matrix-product GFLOP/s at the current thread count."""
+    a = torch.randn(size, size, device=device)
+    b = torch.randn(size, size, device=device)
+    seconds = time_per_call(lambda: torch.mm(a, b), device, repeats, inner=10)
+    return 2 * size**3 / seconds / 1e9
+
+
+def load_naive():
+    if not NAIVE_PATH.exists():
+        return None
+    spec = importlib.util.spec_from_file_location("naive_qcsane", NAIVE_PATH)
+    module = importlib.util.module_from_spec(spec)
+    assert spec.loader is not None
+    spec.loader.exec_module(module)
+    return module.NaiveQCSANE
+
+
+def acting_latency(agent: QCSANE, repeats: int = 2000) -> float:
+    """Median milliseconds of one deterministic predict() for one raw observation, one thread."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        obs = np.zeros(agent.spec.obs_dim)
+        for _ in range(100):
+            agent.predict(obs, deterministic=True)
+        samples = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            agent.predict(obs, deterministic=True)
+            samples.append(time.perf_counter() - start)
+    finally:
+        torch.set_num_threads(threads)
+    return statistics.median(samples) * 1e3
+
+
+def run_bench(
+    n_agents: int = 3,
+    quantiles: int = 3,
+    obs_dim: int = 17,
+    act_dim: int = 6,
+    batch: int = 256,
+    device: str = "cpu",
+    repeats: int = 5,
+    inner: int = 10,
+    skip_naive: bool = False,
+    threads: int | None = None,
+) -> dict[str, Any]:
+    """Measure everything and return the JSON-able result."""
+    if threads:
+        torch.set_num_threads(threads)
+    levels = tuple(np.linspace(0.1, 0.9, quantiles)) if quantiles > 1 else (0.5,)
+    config = Config(n_agents=n_agents, quantiles=levels, batch_size=batch, device=device, replay_size=max(batch, 1))
+    spec = SpaceSpec("bench", obs_dim, act_dim, (-1.0,) * act_dim, (1.0,) * act_dim)
+    agent = QCSANE(spec, config)
+    dev = agent.device
+    data = random_batch(spec, batch)
+    fast_s = time_per_call(lambda: agent.update(data), dev, repeats, inner)
+    result: dict[str, Any] = {"fast_ms_per_update": fast_s * 1e3}
+    naive_cls = None if skip_naive or dev.type != "cpu" else load_naive()
+    if naive_cls is not None:
+        naive = naive_cls(agent)
+        tensors = agent.batch_to_tensors(data)
+        naive_s = time_per_call(
+            lambda: naive.update(tensors, agent.draw_noise(batch)), dev, repeats, max(1, inner // 2)
+        )
+        result.update(naive_ms_per_update=naive_s * 1e3, speedup=naive_s / fast_s)
+    else:
+        reason = "skipped" if skip_naive else ("CPU only" if dev.type != "cpu" else f"{NAIVE_PATH} not found")
+        result.update(naive_ms_per_update=None, speedup=None, naive_note=reason)
+    flops = update_flops(config, obs_dim, act_dim, batch)
+    result.update(
+        gflop_per_update=flops["total"] / 1e9,
+        achieved_gflops=flops["total"] / 1e9 / fast_s,
+        peak_gflops=matmul_peak(dev),
+        updates_per_s=1.0 / fast_s,
+        acting_latency_ms=acting_latency(agent) if dev.type == "cpu" else None,
+        device=str(dev) if dev.type == "cpu" else torch.cuda.get_device_name(dev),
+        threads=torch.get_num_threads(),
+        torch=torch.__version__,
+        config={"n_agents": n_agents, "quantiles": quantiles, "obs_dim": obs_dim, "act_dim": act_dim, "batch": batch},
+    )
+    return result
+
+
+def format_table(r: dict[str, Any]) -> str:
+    fmt = lambda v, spec: "n/a" if v is None else format(v, spec)  # noqa: E731
+    rows = [
+        ("device / threads / torch", f"{r['device']} / {r['threads']} / {r['torch']}"),
+        ("fast update (ms)", fmt(r["fast_ms_per_update"], ".2f")),
+        ("naive update (ms)", fmt(r["naive_ms_per_update"], ".2f")),
+        ("speedup", fmt(r["speedup"], ".2f") + ("x" if r["speedup"] else "")),
+        ("updates / s (fast)", fmt(r["updates_per_s"], ".1f")),
+        ("GFLOP per update", fmt(r["gflop_per_update"], ".3f")),
+        ("achieved GFLOP/s", fmt(r["achieved_gflops"], ".1f")),
+        ("matmul peak GFLOP/s", fmt(r["peak_gflops"], ".1f")),
+        ("acting latency (ms, 1 thread)", fmt(r["acting_latency_ms"], ".3f")),
+    ]
+    width = max(len(k) for k, _ in rows)
+    return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    for name in ("n_agents", "quantiles", "obs_dim", "act_dim", "batch", "repeats"):
+        if getattr(args, name) < 1:
+            raise ValueError(f"--{name.replace('_', '-')} must be at least 1")
+    result = run_bench(
+        args.n_agents,
+        args.quantiles,
+        args.obs_dim,
+        args.act_dim,
+        args.batch,
+        args.device,
+        args.repeats,
+        args.inner,
+        args.skip_naive,
+        args.threads,
+    )
+    print(json.dumps(result) if args.json else format_table(result))
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("bench", help="time the update (fast vs naive), FLOPs, matmul peak and acting latency")
+    p.add_argument("--n-agents", type=int, default=3)
+    p.add_argument("--quantiles", type=int, default=3, help="number of quantile heads c")
+    p.add_argument("--obs-dim", type=int, default=17)
+    p.add_argument("--act-dim", type=int, default=6)
+    p.add_argument("--batch", type=int, default=256)
+    p.add_argument("--device", default="cpu", choices=["auto", "cpu", "cuda"])
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--inner", type=int, default=10, help="updates per timed block")
+    p.add_argument("--threads", type=int, help="torch threads (default: torch's)")
+    p.add_argument("--skip-naive", action="store_true")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_bench)

@@ -1,0 +1,162 @@
+"""The qcsane command: train / info / evaluate / bench smoke tests and one-line errors."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import pytest
+
+from qcsane.cli import build_parser, config_from_args, main
+
+TRAIN = [
+    "train",
+    "--env",
+    "InvertedPendulum-v5",
+    "--variant",
+    "popsan",
+    "--hidden-sizes",
+    "16",
+    "16",
+    "--total-steps",
+    "200",
+    "--steps-per-epoch",
+    "100",
+    "--start-steps",
+    "60",
+    "--update-after",
+    "50",
+    "--update-every",
+    "25",
+    "--batch-size",
+    "16",
+    "--replay-size",
+    "500",
+    "--num-test-episodes",
+    "2",
+    "--max-ep-len",
+    "100",
+    "--device",
+    "cpu",
+    "--no-progress",
+]
+
+
+def test_train_info_evaluate_resume(tmp_path, capsys) -> None:
+    out = tmp_path / "run"
+    assert main(TRAIN + ["--out", str(out)]) == 0
+    assert "run directory" in capsys.readouterr().out
+    cfg = json.loads((out / "config.json").read_text())["config"]
+    assert cfg["hidden_sizes"] == [16, 16] and cfg["critic_loss"] == "mse" and cfg["epochs"] == 2
+    assert main(["info", str(out)]) == 0
+    assert "2 epochs" in capsys.readouterr().out
+    assert main(["evaluate", str(out), "--episodes", "2", "--json"]) == 0
+    printed = capsys.readouterr().out
+    assert "agent 0 (selected)" in printed and json.loads(printed.strip().splitlines()[-1])["returns"]
+    # an existing run directory is refused with one line
+    assert main(TRAIN + ["--out", str(out)]) == 2
+    assert "exists; pass resume or overwrite" in capsys.readouterr().err
+    # resume of a finished run trains no further and keeps its metrics
+    assert main(["train", "--resume", str(out), "--no-progress"]) == 0
+
+
+def test_flags_override_config_file_which_overrides_the_variant(tmp_path) -> None:
+    (tmp_path / "base.yaml").write_text("n_agents: 4\nquantiles: [0.1, 0.9]\nseed: 3\n")
+    args = build_parser().parse_args(
+        [
+            "train",
+            "--env",
+            "X",
+            "--config",
+            str(tmp_path / "base.yaml"),
+            "--seed",
+            "5",
+            "--quantiles",
+            "0.2",
+            "0.8",
+            "0.5",
+        ]
+    )
+    cfg = config_from_args(args)
+    assert (cfg.n_agents, cfg.seed, cfg.quantiles) == (4, 5, (0.2, 0.8, 0.5))
+    args = build_parser().parse_args(["train", "--variant", "sac", "--total-steps", "25000"])
+    cfg = config_from_args(args)
+    assert (cfg.actor, cfg.epochs) == ("mlp", 3)
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["train", "--env", "CartPole-v1", "--out", "{tmp}/a"], "action space must be a 1-D Box"),
+        (["train", "--env", "Nope-v0", "--out", "{tmp}/b"], "cannot make environment"),
+        (["train", "--env", "InvertedPendulum-v5", "--n-agents", "0", "--out", "{tmp}/c"], "n_agents"),
+        (["train", "--env", "InvertedPendulum-v5", "--quantiles", "0.1", "1.5", "--out", "{tmp}/d"], "quantiles"),
+        (["train", "--resume", "{tmp}/none"], "no config.json"),
+        (["evaluate", "{tmp}/none.pt"], "no model"),
+        (["info", "{tmp}"], "not a run directory"),
+        (["bench", "--batch", "0"], "--batch must be at least 1"),
+    ],
+)
+def test_bad_input_gives_one_clear_error(tmp_path, capsys, argv, message) -> None:
+    assert main([a.replace("{tmp}", str(tmp_path)) for a in argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1, err
+
+
+def test_bench_json_has_the_documented_keys(capsys) -> None:
+    argv = [
+        "bench",
+        "--n-agents",
+        "2",
+        "--obs-dim",
+        "4",
+        "--act-dim",
+        "1",
+        "--batch",
+        "16",
+        "--repeats",
+        "1",
+        "--inner",
+        "1",
+        "--json",
+    ]
+    assert main(argv) == 0
+    result = json.loads(capsys.readouterr().out)
+    for key in (
+        "fast_ms_per_update",
+        "naive_ms_per_update",
+        "speedup",
+        "gflop_per_update",
+        "achieved_gflops",
+        "peak_gflops",
+        "acting_latency_ms",
+        "device",
+        "threads",
+        "torch",
+    ):
+        assert key in result, key
+    assert result["speedup"] > 0 and result["gflop_per_update"] > 0
+
+
+def test_video_of_the_selected_agent(tmp_path) -> None:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    import gymnasium as gym
+
+    try:
+        env = gym.make("InvertedPendulum-v5", render_mode="rgb_array")
+        env.reset(seed=0)
+        env.render()
+        env.close()
+    except Exception as exc:  # no EGL/OSMesa on this machine
+        pytest.skip(f"MuJoCo cannot render here: {exc}")
+    from qcsane import QCSANE, Config
+    from qcsane.video import record_video
+
+    agent = QCSANE("InvertedPendulum-v5", Config.preset("sac", hidden_sizes=(8, 8), max_ep_len=20, device="cpu"))
+    path = tmp_path / "v.mp4"
+    record_video(agent, "InvertedPendulum-v5", path, seed=0)
+    assert path.stat().st_size > 1000
+    import imageio.v2 as imageio
+
+    frames = imageio.mimread(path)
+    assert 2 <= len(frames) <= 21

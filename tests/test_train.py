@@ -1,0 +1,147 @@
+"""Training loop: every preset end to end, resume equivalence, Ctrl-C, bad input."""
+
+from __future__ import annotations
+
+import json
+import signal
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from qcsane.agent import QCSANE
+from qcsane.config import PRESETS, Config
+from qcsane.logger import read_csv
+from qcsane.train import Trainer, TrainingError
+
+ENV = "InvertedPendulum-v5"
+TINY = dict(
+    hidden_sizes=(24, 24),
+    steps_per_epoch=150,
+    start_steps=100,
+    update_after=100,
+    update_every=25,
+    batch_size=32,
+    replay_size=1000,
+    num_test_episodes=2,
+    max_ep_len=200,
+    device="cpu",
+)
+
+
+def tiny(preset: str = "qc-sane", **kw) -> Config:
+    return Config.preset(preset, **{**TINY, **kw})
+
+
+def comparable(rows):
+    return [{k: v for k, v in r.items() if k not in ("time_s", "fps")} for r in rows]
+
+
+@pytest.mark.parametrize("preset", list(PRESETS))
+def test_every_preset_trains_and_writes_a_run_directory(tmp_path, preset) -> None:
+    agent = QCSANE(ENV, tiny(preset, epochs=2))
+    agent.learn(run_dir=tmp_path / "run")
+    run = tmp_path / "run"
+    for name in ("config.json", "metrics.csv", "model_last.pt", "model_best.pt", "checkpoint.json"):
+        assert (run / name).exists(), name
+    assert any((run / "tensorboard").iterdir())
+    rows = read_csv(run / "metrics.csv")
+    assert [int(r["step"]) for r in rows] == [150, 300]
+    n = agent.config.n_agents
+    for key in ["eval_return_selected", "selected_agent", "loss_q", "loss_pi", "q", "logp", "fps"] + [
+        f"eval_return_agent{i}" for i in range(n)
+    ]:
+        assert rows[-1][key] != "", key
+    if agent.config.actor == "spiking":
+        assert 0.0 <= float(rows[-1]["firing_rate_layer0"]) <= 1.0
+    info = json.loads((run / "config.json").read_text())
+    assert info["config"]["n_agents"] == n and info["env"]["env_id"] == ENV and info["qcsane_version"]
+    # the selected agent is the arg-max of the logged test returns
+    returns = [float(rows[-1][f"eval_return_agent{i}"]) for i in range(n)]
+    assert int(rows[-1]["selected_agent"]) == int(np.argmax(returns))
+
+
+def test_resumed_run_equals_uninterrupted_run(tmp_path) -> None:
+    cfg = tiny(epochs=3, seed=4)
+    full = Trainer(QCSANE(ENV, cfg), run_dir=tmp_path / "full", tensorboard=False)
+    full.run()
+    part = Trainer(QCSANE(ENV, cfg), run_dir=tmp_path / "part", tensorboard=False)
+    part.run(callback=lambda row: row["epoch"] < 0)  # stop after the first epoch
+    assert len(part.rows) == 1
+    resumed = Trainer(QCSANE(ENV, cfg), run_dir=tmp_path / "part", resume=True, tensorboard=False)
+    resumed.run()
+    assert comparable(resumed.rows) == comparable(full.rows)
+    assert comparable(read_csv(tmp_path / "part" / "metrics.csv")) == comparable(
+        read_csv(tmp_path / "full" / "metrics.csv")
+    )
+
+
+class InterruptAt(gym.Wrapper):
+    """Delivers a real SIGINT (as Ctrl-C would) during the k-th step."""
+
+    def __init__(self, env, k):
+        super().__init__(env)
+        self.k, self.count = k, 0
+
+    def step(self, action):
+        self.count += 1
+        if self.count == self.k:
+            signal.raise_signal(signal.SIGINT)
+        return self.env.step(action)
+
+
+def test_ctrl_c_mid_epoch_saves_and_resume_continues_identically(tmp_path) -> None:
+    cfg = tiny(epochs=2, seed=1)
+    full = Trainer(QCSANE(ENV, cfg), run_dir=tmp_path / "full", tensorboard=False)
+    full.run()
+    trainer = Trainer(QCSANE(ENV, cfg), run_dir=tmp_path / "cut", tensorboard=False)
+    trainer.env = InterruptAt(trainer.env, 237)  # mid-epoch, mid-episode, after some update rounds
+    trainer.run()
+    assert trainer.t == 237 and json.loads((tmp_path / "cut" / "checkpoint.json").read_text())["step"] == 237
+    resumed = Trainer(QCSANE(ENV, cfg), run_dir=tmp_path / "cut", resume=True, tensorboard=False)
+    resumed.run()
+    assert comparable(resumed.rows) == comparable(full.rows)
+    a, b = QCSANE.load(tmp_path / "full" / "model_last.pt"), QCSANE.load(tmp_path / "cut" / "model_last.pt")
+    obs = np.random.default_rng(0).standard_normal((5, 4))
+    np.testing.assert_array_equal(a.predict(obs, deterministic=True)[0], b.predict(obs, deterministic=True)[0])
+
+
+def test_existing_run_directory_is_refused(tmp_path) -> None:
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "metrics.csv").write_text("x")
+    with pytest.raises(TrainingError, match="exists; pass resume or overwrite"):
+        Trainer(QCSANE(ENV, tiny()), run_dir=tmp_path / "run")
+    Trainer(QCSANE(ENV, tiny()), run_dir=tmp_path / "run", overwrite=True)
+    assert not (tmp_path / "run" / "metrics.csv").exists()
+
+
+def test_resume_without_checkpoint_or_with_corrupt_one_is_refused(tmp_path) -> None:
+    with pytest.raises(TrainingError, match="no checkpoint"):
+        Trainer(QCSANE(ENV, tiny()), run_dir=tmp_path / "empty", resume=True)
+    t = Trainer(QCSANE(ENV, tiny(epochs=1)), run_dir=tmp_path / "run", tensorboard=False)
+    t.run()
+    folder = tmp_path / "run" / json.loads((tmp_path / "run" / "checkpoint.json").read_text())["folder"]
+    (folder / "state.pt").write_bytes(b"garbage")
+    with pytest.raises(TrainingError, match="checkpoint unreadable"):
+        Trainer(QCSANE(ENV, tiny(epochs=1)), run_dir=tmp_path / "run", resume=True)
+
+
+class NaNAt(gym.Wrapper):
+    def __init__(self, env, k):
+        super().__init__(env)
+        self.k, self.count = k, 0
+
+    def step(self, action):
+        obs, r, term, trunc, info = self.env.step(action)
+        self.count += 1
+        if self.count == self.k:
+            obs = obs * np.nan
+        return obs, r, term, trunc, info
+
+
+def test_nan_observation_is_refused_with_the_step_number() -> None:
+    trainer = Trainer(QCSANE(ENV, tiny()), tensorboard=False)
+    trainer.env = NaNAt(trainer.env, 42)
+    with pytest.raises(TrainingError, match="at step 41"):
+        trainer.run()
+    assert len(trainer.buffer) == 41  # nothing poisoned the buffer
