@@ -7,6 +7,7 @@ import argparse
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the extra subcommands to the ``qcsane`` parser."""
-    from qcsane import bench
+    from qcsane import bench, studies
 
     bench.register(sub)
+    studies.register(sub)

@@ -21,12 +21,17 @@ Corruption = Callable[[np.ndarray, np.random.Generator], np.ndarray]
 
 @dataclass(frozen=True)
 class Episode:
-    """One test episode: which agent acts, the reset seed, and an optional sensor fault."""
+    """One test episode: which agent acts, the reset seed, and an optional sensor fault.
+
+    ``space`` says where the corruption applies: 'raw' (the sensor reading, before the
+    normaliser) or 'normalized' (the network's input, after normalisation and clipping).
+    """
 
     agent: int
     seed: int
     corruption: Corruption | None = None
     noise_seed: int = 0
+    space: str = "raw"
 
 
 def episode_seed(*keys: int) -> int:
@@ -68,7 +73,11 @@ def run_episodes(
     try:
         while active.any():
             idx = np.flatnonzero(active)
-            actions = _batched_actions(agent, agent.normalizer.normalize(obs[idx]), members[idx], n_agents)
+            z = agent.normalizer.normalize(obs[idx])
+            for r, k in enumerate(idx):
+                if episodes[k].space == "normalized" and episodes[k].corruption is not None:
+                    z[r] = episodes[k].corruption(z[r], rngs[k])
+            actions = _batched_actions(agent, z, members[idx], n_agents)
             for a, k in zip(actions, idx):
                 o, r, terminated, truncated, _ = envs[k].step(a)
                 returns[k] += r
@@ -85,7 +94,7 @@ def run_episodes(
 
 
 def _observe(raw: np.ndarray, ep: Episode, rng: np.random.Generator) -> np.ndarray:
-    return raw if ep.corruption is None else ep.corruption(raw, rng)
+    return raw if ep.corruption is None or ep.space != "raw" else ep.corruption(raw, rng)
 
 
 def _batched_actions(agent, obs_norm: np.ndarray, members: np.ndarray, n_agents: int) -> np.ndarray:
@@ -115,7 +124,10 @@ def run_episodes_sequential(
             rng = np.random.default_rng(ep.noise_seed)
             o = _observe(env.reset(seed=ep.seed)[0], ep, rng)
             while True:
-                a = agent.act_normalized(agent.normalizer.normalize(o[None]), deterministic=True, member=ep.agent)[0]
+                z = agent.normalizer.normalize(o[None])
+                if ep.space == "normalized" and ep.corruption is not None:
+                    z[0] = ep.corruption(z[0], rng)
+                a = agent.act_normalized(z, deterministic=True, member=ep.agent)[0]
                 o, r, terminated, truncated, _ = env.step(a)
                 returns[k] += r
                 lengths[k] += 1

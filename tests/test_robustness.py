@@ -1,0 +1,145 @@
+"""Robustness grid, sensor-noise wrapper, sensitivity and comparison studies."""
+
+from __future__ import annotations
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from qcsane import QCSANE, Config
+from qcsane import robustness as rb
+from qcsane.cli import main
+from qcsane.evaluation import run_episodes, run_episodes_sequential
+
+ENV = "InvertedPendulum-v5"
+TINY = dict(
+    hidden_sizes=(16, 16),
+    steps_per_epoch=120,
+    epochs=1,
+    start_steps=60,
+    update_after=60,
+    update_every=30,
+    batch_size=16,
+    replay_size=500,
+    num_test_episodes=2,
+    max_ep_len=60,
+    device="cpu",
+)
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("runs")
+    out = {}
+    for name, kw in {"q3": {}, "q2": {"quantiles": (0.1, 0.9)}, "n2": {"n_agents": 2}}.items():
+        QCSANE(ENV, Config.preset("qc-sane", **TINY, **kw)).learn(run_dir=root / name, tensorboard=False)
+        out[name] = root / name
+    return out
+
+
+def test_batched_grid_equals_sequential_cells_and_sigma_zero_is_clean(runs) -> None:
+    agent = QCSANE.load(runs["q3"] / "model_best.pt")
+    cells = [rb.Cell(d, s, seed, e) for d, s in [(0, 1.0), (2, 0.4), (3, 0.0)] for seed in range(2) for e in range(2)]
+    clean = [rb.Cell(rb.CLEAN, 0.0, seed, e) for seed in range(2) for e in range(2)]
+    for space in ("raw", "normalized"):
+        episodes = [rb.cell_episode(c, agent.selected, space) for c in cells + clean]
+        batched, _ = run_episodes(agent, ENV, episodes, agent.config.max_ep_len)
+        sequential, _ = run_episodes_sequential(agent, ENV, episodes, agent.config.max_ep_len)
+        np.testing.assert_array_equal(batched, sequential)
+        np.testing.assert_array_equal(batched[8:12], batched[12:16])  # sigma = 0 reproduces the clean episodes
+    assert not np.array_equal(batched[0:4], batched[12:16])  # noise does change the outcome
+
+
+def test_parallel_workers_give_the_same_returns(runs) -> None:
+    agent = QCSANE.load(runs["q3"] / "model_best.pt")
+    episodes = [rb.cell_episode(c, agent.selected, "raw") for c in rb.grid_cells([0, 1], [0.5], 2, 2)]
+    single, _ = rb.run_grid(runs["q3"] / "model_best.pt", episodes, workers=1)
+    multi, _ = rb.run_grid(runs["q3"] / "model_best.pt", episodes, workers=2, chunks_per_worker=2)
+    np.testing.assert_array_equal(single, multi)
+
+
+def test_robustness_command_writes_every_output(runs, tmp_path, capsys) -> None:
+    argv = [
+        "robustness",
+        str(runs["q3"]),
+        "--seeds",
+        "2",
+        "--episodes",
+        "1",
+        "--sigmas",
+        "0.5",
+        "0.1",
+        "--dims",
+        "0,3",
+        "--out",
+        str(tmp_path),
+        "--no-progress",
+        "--workers",
+        "1",
+    ]
+    assert main(argv) == 0
+    for name in ("robustness.csv", "robustness_summary.csv", "robustness_heatmap.png", "robustness_table.md"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    from qcsane.logger import read_csv
+
+    rows = read_csv(tmp_path / "robustness.csv")
+    assert len(rows) == 2 + 2 * 2 * 2 and {"dim", "sigma", "seed", "episode", "return", "length"} <= set(rows[0])
+    table = (tmp_path / "robustness_table.md").read_text()
+    assert "| clean |" in table and "| 3 |" in table and "sigma=0.5" in table
+    # a rerun gives the same numbers
+    assert main(argv) == 0
+    assert read_csv(tmp_path / "robustness.csv") == rows
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [(["--dims", "0,9"], "unknown observation dimension"), (["--sigmas", "0.5", "-1"], "sigmas must be >= 0")],
+)
+def test_robustness_bad_input(runs, capsys, extra, message) -> None:
+    assert main(["robustness", str(runs["q3"]), "--no-progress", *extra]) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_run_without_model_is_refused(tmp_path, capsys) -> None:
+    (tmp_path / "config.json").write_text("{}")
+    assert main(["robustness", str(tmp_path)]) == 2
+    assert "has no model_best.pt" in capsys.readouterr().err
+
+
+def test_sensor_noise_wrapper() -> None:
+    base = gym.make(ENV)
+    clean, _ = base.reset(seed=3)
+    env = rb.SensorNoise(gym.make(ENV), dim=1, sigma=0.5, seed=0)
+    noisy, _ = env.reset(seed=3)
+    assert noisy[0] == clean[0] and noisy[2:].tolist() == clean[2:].tolist() and noisy[1] != clean[1]
+    again, _ = rb.SensorNoise(gym.make(ENV), dim=1, sigma=0.5, seed=0).reset(seed=3)
+    assert again.tolist() == noisy.tolist()
+    with pytest.raises(ValueError, match="dim must be in"):
+        rb.SensorNoise(gym.make(ENV), dim=4, sigma=0.1)
+    with pytest.raises(ValueError, match="sigma must be >= 0"):
+        rb.SensorNoise(gym.make(ENV), dim=0, sigma=-0.1)
+
+
+def test_sensitivity_and_compare(runs, tmp_path, capsys) -> None:
+    grid = ["--seeds", "1", "--episodes", "1", "--sigmas", "0.5", "--dims", "0,1", "--workers", "1"]
+    assert main(["sensitivity", str(runs["q3"]), str(runs["q2"]), "--out", str(tmp_path / "s"), *grid]) == 0
+    assert "sensitivity to quantiles" in capsys.readouterr().out
+    for name in ("sensitivity.md", "sensitivity.tex", "sensitivity.csv", "sensitivity_std_heatmap.png"):
+        assert (tmp_path / "s" / name).exists()
+    assert "\\begin{tabular}" in (tmp_path / "s" / "sensitivity.tex").read_text()
+    # the runs' own grids were written and are reused
+    meta = json.loads((runs["q3"] / "robustness.json").read_text())
+    assert meta["params"]["seeds"] == 1
+    # three runs differing in two fields are refused, naming the difference
+    assert (
+        main(["sensitivity", str(runs["q3"]), str(runs["q2"]), str(runs["n2"]), "--out", str(tmp_path / "x"), *grid])
+        == 2
+    )
+    err = capsys.readouterr().err
+    assert "differ in" in err and "n_agents" in err and "quantiles" in err
+    assert main(["compare", str(runs["q3"]), str(runs["n2"]), "--out", str(tmp_path / "c"), *grid]) == 0
+    table = (tmp_path / "c" / "compare_table.md").read_text()
+    assert "keeps most" in table and "| 0 |" in table
+    assert (tmp_path / "c" / "compare_heatmap.png").exists()
