@@ -117,3 +117,17 @@ def test_every_preset_builds_and_updates_on_mujoco_spaces(preset) -> None:
     action, _ = agent.predict(obs, deterministic=False)
     assert env.action_space.contains(action.astype(np.float32))
     env.close()
+
+
+def test_compiled_spiking_kernels_compute_the_same_update(walker_spec) -> None:
+    """The torch.compile'd LIF recurrences are the eager ones, fused (float64, so no spike can flip)."""
+    plain = QCSANE(walker_spec, Config.preset("qc-sane", seed=8, **SMALL)).to(torch.float64)
+    compiled = QCSANE(walker_spec, Config.preset("qc-sane", seed=8, compile=True, **SMALL)).to(torch.float64)
+    assert compiled.actor.compiled and not plain.actor.compiled
+    for step in range(2):
+        batch = random_batch(walker_spec, 16, seed=step)
+        noise = plain.draw_noise(16)
+        plain.update(batch, noise)
+        compiled.update(batch, noise)
+    for (name, a), b in zip(plain.actor.named_parameters(), compiled.actor.parameters()):
+        torch.testing.assert_close(a, b, rtol=1e-7, atol=1e-9, msg=name)

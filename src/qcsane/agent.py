@@ -53,6 +53,7 @@ def build_actor(config: Config, spec: SpaceSpec) -> Actor:
             config.encoder_std,
             config.activation,
             layerwise=config.fast,
+            compiled=config.fast and config.compile,
         )
     return MLPActor(config.n_agents, spec.obs_dim, spec.act_dim, limit, config.hidden_sizes, config.activation)
 

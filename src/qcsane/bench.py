@@ -132,6 +132,7 @@ def run_bench(
     inner: int = 10,
     skip_naive: bool = False,
     threads: int | None = None,
+    compile: bool = True,
 ) -> dict[str, Any]:
     """Measure everything and return the JSON-able result."""
     if threads:
@@ -142,8 +143,18 @@ def run_bench(
     agent = QCSANE(spec, config)
     dev = agent.device
     data = random_batch(spec, batch)
-    fast_s = time_per_call(lambda: agent.update(data), dev, repeats, inner)
-    result: dict[str, Any] = {"fast_ms_per_update": fast_s * 1e3}
+    eager_s = time_per_call(lambda: agent.update(data), dev, repeats, inner)
+    result: dict[str, Any] = {"eager_fast_ms_per_update": eager_s * 1e3}
+    fast_s = eager_s
+    if compile:
+        compiled = QCSANE(spec, config.replace(compile=True))
+        start = time.perf_counter()
+        compiled.update(data)
+        result["compile_s"] = time.perf_counter() - start
+        fast_s = time_per_call(lambda: compiled.update(data), dev, repeats, inner)
+        result["compiled_fast_ms_per_update"] = fast_s * 1e3
+    result["fast_ms_per_update"] = fast_s * 1e3
+    result["fast_path"] = "layerwise+compile" if compile else "layerwise"
     naive_cls = None if skip_naive or dev.type != "cpu" else load_naive()
     if naive_cls is not None:
         naive = naive_cls(agent)
@@ -174,9 +185,11 @@ def format_table(r: dict[str, Any]) -> str:
     fmt = lambda v, spec: "n/a" if v is None else format(v, spec)  # noqa: E731
     rows = [
         ("device / threads / torch", f"{r['device']} / {r['threads']} / {r['torch']}"),
-        ("fast update (ms)", fmt(r["fast_ms_per_update"], ".2f")),
+        ("fast update, eager (ms)", fmt(r["eager_fast_ms_per_update"], ".2f")),
+        ("fast update, compiled (ms)", fmt(r.get("compiled_fast_ms_per_update"), ".2f")),
+        ("one-off compile (s)", fmt(r.get("compile_s"), ".1f")),
         ("naive update (ms)", fmt(r["naive_ms_per_update"], ".2f")),
-        ("speedup", fmt(r["speedup"], ".2f") + ("x" if r["speedup"] else "")),
+        (f"speedup ({r['fast_path']} vs naive)", fmt(r["speedup"], ".2f") + ("x" if r["speedup"] else "")),
         ("updates / s (fast)", fmt(r["updates_per_s"], ".1f")),
         ("GFLOP per update", fmt(r["gflop_per_update"], ".3f")),
         ("achieved GFLOP/s", fmt(r["achieved_gflops"], ".1f")),
@@ -202,6 +215,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         args.inner,
         args.skip_naive,
         args.threads,
+        not args.no_compile,
     )
     print(json.dumps(result) if args.json else format_table(result))
     return 0
@@ -219,5 +233,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--inner", type=int, default=10, help="updates per timed block")
     p.add_argument("--threads", type=int, help="torch threads (default: torch's)")
     p.add_argument("--skip-naive", action="store_true")
+    p.add_argument("--no-compile", action="store_true", help="time the eager fast path only (no torch.compile)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_bench)

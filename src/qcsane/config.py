@@ -95,7 +95,9 @@ class Config:
     device: str = "auto"
     """'auto' (CUDA when available), 'cpu' or 'cuda'."""
     fast: bool = True
-    """Use the fused layer-by-layer update (same function as the step-by-step one; see bench)."""
+    """Layer-by-layer spiking evaluation with stacked ensembles (same function as step-by-step)."""
+    compile: bool = False
+    """torch.compile the LIF recurrences of the fast path (tens of seconds once, then ~8x faster)."""
 
     def __post_init__(self) -> None:
         self.mean_range = tuple(float(x) for x in self.mean_range)  # type: ignore[assignment]

@@ -138,16 +138,13 @@ class SpikingActor(Actor):
         activation: str = "selu",
         layerwise: bool = True,
         neurons: NeuronConstants = NEURONS,
+        compiled: bool = False,
     ) -> None:
         super().__init__()
         self.members, self.obs_dim, self.act_dim = members, obs_dim, act_dim
         self.set_act_limit(act_limit)
-        self.decoder_pop_dim, self.spike_ts, self.layerwise, self.neurons = (
-            decoder_pop_dim,
-            spike_ts,
-            layerwise,
-            neurons,
-        )
+        self.decoder_pop_dim, self.spike_ts, self.neurons = decoder_pop_dim, spike_ts, neurons
+        self.layerwise, self.compiled = layerwise, compiled
         means = torch.linspace(mean_range[0], mean_range[1], encoder_pop_dim) if encoder_pop_dim > 1 else None
         if means is None:
             means = torch.tensor([float(mean_range[0])])
@@ -176,7 +173,7 @@ class SpikingActor(Actor):
             x = spikes
             for layer in self.snn:
                 syn = layer(x.reshape(n, T * B, -1), member).view(n, T, B, -1)
-                x = lif_layerwise(syn, self.neurons)
+                x = lif_layerwise(syn, self.neurons, self.compiled)
                 rates.append(x.detach().mean())
             out = x.mean(1)
         else:

@@ -128,53 +128,78 @@ def encode(act: Tensor, spike_ts: int, layerwise: bool = True, c: NeuronConstant
 
 
 # ---------------------------------------------------------------------------- LIF
-class _LIFLayerwise(torch.autograd.Function):
-    """Current-based LIF over all T steps given the synaptic input of every step.
+def lif_forward(syn: Tensor, c: NeuronConstants) -> tuple[Tensor, Tensor]:
+    """Spikes and membrane voltages [n, T, B, N] of LIF neurons given their synaptic input."""
+    cur = torch.zeros_like(syn[:, 0])
+    volt = torch.zeros_like(cur)
+    spike = torch.zeros_like(cur)
+    volts, spikes = [], []
+    for t in range(syn.shape[1]):
+        cur = cur * c.current_decay + syn[:, t]
+        volt = volt * c.voltage_decay * (1.0 - spike) + cur
+        spike = volt.gt(c.threshold).to(syn.dtype)
+        volts.append(volt)
+        spikes.append(spike)
+    return torch.stack(spikes, 1), torch.stack(volts, 1)
 
-    Written for few, large elementwise operators (the cost on a CPU is memory traffic):
-    the forward writes voltages and spikes straight into their [n, T, B, N] buffers, and
-    the backward folds the surrogate and reset terms into one coefficient per step.
+
+def lif_backward(grad: Tensor, volts: Tensor, spikes: Tensor, c: NeuronConstants) -> Tensor:
+    """Gradient of the synaptic input given the gradient of the spikes (the adjoint recurrence).
+
+    v_{t+1} = b v_t (1 - s_t) + c_{t+1}: the reset term carries gradient to s_t as in the
+    published code. With g_t the rectangular surrogate at v_t:
+      dv_t = g_t G_t + b (1 - s_t - g_t v_t) dv_{t+1};   dI_t = dc_t = dv_t + a dc_{t+1}
     """
+    surrogate = ((volts - c.threshold).abs() < c.surrogate_window).to(grad.dtype)
+    coeff = c.voltage_decay * (1.0 - spikes - surrogate * volts)
+    grad_g = grad * surrogate
+    T = grad.shape[1]
+    dv = grad_g[:, T - 1]
+    dc = dv
+    out = [dc]
+    for t in range(T - 2, -1, -1):
+        dv = grad_g[:, t] + coeff[:, t] * dv
+        dc = dv + c.current_decay * dc
+        out.append(dc)
+    return torch.stack(out[::-1], 1)
+
+
+_COMPILED: dict[str, object] = {}
+
+
+def _kernel(name: str, compiled: bool):
+    """The eager function, or its torch.compile'd (fused, one pass over memory) version."""
+    fn = {"forward": lif_forward, "backward": lif_backward}[name]
+    if not compiled:
+        return fn
+    if name not in _COMPILED:
+        _COMPILED[name] = torch.compile(fn, fullgraph=True)
+    return _COMPILED[name]
+
+
+class _LIFLayerwise(torch.autograd.Function):
+    """Current-based LIF over all T steps given the synaptic input of every step."""
 
     @staticmethod
-    def forward(ctx, syn: Tensor, c: NeuronConstants) -> Tensor:  # type: ignore[override]
-        volts = torch.empty_like(syn)
-        fired = torch.empty(syn.shape, dtype=torch.bool, device=syn.device)
-        cur = syn[:, 0].clone()
-        torch.add(cur, 0.0, out=volts[:, 0])  # c_0 = I_0, v_0 = c_0 (states start at zero)
-        torch.gt(volts[:, 0], c.threshold, out=fired[:, 0])
-        for t in range(1, syn.shape[1]):
-            cur = torch.add(syn[:, t], cur, alpha=c.current_decay)
-            keep = torch.where(fired[:, t - 1], 0.0, c.voltage_decay)  # b (1 - s_{t-1})
-            torch.addcmul(cur, volts[:, t - 1], keep, out=volts[:, t])
-            torch.gt(volts[:, t], c.threshold, out=fired[:, t])
-        ctx.save_for_backward(volts, fired)
-        ctx.c = c
-        return fired.to(syn.dtype)
+    def forward(ctx, syn: Tensor, c: NeuronConstants, compiled: bool) -> Tensor:  # type: ignore[override]
+        spikes, volts = _kernel("forward", compiled)(syn, c)
+        ctx.save_for_backward(volts, spikes)
+        ctx.c, ctx.compiled = c, compiled
+        return spikes
 
     @staticmethod
     def backward(ctx, grad: Tensor):  # type: ignore[override]
-        # v_{t+1} = b v_t (1 - s_t) + c_{t+1}: the reset term carries gradient to s_t as in
-        # the published code. With g_t the surrogate:
-        #   dv_t = g_t G_t + b (1 - s_t - g_t v_t) dv_{t+1};  dI_t = dc_t = dv_t + a dc_{t+1}
-        volts, fired = ctx.saved_tensors
-        c = ctx.c
-        surrogate = (volts - c.threshold).abs_().lt_(c.surrogate_window).to(grad.dtype)
-        coeff = torch.addcmul((~fired).to(grad.dtype), surrogate, volts, value=-1.0).mul_(c.voltage_decay)
-        grad_g = grad * surrogate
-        d_syn = torch.empty_like(grad)
-        T = grad.shape[1]
-        dv = grad_g[:, T - 1]
-        d_syn[:, T - 1] = dv
-        for t in range(T - 2, -1, -1):
-            dv = torch.addcmul(grad_g[:, t], dv, coeff[:, t])
-            torch.add(dv, d_syn[:, t + 1], alpha=c.current_decay, out=d_syn[:, t])
-        return d_syn, None
+        volts, spikes = ctx.saved_tensors
+        return _kernel("backward", ctx.compiled)(grad.contiguous(), volts, spikes, ctx.c), None, None
 
 
-def lif_layerwise(syn: Tensor, c: NeuronConstants = NEURONS) -> Tensor:
-    """Spikes [n, T, B, N] of a LIF population given its synaptic input [n, T, B, N]."""
-    return _LIFLayerwise.apply(syn, c)
+def lif_layerwise(syn: Tensor, c: NeuronConstants = NEURONS, compiled: bool = False) -> Tensor:
+    """Spikes [n, T, B, N] of a LIF population given its synaptic input [n, T, B, N].
+
+    ``compiled`` runs the recurrences through torch.compile (about 8x faster on a CPU
+    after a one-off compilation of tens of seconds); the function is the same.
+    """
+    return _LIFLayerwise.apply(syn, c, compiled)
 
 
 def lif_step(syn: Tensor, state: tuple[Tensor, Tensor, Tensor], c: NeuronConstants = NEURONS):

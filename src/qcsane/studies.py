@@ -238,7 +238,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         raise ValueError("--labels needs one label per run")
     sigmas = params["sigmas"]
     panels = []
-    for name, summ, info in zip(names, summaries, infos):
+    for name, summ in zip(names, summaries):
         sel = next(r["agent"] for r in summ)
         panels.append((name, *rb.heatmap_matrix(summ, sigmas, sel)))
     out = Path(args.out)
