@@ -230,7 +230,7 @@ def cmd_sensitivity(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    infos = run_configs(args.runs)
+    run_configs(args.runs)  # same environment, real run directories
     params = grid_params(args)
     summaries = [cached_or_run(r, params, args.workers) for r in args.runs]
     names = args.labels or [Path(r).name for r in args.runs]
