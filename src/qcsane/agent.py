@@ -97,7 +97,7 @@ class QCSANE:
         c = self.config
         # Adam is elementwise, so one optimiser over stacked members equals one per member;
         # foreach kernels update all tensors of a group in a few calls.
-        self.actor_params = self.actor.mean_path_parameters() + self.actor.log_std_parameters()
+        self.actor_params: list[Tensor] = [*self.actor.mean_path_parameters(), *self.actor.log_std_parameters()]
         self.actor_opt = torch.optim.Adam(
             [
                 {"params": self.actor.mean_path_parameters(), "lr": c.actor_lr},
@@ -105,9 +105,9 @@ class QCSANE:
             ],
             foreach=True,
         )
-        self.critic_params = list(self.critic.parameters())
+        self.critic_params: list[Tensor] = list(self.critic.parameters())
         self.critic_opt = torch.optim.Adam(self.critic_params, lr=c.critic_lr, foreach=True)
-        self.target_params = list(self.critic_target.parameters())
+        self.target_params: list[Tensor] = list(self.critic_target.parameters())
 
     def to(self, dtype: torch.dtype) -> QCSANE:
         """Cast networks (e.g. float64 for exactness tests); optimiser state is reset."""
@@ -126,8 +126,11 @@ class QCSANE:
     def draw_noise(self, batch_size: int) -> dict[str, Tensor]:
         """The Gaussian noise of one update: a' for the target, and every agent's a_i."""
         shape = (batch_size, self.spec.act_dim)
-        kw = dict(device=self.device, dtype=self.dtype)
-        return {"next": torch.randn(1, *shape, **kw), "pi": torch.randn(self.config.n_agents, *shape, **kw)}
+        dev, dt = self.device, self.dtype
+        return {
+            "next": torch.randn(1, *shape, device=dev, dtype=dt),
+            "pi": torch.randn(self.config.n_agents, *shape, device=dev, dtype=dt),
+        }
 
     def batch_to_tensors(self, batch: dict[str, np.ndarray]) -> dict[str, Tensor]:
         return {k: torch.as_tensor(v, device=self.device, dtype=self.dtype) for k, v in batch.items()}

@@ -43,7 +43,7 @@ def update_flops(config: Config, obs_dim: int, act_dim: int, batch: int) -> dict
     actor_fwd = 2 * batch * (snn_macs + log_std_macs)
     critic_fwd = 2 * batch * q_macs * config.n_critics
     n = config.n_agents
-    parts = {
+    parts: dict[str, float] = {
         "target_actor": actor_fwd,  # selected agent on s', no gradient
         "target_critics": critic_fwd,
         "critic_step": 3 * critic_fwd,
@@ -54,14 +54,15 @@ def update_flops(config: Config, obs_dim: int, act_dim: int, batch: int) -> dict
     return parts
 
 
-def random_batch(spec: SpaceSpec, batch: int, seed: int = 0) -> dict[str, np.ndarray]:
+def random_batch(spec: SpaceSpec, batch: int, seed: int = 0, done_fraction: float = 0.0) -> dict[str, np.ndarray]:
+    """A synthetic replay batch: normalised-looking observations, actions in [-1, 1]."""
     rng = np.random.default_rng(seed)
     return {
         "obs": rng.standard_normal((batch, spec.obs_dim)).clip(-3, 3).astype(np.float32),
         "act": rng.uniform(-1, 1, (batch, spec.act_dim)).astype(np.float32),
         "rew": rng.standard_normal(batch).astype(np.float32),
         "next_obs": rng.standard_normal((batch, spec.obs_dim)).clip(-3, 3).astype(np.float32),
-        "done": np.zeros(batch, dtype=np.float32),
+        "done": (rng.random(batch) < done_fraction).astype(np.float32),
     }
 
 

@@ -74,7 +74,7 @@ def make_env(env_id: str, max_episode_steps: int | None = None, **kwargs: Any) -
     spec = space_spec(env, env_id)
     if not spec.symmetric:
         # An asymmetric box is mapped affinely onto [-1, 1], where the tanh policy lives.
-        env = gym.wrappers.RescaleAction(env, -1.0, 1.0)
+        env = gym.wrappers.RescaleAction(env, np.float32(-1.0), np.float32(1.0))
     return env
 
 

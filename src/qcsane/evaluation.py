@@ -72,20 +72,21 @@ def run_episodes(
     members = np.array([ep.agent for ep in episodes])
     try:
         while active.any():
-            idx = np.flatnonzero(active)
+            idx = [int(i) for i in np.flatnonzero(active)]
             z = agent.normalizer.normalize(obs[idx])
-            for r, k in enumerate(idx):
-                if episodes[k].space == "normalized" and episodes[k].corruption is not None:
-                    z[r] = episodes[k].corruption(z[r], rngs[k])
+            for row, j in enumerate(idx):
+                corruption = episodes[j].corruption
+                if episodes[j].space == "normalized" and corruption is not None:
+                    z[row] = corruption(z[row], rngs[j])
             actions = _batched_actions(agent, z, members[idx], n_agents)
-            for a, k in zip(actions, idx):
-                o, r, terminated, truncated, _ = envs[k].step(a)
-                returns[k] += r
-                lengths[k] += 1
+            for a, j in zip(actions, idx):
+                o, reward, terminated, truncated, _ = envs[j].step(a)
+                returns[j] += float(reward)
+                lengths[j] += 1
                 if terminated or truncated:
-                    active[k] = False
+                    active[j] = False
                 else:
-                    obs[k] = _observe(o, episodes[k], rngs[k])
+                    obs[j] = _observe(o, episodes[j], rngs[j])
     finally:
         if own:
             for env in envs:

@@ -46,9 +46,9 @@ class RunLogger:
     def __init__(self, run_dir: Path | None, progress: bool = False, tensorboard: bool = True) -> None:
         self.run_dir, self.progress_enabled, self.tensorboard = run_dir, progress, tensorboard
         self.rows: list[dict[str, Any]] = []
-        self._writer = None
-        self._progress = None
-        self._task = None
+        self._writer: Any = None
+        self._progress: Any = None
+        self._task: Any = None
         self._purge_step: int | None = None
 
     def _tb(self):

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any, cast
 
 import torch
 import torch.nn.functional as F
@@ -51,6 +52,10 @@ class StackedMLP(nn.Module):
         self.act = ACTIVATIONS[activation]
         self.final_activation = final_activation
 
+    @property
+    def linear_layers(self) -> list[StackedLinear]:
+        return [cast(StackedLinear, layer) for layer in self.layers]
+
     def forward(self, x: Tensor, member: int | None = None) -> Tensor:
         last = len(self.layers) - 1
         for i, layer in enumerate(self.layers):
@@ -61,7 +66,12 @@ class StackedMLP(nn.Module):
 
 
 def squashed_gaussian(
-    mu: Tensor, log_std: Tensor, eps: Tensor | None, act_limit: float, deterministic: bool, with_logprob: bool
+    mu: Tensor,
+    log_std: Tensor,
+    eps: Tensor | None,
+    act_limit: float | Tensor,
+    deterministic: bool,
+    with_logprob: bool,
 ) -> tuple[Tensor, Tensor | None]:
     """tanh-squashed Gaussian sample a = act_limit tanh(mu + std eps) and its log-probability."""
     log_std = torch.clamp(log_std, LOG_STD_MIN, LOG_STD_MAX)
@@ -158,6 +168,11 @@ class SpikingActor(Actor):
         self.log_std_net = StackedMLP(members, [obs_dim, *hidden_sizes, act_dim], activation)
         self.last_firing_rates: list[Tensor] = []
 
+    @property
+    def snn_layers(self) -> list[StackedLinear]:
+        """The spiking network's synapses, input to output population."""
+        return [cast(StackedLinear, layer) for layer in self.snn]
+
     # -- the spiking mean path
     def encoder_spikes(self, obs: Tensor, member: int | None = None) -> Tensor:
         """Encoder spike trains [members, T, B, obs_dim * pop]."""
@@ -168,22 +183,23 @@ class SpikingActor(Actor):
         """Firing rates [members, B, act_dim * pop] of the output population."""
         spikes = self.encoder_spikes(obs, member)
         n, T, B, _ = spikes.shape
-        rates = []
+        rates: list[Tensor] = []
         if self.layerwise:
             x = spikes
-            for layer in self.snn:
+            for layer in self.snn_layers:
                 syn = layer(x.reshape(n, T * B, -1), member).view(n, T, B, -1)
                 x = lif_layerwise(syn, self.neurons, self.compiled)
                 rates.append(x.detach().mean())
             out = x.mean(1)
         else:
-            states = [[spikes.new_zeros(n, B, layer.weight.shape[1]) for _ in range(3)] for layer in self.snn]
-            out = spikes.new_zeros(n, B, self.snn[-1].weight.shape[1])
-            total = [0.0] * len(self.snn)
+            widths = [int(layer.bias.shape[1]) for layer in self.snn_layers]
+            states = [(spikes.new_zeros(n, B, w), spikes.new_zeros(n, B, w), spikes.new_zeros(n, B, w)) for w in widths]
+            out = spikes.new_zeros(n, B, widths[-1])
+            total = [spikes.new_zeros(()) for _ in widths]
             for t in range(T):
                 x = spikes[:, t]
-                for i, layer in enumerate(self.snn):
-                    states[i] = list(lif_step(layer(x, member), tuple(states[i]), self.neurons))
+                for i, layer in enumerate(self.snn_layers):
+                    states[i] = lif_step(layer(x, member), states[i], self.neurons)
                     x = states[i][2]
                     total[i] = total[i] + x.detach().mean()
                 out = out + x
@@ -207,19 +223,19 @@ class SpikingActor(Actor):
         return list(self.log_std_net.parameters())
 
     # -- the published layout (PopSAN's state-dict names) of one member
-    def published_names(self) -> dict[str, tuple[Tensor, tuple[int, ...]]]:
+    def published_names(self) -> dict[str, tuple[Any, tuple[int, ...]]]:
         """Map published parameter name -> (stacked tensor, shape of one member in that layout)."""
-        names: dict[str, tuple[Tensor, tuple[int, ...]]] = {
+        names: dict[str, tuple[Any, tuple[int, ...]]] = {
             "encoder.mean": (self.encoder_mean, (1, *self.encoder_mean.shape[1:])),
             "encoder.std": (self.encoder_std, (1, *self.encoder_std.shape[1:])),
         }
-        for i, layer in enumerate(self.snn):
+        for i, layer in enumerate(self.snn_layers):
             key = "snn.out" if i == len(self.snn) - 1 else f"snn.hidden{i}"
             names[f"{key}.weight"] = (layer.weight, tuple(layer.weight.shape[1:]))
             names[f"{key}.bias"] = (layer.bias, tuple(layer.bias.shape[1:]))
         names["decoder.weight"] = (self.decoder_weight, (self.act_dim, 1, self.decoder_pop_dim))
         names["decoder.bias"] = (self.decoder_bias, (self.act_dim,))
-        for i, layer in enumerate(self.log_std_net.layers):
+        for i, layer in enumerate(self.log_std_net.linear_layers):
             names[f"log_std.layer{i}.weight"] = (layer.weight, tuple(layer.weight.shape[1:]))
             names[f"log_std.layer{i}.bias"] = (layer.bias, tuple(layer.bias.shape[1:]))
         return names

@@ -89,6 +89,6 @@ class NumpyPolicy:
             h = self._mlp(self.trunk, obs, True)
             mu = h @ self.mu_head[0].T + self.mu_head[1]
             log_std = None if eps is None else h @ self.log_std_head[0].T + self.log_std_head[1]
-        if eps is not None:
+        if eps is not None and log_std is not None:
             mu = mu + np.exp(np.clip(log_std, LOG_STD_MIN, LOG_STD_MAX)) * eps
         return self.act_limit * np.tanh(mu)

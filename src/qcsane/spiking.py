@@ -14,6 +14,7 @@ dimension T = spike_ts. Two evaluation orders compute the same function:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from torch import Tensor
@@ -164,7 +165,7 @@ def lif_backward(grad: Tensor, volts: Tensor, spikes: Tensor, c: NeuronConstants
     return torch.stack(out[::-1], 1)
 
 
-_COMPILED: dict[str, object] = {}
+_COMPILED: dict[str, Any] = {}
 
 
 def _kernel(name: str, compiled: bool):
@@ -173,7 +174,7 @@ def _kernel(name: str, compiled: bool):
     if not compiled:
         return fn
     if name not in _COMPILED:
-        _COMPILED[name] = torch.compile(fn, fullgraph=True)
+        _COMPILED[name] = torch.compile(fn, fullgraph=True)  # type: ignore[call-overload]
     return _COMPILED[name]
 
 

@@ -103,7 +103,8 @@ class Trainer:
                     action = self.env.action_space.sample()
                 else:
                     action = agent.act_fast(agent.normalizer.normalize(self.obs[None]), deterministic=False)[0]
-                next_obs, reward, terminated, truncated, _ = self.env.step(action)
+                next_obs, raw_reward, terminated, truncated, _ = self.env.step(action)
+                reward = float(raw_reward)
                 if not np.all(np.isfinite(next_obs)) or not np.isfinite(reward):
                     raise TrainingError(f"environment returned a non-finite observation or reward at step {t}")
                 self.buffer.store(self.obs, action, reward, next_obs, terminated)

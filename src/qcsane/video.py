@@ -28,12 +28,12 @@ def record_video(agent, env_id: str, path: str | Path, seed: int = 0, fps: int |
     try:
         with imageio.get_writer(tmp, fps=rate, macro_block_size=1) as writer:
             obs, _ = env.reset(seed=seed)
-            writer.append_data(np.asarray(env.render()))
+            writer.append_data(np.asarray(env.render()))  # type: ignore[attr-defined]
             while True:
                 action, _ = agent.predict(obs, deterministic=True)
                 obs, reward, terminated, truncated, _ = env.step(action)
                 total += float(reward)
-                writer.append_data(np.asarray(env.render()))
+                writer.append_data(np.asarray(env.render()))  # type: ignore[attr-defined]
                 if terminated or truncated:
                     break
         os.replace(tmp, path)
