@@ -145,3 +145,13 @@ def test_nan_observation_is_refused_with_the_step_number() -> None:
     with pytest.raises(TrainingError, match="at step 41"):
         trainer.run()
     assert len(trainer.buffer) == 41  # nothing poisoned the buffer
+
+
+def test_classic_control_env_with_wider_action_bounds_trains(tmp_path) -> None:
+    """Pendulum-v1: Box spaces, actions in [-2, 2] (act_limit 2), truncation only."""
+    agent = QCSANE("Pendulum-v1", tiny("popsan", epochs=1, max_ep_len=100))
+    assert agent.actor.act_limit == 2.0
+    agent.learn(run_dir=tmp_path / "p")
+    acts, _ = agent.predict(np.zeros((16, 3)))
+    assert acts.shape == (16, 1) and np.all(np.abs(acts) <= 2.0)
+    assert len(read_csv(tmp_path / "p" / "metrics.csv")) == 1
