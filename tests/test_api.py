@@ -12,7 +12,7 @@ from qcsane.envs import EnvError, check_env_id
 from qcsane.evaluation import Episode, epoch_test_episodes, run_episodes, run_episodes_sequential
 
 ENV = "InvertedPendulum-v5"
-SMALL = dict(hidden_sizes=(32, 32), device="cpu", batch_size=16, replay_size=200)
+SMALL = dict(hidden_sizes=(32, 32), device="cpu", batch_size=16, replay_size=200, compile=False)
 
 
 def trained_agent(preset: str = "qc-sane") -> QCSANE:

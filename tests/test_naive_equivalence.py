@@ -22,7 +22,9 @@ from naive_qcsane import NaiveQCSANE  # noqa: E402
 
 @pytest.mark.parametrize("loss", ["quantile", "mse", "tqc"])
 def test_fast_update_equals_naive_update(walker_spec, loss) -> None:
-    cfg = Config.preset("qc-sane", critic_loss=loss, hidden_sizes=(48, 40), batch_size=24, replay_size=100, seed=2)
+    cfg = Config.preset(
+        "qc-sane", critic_loss=loss, hidden_sizes=(48, 40), batch_size=24, replay_size=100, seed=2, compile=False
+    )
     fast = QCSANE(walker_spec, cfg).to(torch.float64)
     fast.selected = 1
     naive = NaiveQCSANE(fast)

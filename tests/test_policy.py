@@ -28,7 +28,7 @@ def test_numpy_policy_equals_torch_actor(walker_spec, preset) -> None:
 def test_numpy_policy_sees_optimiser_steps(walker_spec) -> None:
     from conftest import random_batch
 
-    agent = QCSANE(walker_spec, Config(hidden_sizes=(32, 32), batch_size=16, replay_size=64))
+    agent = QCSANE(walker_spec, Config(hidden_sizes=(32, 32), batch_size=16, replay_size=64, compile=False))
     obs = np.full((1, walker_spec.obs_dim), 0.5, dtype=np.float32)
     agent.act_fast(obs, True)  # builds the cached policy
     for _ in range(30):

@@ -26,6 +26,7 @@ TINY = dict(
     num_test_episodes=2,
     max_ep_len=200,
     device="cpu",
+    compile=False,
 )
 
 

@@ -13,7 +13,7 @@ from qcsane.agent import QCSANE
 from qcsane.config import PRESETS, Config
 from qcsane.envs import space_spec
 
-SMALL = dict(hidden_sizes=(32, 32), batch_size=16, replay_size=100, device="cpu")
+SMALL = dict(hidden_sizes=(32, 32), batch_size=16, replay_size=100, device="cpu", compile=False)
 
 
 @pytest.mark.parametrize("loss", ["quantile", "quantile_per_head", "tqc", "mse"])
@@ -122,7 +122,7 @@ def test_every_preset_builds_and_updates_on_mujoco_spaces(preset) -> None:
 def test_compiled_spiking_kernels_compute_the_same_update(walker_spec) -> None:
     """The torch.compile'd LIF recurrences are the eager ones, fused (float64, so no spike can flip)."""
     plain = QCSANE(walker_spec, Config.preset("qc-sane", seed=8, **SMALL)).to(torch.float64)
-    compiled = QCSANE(walker_spec, Config.preset("qc-sane", seed=8, compile=True, **SMALL)).to(torch.float64)
+    compiled = QCSANE(walker_spec, Config.preset("qc-sane", seed=8, **{**SMALL, "compile": True})).to(torch.float64)
     assert compiled.actor.compiled and not plain.actor.compiled
     for step in range(2):
         batch = random_batch(walker_spec, 16, seed=step)

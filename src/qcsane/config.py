@@ -96,8 +96,8 @@ class Config:
     """'auto' (CUDA when available), 'cpu' or 'cuda'."""
     fast: bool = True
     """Layer-by-layer spiking evaluation with stacked ensembles (same function as step-by-step)."""
-    compile: bool = False
-    """torch.compile the LIF recurrences of the fast path (tens of seconds once, then ~8x faster)."""
+    compile: bool = True
+    """torch.compile the fast path's LIF recurrences (10-30 s once; eager fallback with a warning)."""
 
     def __post_init__(self) -> None:
         self.mean_range = tuple(float(x) for x in self.mean_range)  # type: ignore[assignment]

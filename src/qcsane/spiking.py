@@ -13,6 +13,7 @@ dimension T = spike_ts. Two evaluation orders compute the same function:
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
@@ -166,16 +167,26 @@ def lif_backward(grad: Tensor, volts: Tensor, spikes: Tensor, c: NeuronConstants
 
 
 _COMPILED: dict[str, Any] = {}
+_COMPILE_FAILED: list[str] = []  # set once torch.compile has failed here: eager from then on
 
 
-def _kernel(name: str, compiled: bool):
-    """The eager function, or its torch.compile'd (fused, one pass over memory) version."""
+def _run_kernel(name: str, compiled: bool, *args: Any) -> Tensor:
+    """Call the eager function, or its torch.compile'd (fused, one pass over memory) version.
+
+    Where compilation is unavailable (no C++ compiler, no Triton for the GPU) the first
+    failure is reported once as a warning and the eager function, the same math, is used.
+    """
     fn = {"forward": lif_forward, "backward": lif_backward}[name]
-    if not compiled:
-        return fn
+    if not compiled or _COMPILE_FAILED:
+        return fn(*args)
     if name not in _COMPILED:
-        _COMPILED[name] = torch.compile(fn, fullgraph=True)  # type: ignore[call-overload]
-    return _COMPILED[name]
+        _COMPILED[name] = torch.compile(fn, fullgraph=True, dynamic=None)  # type: ignore[call-overload]
+    try:
+        return _COMPILED[name](*args)
+    except Exception as exc:  # noqa: BLE001 - any compiler failure; a real bug re-raises eagerly below
+        _COMPILE_FAILED.append(repr(exc))
+        warnings.warn(f"torch.compile of the LIF kernels failed, using eager kernels: {exc!r:.300}", stacklevel=2)
+        return fn(*args)
 
 
 class _LIFLayerwise(torch.autograd.Function):
@@ -183,7 +194,7 @@ class _LIFLayerwise(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, syn: Tensor, c: NeuronConstants, compiled: bool) -> Tensor:  # type: ignore[override]
-        spikes, volts = _kernel("forward", compiled)(syn, c)
+        spikes, volts = _run_kernel("forward", compiled, syn, c)
         ctx.save_for_backward(volts, spikes)
         ctx.c, ctx.compiled = c, compiled
         return spikes
@@ -191,16 +202,18 @@ class _LIFLayerwise(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad: Tensor):  # type: ignore[override]
         volts, spikes = ctx.saved_tensors
-        return _kernel("backward", ctx.compiled)(grad.contiguous(), volts, spikes, ctx.c), None, None
+        return _run_kernel("backward", ctx.compiled, grad.contiguous(), volts, spikes, ctx.c), None, None
 
 
 def lif_layerwise(syn: Tensor, c: NeuronConstants = NEURONS, compiled: bool = False) -> Tensor:
     """Spikes [n, T, B, N] of a LIF population given its synaptic input [n, T, B, N].
 
     ``compiled`` runs the recurrences through torch.compile (about 8x faster on a CPU
-    after a one-off compilation of tens of seconds); the function is the same.
+    after a one-off compilation of 10-30 s); the function is the same. Only passes that
+    are differentiated use it: forward-only passes (targets, acting, test episodes) come
+    in many batch shapes, each of which would be another compilation.
     """
-    return _LIFLayerwise.apply(syn, c, compiled)
+    return _LIFLayerwise.apply(syn, c, compiled and torch.is_grad_enabled() and syn.requires_grad)
 
 
 def lif_step(syn: Tensor, state: tuple[Tensor, Tensor, Tensor], c: NeuronConstants = NEURONS):
