@@ -176,7 +176,7 @@ def _run_kernel(name: str, compiled: bool, *args: Any) -> Tensor:
     Where compilation is unavailable (no C++ compiler, no Triton for the GPU) the first
     failure is reported once as a warning and the eager function, the same math, is used.
     """
-    fn = {"forward": lif_forward, "backward": lif_backward}[name]
+    fn: Any = {"forward": lif_forward, "backward": lif_backward}[name]
     if not compiled or _COMPILE_FAILED:
         return fn(*args)
     if name not in _COMPILED:
