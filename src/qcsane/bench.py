@@ -139,7 +139,9 @@ def run_bench(
     if threads:
         torch.set_num_threads(threads)
     levels = tuple(np.linspace(0.1, 0.9, quantiles)) if quantiles > 1 else (0.5,)
-    config = Config(n_agents=n_agents, quantiles=levels, batch_size=batch, device=device, replay_size=max(batch, 1))
+    config = Config(
+        n_agents=n_agents, quantiles=levels, batch_size=batch, device=device, replay_size=max(batch, 1), compile=False
+    )
     spec = SpaceSpec("bench", obs_dim, act_dim, (-1.0,) * act_dim, (1.0,) * act_dim)
     agent = QCSANE(spec, config)
     dev = agent.device
