@@ -112,6 +112,9 @@ def test_existing_run_directory_is_refused(tmp_path) -> None:
     (tmp_path / "run" / "metrics.csv").write_text("x")
     with pytest.raises(TrainingError, match="exists; pass resume or overwrite"):
         Trainer(QCSANE(ENV, tiny()), run_dir=tmp_path / "run")
+    with pytest.raises(TrainingError, match="not a run directory; refusing to delete it"):
+        Trainer(QCSANE(ENV, tiny()), run_dir=tmp_path / "run", overwrite=True)
+    (tmp_path / "run" / "config.json").write_text("{}")
     Trainer(QCSANE(ENV, tiny()), run_dir=tmp_path / "run", overwrite=True)
     assert not (tmp_path / "run" / "metrics.csv").exists()
 

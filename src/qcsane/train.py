@@ -50,6 +50,8 @@ class Trainer:
         if self.run_dir is not None and self.run_dir.exists() and any(self.run_dir.iterdir()) and not resume:
             if not overwrite:
                 raise TrainingError(f"run directory {self.run_dir} exists; pass resume or overwrite")
+            if not (self.run_dir / "config.json").exists():
+                raise TrainingError(f"{self.run_dir} is not empty and not a run directory; refusing to delete it")
             shutil.rmtree(self.run_dir)
         self.env = make_env(agent.env_id, max_episode_steps=c.max_ep_len)
         self.test_envs = [
