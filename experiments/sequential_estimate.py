@@ -34,9 +34,11 @@ def main(run: str, count: int = 20) -> None:
     if meta_file.exists():
         meta = json.loads(meta_file.read_text())
         est = meta["steps"] / rate
-        print(f"grid of {meta['episodes']} episodes, {meta['steps']} steps: batched {meta['seconds']:.0f} s; "
-              f"sequential estimate {est:.0f} s ({est / 60:.1f} min, one core); "
-              f"worst case {len(cells)} x 1000 steps: {len(cells) * 1000 / rate / 60:.0f} min sequential")
+        print(
+            f"grid of {meta['episodes']} episodes, {meta['steps']} steps: batched {meta['seconds']:.0f} s; "
+            f"sequential estimate {est:.0f} s ({est / 60:.1f} min, one core); "
+            f"worst case {len(cells)} x 1000 steps: {len(cells) * 1000 / rate / 60:.0f} min sequential"
+        )
 
 
 if __name__ == "__main__":

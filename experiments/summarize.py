@@ -11,7 +11,7 @@ import numpy as np
 from qcsane.logger import read_csv
 
 
-def main(root: str) -> None:
+def main(root: str, target: float | None = None) -> None:
     groups: dict[str, list[dict[str, float]]] = defaultdict(list)
     for metrics in sorted(Path(root).glob("*/metrics.csv")):
         rows = read_csv(metrics)
@@ -19,26 +19,32 @@ def main(root: str) -> None:
             continue
         variant = metrics.parent.name.rsplit("-seed", 1)[0]
         returns = [float(r["eval_return_selected"]) for r in rows]
+        first = [float(r["step"]) for r in rows if target is not None and float(r["eval_return_selected"]) >= target]
         groups[variant].append(
             {
                 "final": returns[-1],
                 "best": max(returns),
                 "steps": float(rows[-1]["step"]),
                 "time_min": float(rows[-1]["time_s"]) / 60,
-                "curve": returns,
+                "first": first[0] if first else float("nan"),
             }
         )
-    print("| variant | seeds | steps | final test return (mean ± std) | best test return (mean ± std) | minutes/run |")
-    print("|---|---|---|---|---|---|")
+    extra = f" first step with test return >= {target:g} (per seed) |" if target is not None else ""
+    print(
+        "| variant | seeds | steps | final test return (mean ± std) | best test return (mean ± std) | minutes/run |"
+        + extra
+    )
+    print("|---|---|---|---|---|---|" + ("---|" if extra else ""))
     for variant, runs in groups.items():
         final = np.array([r["final"] for r in runs])
         best = np.array([r["best"] for r in runs])
         minutes = np.mean([r["time_min"] for r in runs])
+        firsts = (" " + ", ".join(f"{r['first']:.0f}" for r in runs) + " |") if extra else ""
         print(
             f"| {variant} | {len(runs)} | {int(runs[0]['steps'])} | {final.mean():.1f} ± {final.std():.1f} | "
-            f"{best.mean():.1f} ± {best.std():.1f} | {minutes:.1f} |"
+            f"{best.mean():.1f} ± {best.std():.1f} | {minutes:.1f} |" + firsts
         )
 
 
 if __name__ == "__main__":
-    main(sys.argv[1])
+    main(sys.argv[1], float(sys.argv[2]) if len(sys.argv) > 2 else None)
