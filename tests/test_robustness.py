@@ -7,6 +7,7 @@ import json
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import tiny_training
 
 from qcsane import QCSANE, Config
 from qcsane import robustness as rb
@@ -14,7 +15,7 @@ from qcsane.cli import main
 from qcsane.evaluation import run_episodes, run_episodes_sequential
 
 ENV = "InvertedPendulum-v5"
-TINY = dict(
+TINY = tiny_training(
     hidden_sizes=(16, 16),
     steps_per_epoch=120,
     epochs=1,
@@ -23,10 +24,7 @@ TINY = dict(
     update_every=30,
     batch_size=16,
     replay_size=500,
-    num_test_episodes=2,
     max_ep_len=60,
-    device="cpu",
-    compile=False,
 )
 
 

@@ -8,6 +8,7 @@ import signal
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import tiny_training
 
 from qcsane.agent import QCSANE
 from qcsane.config import PRESETS, Config
@@ -15,19 +16,7 @@ from qcsane.logger import read_csv
 from qcsane.train import Trainer, TrainingError
 
 ENV = "InvertedPendulum-v5"
-TINY = dict(
-    hidden_sizes=(24, 24),
-    steps_per_epoch=150,
-    start_steps=100,
-    update_after=100,
-    update_every=25,
-    batch_size=32,
-    replay_size=1000,
-    num_test_episodes=2,
-    max_ep_len=200,
-    device="cpu",
-    compile=False,
-)
+TINY = tiny_training()
 
 
 def tiny(preset: str = "qc-sane", **kw) -> Config:
