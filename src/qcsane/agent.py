@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import io
-import json
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -321,6 +320,3 @@ class QCSANE:
         agent = cls(spec, config)
         agent.load_model_state(state)
         return agent
-
-    def describe(self) -> str:
-        return json.dumps({"env": self.env_id, "selected": self.selected, **self.config.to_dict()})
