@@ -79,6 +79,12 @@ def cmd_train(args: argparse.Namespace) -> int:
     from qcsane.train import Trainer
 
     out = Path(args.out)
+    if args.threads is not None:
+        if args.threads < 1:
+            raise CLIError("--threads must be at least 1")
+        import torch
+
+        torch.set_num_threads(args.threads)
     if args.resume:
         run = Path(args.resume)
         info_file = run / "config.json"
@@ -203,6 +209,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--total-steps", type=int, help="environment steps (sets epochs; the run stops there)")
     p.add_argument("--no-progress", action="store_true", help="no live progress display")
     p.add_argument("--no-tensorboard", action="store_true", help="do not write TensorBoard events")
+    p.add_argument("--threads", type=int, help="torch CPU threads (default: torch's; 1 for one run per core)")
     add_config_flags(p)
     p.set_defaults(func=cmd_train)
 
