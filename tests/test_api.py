@@ -124,3 +124,20 @@ def test_asymmetric_action_bounds_are_rescaled() -> None:
     gym.register("QcsaneAsym-v0", entry_point=lambda: Asym())
     env = make_env("QcsaneAsym-v0")
     assert space_spec(env).act_high == (1.0, 1.0)
+
+
+def test_max_ep_len_caps_but_never_extends_the_registered_time_limit() -> None:
+    from qcsane.envs import episode_limit, make_env
+
+    assert episode_limit("Reacher-v5", 1000) == 50
+    assert episode_limit("Walker2d-v5", 1000) == 1000
+    assert episode_limit("Walker2d-v5", 300) == 300
+    env = make_env("Reacher-v5", max_episode_steps=1000)
+    env.reset(seed=0)
+    steps = 0
+    while True:
+        steps += 1
+        _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+        if terminated or truncated:
+            break
+    assert steps == 50 and truncated

@@ -65,10 +65,28 @@ def space_spec(env: gym.Env, env_id: str | None = None) -> SpaceSpec:
     )
 
 
-def make_env(env_id: str, max_episode_steps: int | None = None, **kwargs: Any) -> gym.Env:
-    """gym.make with a clear error for unknown ids and a rescale for asymmetric action bounds."""
+def episode_limit(env_id: str, max_ep_len: int | None) -> int | None:
+    """The episode length: the environment's registered limit, capped by ``max_ep_len``.
+
+    As in the published loop, which ends an episode at ``max_ep_len`` steps or at the
+    environment's own time limit, whichever comes first (Reacher: 50, Walker2d: 1000).
+    """
     try:
-        env = gym.make(env_id, max_episode_steps=max_episode_steps, **kwargs)
+        registered = gym.spec(env_id).max_episode_steps
+    except gym.error.Error:
+        registered = None
+    if registered is None:
+        return max_ep_len
+    return registered if max_ep_len is None else min(registered, max_ep_len)
+
+
+def make_env(env_id: str, max_episode_steps: int | None = None, **kwargs: Any) -> gym.Env:
+    """gym.make with a clear error for unknown ids and a rescale for asymmetric action bounds.
+
+    ``max_episode_steps`` caps the registered time limit (it never extends it).
+    """
+    try:
+        env = gym.make(env_id, max_episode_steps=episode_limit(env_id, max_episode_steps), **kwargs)
     except gym.error.Error as exc:  # unknown id, missing extra, bad version
         raise EnvError(f"cannot make environment {env_id!r}: {exc}") from exc
     spec = space_spec(env, env_id)
