@@ -88,7 +88,7 @@ class Config:
     norm_update_every: int = 50
     """Stored observations per block of the running mean/variance update."""
     max_ep_len: int = 1000
-    """Longest episode; reaching it is a truncation, not a terminal."""
+    """Cap on episode length (the env's own time limit applies too); a truncation, not a terminal."""
     # --- run ---
     seed: int = 0
     """Seed of torch, numpy, the action sampler and the environment resets."""
