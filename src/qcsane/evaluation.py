@@ -70,14 +70,16 @@ def run_episodes(
     returns, lengths = np.zeros(count), np.zeros(count, dtype=np.int64)
     active = np.ones(count, dtype=bool)
     members = np.array([ep.agent for ep in episodes])
+    post_norm = {k for k, ep in enumerate(episodes) if ep.space == "normalized" and ep.corruption is not None}
     try:
         while active.any():
             idx = [int(i) for i in np.flatnonzero(active)]
             z = agent.normalizer.normalize(obs[idx])
-            for row, j in enumerate(idx):
-                corruption = episodes[j].corruption
-                if episodes[j].space == "normalized" and corruption is not None:
-                    z[row] = corruption(z[row], rngs[j])
+            if post_norm:  # corruptions of the network input, after the normaliser
+                for row, j in enumerate(idx):
+                    corruption = episodes[j].corruption
+                    if j in post_norm and corruption is not None:
+                        z[row] = corruption(z[row], rngs[j])
             actions = _batched_actions(agent, z, members[idx], n_agents)
             for a, j in zip(actions, idx):
                 o, reward, terminated, truncated, _ = envs[j].step(a)
