@@ -15,7 +15,7 @@ from torch import Tensor
 from qcsane import losses
 from qcsane.buffer import RunningNormalizer
 from qcsane.config import Config
-from qcsane.envs import SpaceSpec, make_env, space_spec
+from qcsane.envs import SpaceSpec, check_env_id, make_env, space_spec
 from qcsane.networks import Actor, CriticEnsemble, MLPActor, SpikingActor
 
 MODEL_FORMAT = 1
@@ -311,7 +311,7 @@ class QCSANE:
         except Exception as exc:  # truncated, not a torch file, wrong structure
             raise ModelError(f"{path} is not a readable qcsane model: {exc}") from exc
         if env is not None:
-            other = space_spec(make_env(env) if isinstance(env, str) else env)
+            other = check_env_id(env) if isinstance(env, str) else space_spec(env)
             if (other.obs_dim, other.act_dim, other.act_high) != (spec.obs_dim, spec.act_dim, spec.act_high):
                 raise ModelError(
                     f"model {path} was trained on {spec.env_id} (obs {spec.obs_dim}, act {spec.act_dim}); "
