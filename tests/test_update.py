@@ -120,14 +120,15 @@ def test_every_preset_builds_and_updates_on_mujoco_spaces(preset) -> None:
 
 
 def test_compiled_spiking_kernels_compute_the_same_update(walker_spec) -> None:
-    """The torch.compile'd LIF recurrences are the eager ones, fused (float64, so no spike can flip)."""
+    """The torch.compile'd kernels (LIF, encoder, bias + SELU) are the eager ones, fused (float64)."""
     plain = QCSANE(walker_spec, Config.preset("qc-sane", seed=8, **SMALL)).to(torch.float64)
     compiled = QCSANE(walker_spec, Config.preset("qc-sane", seed=8, **{**SMALL, "compile": True})).to(torch.float64)
-    assert compiled.actor.compiled and not plain.actor.compiled
+    assert compiled.actor.compiled and compiled.critic.net.compiled and not plain.actor.compiled
     for step in range(2):
         batch = random_batch(walker_spec, 16, seed=step)
         noise = plain.draw_noise(16)
         plain.update(batch, noise)
         compiled.update(batch, noise)
-    for (name, a), b in zip(plain.actor.named_parameters(), compiled.actor.parameters()):
-        torch.testing.assert_close(a, b, rtol=1e-7, atol=1e-9, msg=name)
+    for net in ("actor", "critic", "critic_target"):
+        for (name, a), b in zip(getattr(plain, net).named_parameters(), getattr(compiled, net).parameters()):
+            torch.testing.assert_close(a, b, rtol=1e-7, atol=1e-9, msg=f"{net}.{name}")

@@ -1,7 +1,8 @@
 """``qcsane bench``: updates per second (fast vs published-structure baseline), FLOPs, peak, latency.
 
-Everything is measured in one process with one thread count, medians over repeats
-after warm-up. The baseline lives in ``benchmarks/naive_qcsane.py`` of the source tree.
+Everything is measured in one process with one thread count: medians over repeats after
+warm-up, the update variants timed in alternating blocks. The baseline lives in
+``benchmarks/naive_qcsane.py`` of the source tree.
 """
 
 from __future__ import annotations
@@ -73,17 +74,28 @@ def _sync(device: torch.device) -> None:
 
 def time_per_call(fn, device: torch.device, repeats: int, inner: int, warmup: int = 3) -> float:
     """Median seconds per call over ``repeats`` blocks of ``inner`` calls."""
-    for _ in range(warmup):
-        fn()
-    _sync(device)
-    samples = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        for _ in range(inner):
+    return time_interleaved({"fn": (fn, inner)}, device, repeats, warmup)["fn"]
+
+
+def time_interleaved(fns: dict[str, tuple[Any, int]], device: torch.device, repeats: int, warmup: int = 3):
+    """Median seconds per call of each function, timed in alternating blocks.
+
+    Round r times one block of ``inner`` calls of every function, so a slow phase of a
+    shared machine falls on all of them rather than on whichever ran during it.
+    """
+    for fn, _ in fns.values():
+        for _ in range(warmup):
             fn()
-        _sync(device)
-        samples.append((time.perf_counter() - start) / inner)
-    return statistics.median(samples)
+    _sync(device)
+    samples: dict[str, list[float]] = {name: [] for name in fns}
+    for _ in range(repeats):
+        for name, (fn, inner) in fns.items():
+            start = time.perf_counter()
+            for _ in range(inner):
+                fn()
+            _sync(device)
+            samples[name].append((time.perf_counter() - start) / inner)
+    return {name: statistics.median(values) for name, values in samples.items()}
 
 
 def matmul_peak(device: torch.device, size: int = 1024, repeats: int = 5) -> float:
@@ -146,26 +158,28 @@ def run_bench(
     agent = QCSANE(spec, config)
     dev = agent.device
     data = random_batch(spec, batch)
-    eager_s = time_per_call(lambda: agent.update(data), dev, repeats, inner)
-    result: dict[str, Any] = {"eager_fast_ms_per_update": eager_s * 1e3}
-    fast_s = eager_s
+    timed: dict[str, tuple[Any, int]] = {"eager": (lambda: agent.update(data), inner)}
+    result: dict[str, Any] = {}
     if compile:
         compiled = QCSANE(spec, config.replace(compile=True))
         start = time.perf_counter()
         compiled.update(data)
         result["compile_s"] = time.perf_counter() - start
-        fast_s = time_per_call(lambda: compiled.update(data), dev, repeats, inner)
-        result["compiled_fast_ms_per_update"] = fast_s * 1e3
-    result["fast_ms_per_update"] = fast_s * 1e3
-    result["fast_path"] = "layerwise+compile" if compile else "layerwise"
+        timed["compiled"] = (lambda: compiled.update(data), inner)
     naive_cls = None if skip_naive or dev.type != "cpu" else load_naive()
     if naive_cls is not None:
         naive = naive_cls(agent)
         tensors = agent.batch_to_tensors(data)
-        naive_s = time_per_call(
-            lambda: naive.update(tensors, agent.draw_noise(batch)), dev, repeats, max(1, inner // 2)
-        )
-        result.update(naive_ms_per_update=naive_s * 1e3, speedup=naive_s / fast_s)
+        timed["naive"] = (lambda: naive.update(tensors, agent.draw_noise(batch)), max(1, inner // 2))
+    seconds = time_interleaved(timed, dev, repeats)
+    result["eager_fast_ms_per_update"] = seconds["eager"] * 1e3
+    if compile:
+        result["compiled_fast_ms_per_update"] = seconds["compiled"] * 1e3
+    fast_s = seconds["compiled" if compile else "eager"]
+    result["fast_ms_per_update"] = fast_s * 1e3
+    result["fast_path"] = "layerwise+compile" if compile else "layerwise"
+    if naive_cls is not None:
+        result.update(naive_ms_per_update=seconds["naive"] * 1e3, speedup=seconds["naive"] / fast_s)
     else:
         reason = "skipped" if skip_naive else ("CPU only" if dev.type != "cpu" else f"{NAIVE_PATH} not found")
         result.update(naive_ms_per_update=None, speedup=None, naive_note=reason)

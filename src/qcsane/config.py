@@ -97,7 +97,7 @@ class Config:
     fast: bool = True
     """Layer-by-layer spiking evaluation with stacked ensembles (same function as step-by-step)."""
     compile: bool = True
-    """torch.compile the fast path's LIF recurrences (10-30 s once; eager fallback with a warning)."""
+    """torch.compile the fast path's elementwise kernels (5-15 s once; eager fallback with a warning)."""
 
     def __post_init__(self) -> None:
         self.mean_range = tuple(float(x) for x in self.mean_range)  # type: ignore[assignment]

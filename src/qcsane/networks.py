@@ -8,18 +8,27 @@ optimising the stacked parameters is the same as optimising each member on its o
 
 from __future__ import annotations
 
+import contextlib
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from typing import Any, cast
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from qcsane.spiking import NEURONS, NeuronConstants, encode, lif_layerwise, lif_step, receptive_fields
+from qcsane.dense import dense_layer
+from qcsane.spiking import (
+    NEURONS,
+    NeuronConstants,
+    encode_stepwise,
+    encoder_forward,
+    layerwise_mean_path,
+    lif_step,
+    receptive_fields,
+)
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
-ACTIVATIONS = {"selu": F.selu, "relu": F.relu}
 
 
 def pick(param: Tensor, member: int | None) -> Tensor:
@@ -44,24 +53,38 @@ class StackedLinear(nn.Module):
 
 
 class StackedMLP(nn.Module):
-    """An ensemble of MLPs; hidden layers use ``activation``, the output is linear."""
+    """An ensemble of MLPs; hidden layers use ``activation``, the output is linear.
 
-    def __init__(self, members: int, sizes: Sequence[int], activation: str, final_activation: bool = False) -> None:
+    ``compiled`` fuses each hidden layer's bias and activation (forward and backward) with
+    torch.compile; the function is the same.
+    """
+
+    def __init__(
+        self,
+        members: int,
+        sizes: Sequence[int],
+        activation: str,
+        final_activation: bool = False,
+        compiled: bool = False,
+    ) -> None:
         super().__init__()
         self.layers = nn.ModuleList(StackedLinear(members, i, o) for i, o in zip(sizes[:-1], sizes[1:]))
-        self.act = ACTIVATIONS[activation]
+        self.activation = activation
         self.final_activation = final_activation
+        self.compiled = compiled
 
     @property
     def linear_layers(self) -> list[StackedLinear]:
         return [cast(StackedLinear, layer) for layer in self.layers]
 
-    def forward(self, x: Tensor, member: int | None = None) -> Tensor:
+    def forward(self, x: Tensor, member: int | None = None, compiled: bool | None = None) -> Tensor:
+        fused = self.compiled if compiled is None else compiled
         last = len(self.layers) - 1
-        for i, layer in enumerate(self.layers):
-            x = layer(x, member)
+        for i, layer in enumerate(self.linear_layers):
             if i < last or self.final_activation:
-                x = self.act(x)
+                x = dense_layer(x, pick(layer.weight, member), pick(layer.bias, member), self.activation, fused)
+            else:
+                x = layer(x, member)
         return x
 
 
@@ -93,6 +116,9 @@ class Actor(nn.Module):
 
     members: int
     act_limit: float | Tensor
+    compiled: bool = False
+    """Use the torch.compile'd kernels in passes with gradient (and in :meth:`compiled_inference`)."""
+    _compile_no_grad: bool = False
 
     def set_act_limit(self, act_limit: float | Tensor) -> None:
         """A scalar bound, or one per action dimension (kept as a buffer so it follows .to())."""
@@ -103,6 +129,22 @@ class Actor(nn.Module):
 
     def mean_and_log_std(self, obs: Tensor, member: int | None = None) -> tuple[Tensor, Tensor]:
         raise NotImplementedError
+
+    @contextlib.contextmanager
+    def compiled_inference(self) -> Iterator[None]:
+        """Also fuse the passes without gradient (the update's target action: one fixed shape).
+
+        Off by default because acting and test episodes come in many batch shapes, each of
+        which would cost another compilation.
+        """
+        previous, self._compile_no_grad = self._compile_no_grad, self.compiled
+        try:
+            yield
+        finally:
+            self._compile_no_grad = previous
+
+    def _use_compiled(self) -> bool:
+        return self.compiled and (torch.is_grad_enabled() or self._compile_no_grad)
 
     def forward(
         self,
@@ -175,36 +217,38 @@ class SpikingActor(Actor):
 
     # -- the spiking mean path
     def encoder_spikes(self, obs: Tensor, member: int | None = None) -> Tensor:
-        """Encoder spike trains [members, T, B, obs_dim * pop]."""
-        act = receptive_fields(obs, pick(self.encoder_mean, member), pick(self.encoder_std, member))
-        return encode(act, self.spike_ts, self.layerwise, self.neurons)
+        """Encoder spike trains [members, T, B, obs_dim * pop] (layerwise: for inspection, no gradient)."""
+        mean, std = pick(self.encoder_mean, member), pick(self.encoder_std, member)
+        if self.layerwise:
+            with torch.no_grad():
+                return encoder_forward(obs, mean, std, self.spike_ts, self.neurons.encoder_threshold)
+        return encode_stepwise(receptive_fields(obs, mean, std), self.spike_ts, self.neurons)
 
     def output_rates(self, obs: Tensor, member: int | None = None) -> Tensor:
         """Firing rates [members, B, act_dim * pop] of the output population."""
+        if self.layerwise:
+            layers = [(pick(layer.weight, member), pick(layer.bias, member)) for layer in self.snn_layers]
+            mean, std = pick(self.encoder_mean, member), pick(self.encoder_std, member)
+            out, layer_rates = layerwise_mean_path(
+                obs, mean, std, layers, self.spike_ts, self.neurons, self._use_compiled()
+            )
+            self.last_firing_rates = list(layer_rates.unbind(0))
+            return out
         spikes = self.encoder_spikes(obs, member)
         n, T, B, _ = spikes.shape
-        rates: list[Tensor] = []
-        if self.layerwise:
-            x = spikes
-            for layer in self.snn_layers:
-                syn = layer(x.reshape(n, T * B, -1), member).view(n, T, B, -1)
-                x = lif_layerwise(syn, self.neurons, self.compiled)
-                rates.append(x.detach().mean())
-            out = x.mean(1)
-        else:
-            widths = [int(layer.bias.shape[1]) for layer in self.snn_layers]
-            states = [(spikes.new_zeros(n, B, w), spikes.new_zeros(n, B, w), spikes.new_zeros(n, B, w)) for w in widths]
-            out = spikes.new_zeros(n, B, widths[-1])
-            total = [spikes.new_zeros(()) for _ in widths]
-            for t in range(T):
-                x = spikes[:, t]
-                for i, layer in enumerate(self.snn_layers):
-                    states[i] = lif_step(layer(x, member), states[i], self.neurons)
-                    x = states[i][2]
-                    total[i] = total[i] + x.detach().mean()
-                out = out + x
-            out = out / T
-            rates = [r / T for r in total]
+        widths = [int(layer.bias.shape[1]) for layer in self.snn_layers]
+        states = [(spikes.new_zeros(n, B, w), spikes.new_zeros(n, B, w), spikes.new_zeros(n, B, w)) for w in widths]
+        out = spikes.new_zeros(n, B, widths[-1])
+        total = [spikes.new_zeros(()) for _ in widths]
+        for t in range(T):
+            x = spikes[:, t]
+            for i, layer in enumerate(self.snn_layers):
+                states[i] = lif_step(layer(x, member), states[i], self.neurons)
+                x = states[i][2]
+                total[i] = total[i] + x.detach().mean()
+            out = out + x
+        out = out / T
+        rates = [r / T for r in total]
         self.last_firing_rates = rates
         return out
 
@@ -214,7 +258,7 @@ class SpikingActor(Actor):
         pop = rates.view(n, B, self.act_dim, self.decoder_pop_dim)
         weight, bias = pick(self.decoder_weight, member), pick(self.decoder_bias, member)
         mu = (pop * weight.unsqueeze(1)).sum(-1) + bias.unsqueeze(1)
-        return mu, self.log_std_net(obs, member)
+        return mu, self.log_std_net(obs, member, self._use_compiled())
 
     def mean_path_parameters(self) -> list[nn.Parameter]:
         return [self.encoder_mean, self.encoder_std, *self.snn.parameters(), self.decoder_weight, self.decoder_bias]
@@ -271,9 +315,10 @@ class MLPActor(Actor):
         act_limit: float = 1.0,
         hidden_sizes: Sequence[int] = (256, 256),
         activation: str = "relu",
+        compiled: bool = False,
     ) -> None:
         super().__init__()
-        self.members = members
+        self.members, self.compiled = members, compiled
         self.set_act_limit(act_limit)
         self.trunk = StackedMLP(members, [obs_dim, *hidden_sizes], activation, final_activation=True)
         self.mu_head = StackedLinear(members, hidden_sizes[-1], act_dim)
@@ -281,7 +326,7 @@ class MLPActor(Actor):
         self.last_firing_rates: list[Tensor] = []
 
     def mean_and_log_std(self, obs: Tensor, member: int | None = None) -> tuple[Tensor, Tensor]:
-        h = self.trunk(obs, member)
+        h = self.trunk(obs, member, self._use_compiled())
         return self.mu_head(h, member), self.log_std_head(h, member)
 
     def mean_path_parameters(self) -> list[nn.Parameter]:
@@ -295,11 +340,19 @@ class CriticEnsemble(nn.Module):
     """m critics Q_j(s, a) -> c heads (one per quantile level), evaluated as one stacked MLP."""
 
     def __init__(
-        self, members: int, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int], n_heads: int, activation: str
+        self,
+        members: int,
+        obs_dim: int,
+        act_dim: int,
+        hidden_sizes: Sequence[int],
+        n_heads: int,
+        activation: str,
+        compiled: bool = False,
     ) -> None:
         super().__init__()
         self.members = members
-        self.net = StackedMLP(members, [obs_dim + act_dim, *hidden_sizes, n_heads], activation)
+        # compiled in every pass: critics are evaluated by the update only, at its fixed shapes
+        self.net = StackedMLP(members, [obs_dim + act_dim, *hidden_sizes, n_heads], activation, compiled=compiled)
 
     def forward(self, obs: Tensor, act: Tensor) -> Tensor:
         """obs [M, obs_dim], act [M, act_dim] -> heads [members, M, c]."""

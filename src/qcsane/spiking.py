@@ -13,12 +13,12 @@ dimension T = spike_ts. Two evaluation orders compute the same function:
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
-from typing import Any
 
 import torch
 from torch import Tensor
+
+from qcsane.kernels import kernel, run_kernel
 
 
 @dataclass(frozen=True)
@@ -88,37 +88,8 @@ def receptive_fields(obs: Tensor, mean: Tensor, std: Tensor) -> Tensor:
     return act.flatten(-2)
 
 
-class _EncoderLayerwise(torch.autograd.Function):
-    """Regular spike trains for all T steps with the adjoint recurrence written out."""
-
-    @staticmethod
-    def forward(ctx, act: Tensor, spike_ts: int, threshold: float) -> Tensor:  # type: ignore[override]
-        volt = torch.zeros_like(act)
-        spikes = act.new_empty((act.shape[0], spike_ts) + act.shape[1:])
-        for t in range(spike_ts):
-            volt = volt + act
-            spikes[:, t] = volt.gt(threshold)
-            volt = volt - spikes[:, t] * threshold
-        ctx.threshold = threshold
-        return spikes
-
-    @staticmethod
-    def backward(ctx, grad: Tensor):  # type: ignore[override]
-        # u_t = v_{t-1} + a, s_t = H(u_t) (straight-through), v_t = u_t - th s_t
-        # => du_t = G_t + (1 - th) du_{t+1}; da = sum_t du_t
-        keep = 1.0 - ctx.threshold
-        du = grad[:, -1].clone()
-        total = du.clone()
-        for t in range(grad.shape[1] - 2, -1, -1):
-            du = grad[:, t] + keep * du
-            total += du
-        return total, None, None
-
-
-def encode(act: Tensor, spike_ts: int, layerwise: bool = True, c: NeuronConstants = NEURONS) -> Tensor:
-    """Deterministic regular spike trains [n, T, B, N] from receptive-field activity [n, B, N]."""
-    if layerwise:
-        return _EncoderLayerwise.apply(act, spike_ts, c.encoder_threshold)
+def encode_stepwise(act: Tensor, spike_ts: int, c: NeuronConstants = NEURONS) -> Tensor:
+    """Regular spike trains [n, T, B, N] from receptive-field activity [n, B, N], autograd per step."""
     volt = torch.zeros_like(act)
     out = []
     for _ in range(spike_ts):
@@ -129,15 +100,55 @@ def encode(act: Tensor, spike_ts: int, layerwise: bool = True, c: NeuronConstant
     return torch.stack(out, 1)
 
 
-# ---------------------------------------------------------------------------- LIF
-def lif_forward(syn: Tensor, c: NeuronConstants) -> tuple[Tensor, Tensor]:
-    """Spikes and membrane voltages [n, T, B, N] of LIF neurons given their synaptic input."""
+# ---------------------------------------------------------------------------- layerwise kernels
+# Eager or torch.compile'd (see qcsane.kernels); layer inputs are [n, T, B, N].
+@kernel
+def encoder_forward(obs: Tensor, mean: Tensor, std: Tensor, spike_ts: int, threshold: float) -> Tensor:
+    """Encoder spike trains [n, T, B, obs_dim * pop] for observations [n, B, obs_dim]."""
+    act = receptive_fields(obs, mean, std)
+    volt = torch.zeros_like(act)
+    spikes = []
+    for _ in range(spike_ts):
+        volt = volt + act
+        spike = volt.gt(threshold).to(act.dtype)
+        volt = volt - spike * threshold
+        spikes.append(spike)
+    return torch.stack(spikes, 1)
+
+
+def encoder_step_weights(spike_ts: int, threshold: float) -> list[float]:
+    """w_t = sum_{j <= t} (1 - th)^j: the encoder's adjoint recurrence summed in closed form.
+
+    u_t = v_{t-1} + a, s_t = H(u_t) (straight-through), v_t = u_t - th s_t gives
+    du_t = G_t + (1 - th) du_{t+1} and da = sum_t du_t = sum_t w_t G_t.
+    """
+    keep = 1.0 - threshold
+    return [sum(keep**j for j in range(t + 1)) for t in range(spike_ts)]
+
+
+@kernel
+def encoder_backward(d_act: Tensor, obs: Tensor, mean: Tensor, std: Tensor) -> tuple[Tensor, Tensor]:
+    """Gradients of the receptive-field means and widths given that of their activity d_act [n, B, obs * pop].
+
+    a = exp(-(o - m)^2 / 2 s^2): da/dm = a (o - m) / s^2, da/ds = a (o - m)^2 / s^3.
+    """
+    diff = obs.unsqueeze(-1) - mean.unsqueeze(1)  # [n, B, obs_dim, pop]
+    inv_var = 1.0 / std.unsqueeze(1).pow(2)
+    act = torch.exp(-(1.0 / 2.0) * diff.pow(2) * inv_var)
+    d_mean = d_act.view_as(act) * act * diff * inv_var
+    return d_mean.sum(1), (d_mean * diff / std.unsqueeze(1)).sum(1)
+
+
+@kernel
+def lif_forward(syn: Tensor, bias: Tensor, c: NeuronConstants) -> tuple[Tensor, Tensor]:
+    """Spikes and membrane voltages [n, T, B, N] of LIF neurons given W x_t [n, T, B, N] and b [n, N]."""
+    bias = bias.unsqueeze(1)
     cur = torch.zeros_like(syn[:, 0])
     volt = torch.zeros_like(cur)
     spike = torch.zeros_like(cur)
     volts, spikes = [], []
     for t in range(syn.shape[1]):
-        cur = cur * c.current_decay + syn[:, t]
+        cur = cur * c.current_decay + (syn[:, t] + bias)
         volt = volt * c.voltage_decay * (1.0 - spike) + cur
         spike = volt.gt(c.threshold).to(syn.dtype)
         volts.append(volt)
@@ -145,14 +156,24 @@ def lif_forward(syn: Tensor, c: NeuronConstants) -> tuple[Tensor, Tensor]:
     return torch.stack(spikes, 1), torch.stack(volts, 1)
 
 
-def lif_backward(grad: Tensor, volts: Tensor, spikes: Tensor, c: NeuronConstants) -> Tensor:
-    """Gradient of the synaptic input given the gradient of the spikes (the adjoint recurrence).
+@kernel
+def lif_spikes(syn: Tensor, bias: Tensor, c: NeuronConstants) -> Tensor:
+    """The spikes of :func:`lif_forward` alone (compiled, the voltages are never written)."""
+    return lif_forward(syn, bias, c)[0]
+
+
+@kernel
+def lif_backward(grad: Tensor, volts: Tensor, c: NeuronConstants, step_weights: list[float] | None) -> list[Tensor]:
+    """Gradients of the synaptic input [n, T, B, N] and of the bias [n, N] given that of the spikes.
 
     v_{t+1} = b v_t (1 - s_t) + c_{t+1}: the reset term carries gradient to s_t as in the
-    published code. With g_t the rectangular surrogate at v_t:
+    published code. With g_t the rectangular surrogate at v_t (and s_t = H(v_t - th)):
       dv_t = g_t G_t + b (1 - s_t - g_t v_t) dv_{t+1};   dI_t = dc_t = dv_t + a dc_{t+1}
+    With ``step_weights`` w_t, also sum_t w_t dI_t [n, B, N] (the first layer's, see
+    :func:`encoder_step_weights`).
     """
     surrogate = ((volts - c.threshold).abs() < c.surrogate_window).to(grad.dtype)
+    spikes = volts.gt(c.threshold).to(grad.dtype)
     coeff = c.voltage_decay * (1.0 - spikes - surrogate * volts)
     grad_g = grad * surrogate
     T = grad.shape[1]
@@ -163,57 +184,105 @@ def lif_backward(grad: Tensor, volts: Tensor, spikes: Tensor, c: NeuronConstants
         dv = grad_g[:, t] + coeff[:, t] * dv
         dc = dv + c.current_decay * dc
         out.append(dc)
-    return torch.stack(out[::-1], 1)
+    out.reverse()
+    d_syn = torch.stack(out, 1)
+    result = [d_syn, d_syn.sum((1, 2))]
+    if step_weights is not None:
+        weighted = out[0] * step_weights[0]
+        for t in range(1, T):
+            weighted = weighted + out[t] * step_weights[t]
+        result.append(weighted)
+    return result
 
 
-_COMPILED: dict[str, Any] = {}
-_COMPILE_FAILED: list[str] = []  # set once torch.compile has failed here: eager from then on
+# ---------------------------------------------------------------------------- the layerwise mean path
+def _layerwise(
+    obs: Tensor,
+    mean: Tensor,
+    std: Tensor,
+    layers: list[tuple[Tensor, Tensor]],
+    spike_ts: int,
+    c: NeuronConstants,
+    compiled: bool,
+    keep: bool,
+) -> tuple[Tensor, Tensor, list[Tensor]]:
+    """Output rates, each layer's mean firing rate, and (``keep``) what the backward needs."""
+    x = run_kernel("encoder_forward", compiled, obs, mean, std, spike_ts, c.encoder_threshold)
+    saved = [x] if keep else []
+    rates = []
+    for weight, bias in layers:
+        # the input of every step at once: one batched product over all T * B rows
+        n, T, B, K = x.shape
+        syn = torch.bmm(x.reshape(n, T * B, K), weight.transpose(1, 2)).view(n, T, B, -1)
+        if keep:
+            x, volts = run_kernel("lif_forward", compiled, syn, bias, c)
+            saved += [volts, x]  # the spikes are the next layer's input
+        else:
+            x = run_kernel("lif_spikes", compiled, syn, bias, c)
+        rates.append(x.mean())
+    return x.mean(1), torch.stack(rates), saved[:-1]  # the output spikes are not needed again
 
 
-def _run_kernel(name: str, compiled: bool, *args: Any) -> Tensor:
-    """Call the eager function, or its torch.compile'd (fused, one pass over memory) version.
+class _LayerwiseMeanPath(torch.autograd.Function):
+    """Encoder and spiking MLP over all T steps, layer by layer; the backward written out.
 
-    Where compilation is unavailable (no C++ compiler, no Triton for the GPU) the first
-    failure is reported once as a warning and the eager function, the same math, is used.
+    Per layer the backward is the adjoint LIF recurrence (one kernel) and two batched
+    products; the encoder's is its own kernel.
     """
-    fn: Any = {"forward": lif_forward, "backward": lif_backward}[name]
-    if not compiled or _COMPILE_FAILED:
-        return fn(*args)
-    if name not in _COMPILED:
-        _COMPILED[name] = torch.compile(fn, fullgraph=True, dynamic=None)  # type: ignore[call-overload]
-    try:
-        return _COMPILED[name](*args)
-    except Exception as exc:  # noqa: BLE001 - any compiler failure; a real bug re-raises eagerly below
-        _COMPILE_FAILED.append(repr(exc))
-        warnings.warn(f"torch.compile of the LIF kernels failed, using eager kernels: {exc!r:.300}", stacklevel=2)
-        return fn(*args)
-
-
-class _LIFLayerwise(torch.autograd.Function):
-    """Current-based LIF over all T steps given the synaptic input of every step."""
 
     @staticmethod
-    def forward(ctx, syn: Tensor, c: NeuronConstants, compiled: bool) -> Tensor:  # type: ignore[override]
-        spikes, volts = _run_kernel("forward", compiled, syn, c)
-        ctx.save_for_backward(volts, spikes)
-        ctx.c, ctx.compiled = c, compiled
-        return spikes
+    def forward(ctx, obs, mean, std, spike_ts: int, c: NeuronConstants, compiled: bool, *params):  # type: ignore[override]
+        layers = list(zip(params[0::2], params[1::2]))
+        out, rates, saved = _layerwise(obs, mean, std, layers, spike_ts, c, compiled, keep=True)
+        ctx.save_for_backward(obs, mean, std, *params, *saved)
+        ctx.setup = (len(layers), c, compiled)
+        ctx.mark_non_differentiable(rates)
+        return out, rates
 
     @staticmethod
-    def backward(ctx, grad: Tensor):  # type: ignore[override]
-        volts, spikes = ctx.saved_tensors
-        return _run_kernel("backward", ctx.compiled, grad.contiguous(), volts, spikes, ctx.c), None, None
+    def backward(ctx, grad_out: Tensor, _grad_rates: Tensor):  # type: ignore[override]
+        n_layers, c, compiled = ctx.setup
+        obs, mean, std, *rest = ctx.saved_tensors
+        params, saved = rest[: 2 * n_layers], rest[2 * n_layers :]
+        T = saved[0].shape[1]
+        # out = mean over T of the output spikes
+        grad = (grad_out / T).unsqueeze(1).expand(-1, T, -1, -1)
+        grads: list[Tensor] = []
+        for i in reversed(range(n_layers)):
+            weight, x, volts = params[2 * i], saved[2 * i], saved[2 * i + 1]
+            n, T, B, K = x.shape
+            weights = encoder_step_weights(T, c.encoder_threshold) if i == 0 else None
+            d_syn, d_bias, *weighted = run_kernel("lif_backward", compiled, grad.contiguous(), volts, c, weights)
+            rows = d_syn.view(n, T * B, -1)
+            grads = [torch.bmm(rows.transpose(1, 2), x.reshape(n, T * B, K)), d_bias, *grads]
+            if i > 0:
+                grad = torch.bmm(rows, weight).view(n, T, B, K)
+        # the encoder only needs sum_t w_t dx_t = (sum_t w_t dI_t) W: one product over B rows, not T * B
+        d_act = torch.bmm(weighted[0], params[0])
+        d_mean, d_std = run_kernel("encoder_backward", compiled, d_act, obs, mean, std)
+        return None, d_mean, d_std, None, None, None, *grads
 
 
-def lif_layerwise(syn: Tensor, c: NeuronConstants = NEURONS, compiled: bool = False) -> Tensor:
-    """Spikes [n, T, B, N] of a LIF population given its synaptic input [n, T, B, N].
+def layerwise_mean_path(
+    obs: Tensor,
+    mean: Tensor,
+    std: Tensor,
+    layers: list[tuple[Tensor, Tensor]],
+    spike_ts: int,
+    c: NeuronConstants = NEURONS,
+    compiled: bool = False,
+) -> tuple[Tensor, Tensor]:
+    """PopSAN's encoder and spiking MLP evaluated layer by layer.
 
-    ``compiled`` runs the recurrences through torch.compile (about 8x faster on a CPU
-    after a one-off compilation of 10-30 s); the function is the same. Only passes that
-    are differentiated use it: forward-only passes (targets, acting, test episodes) come
-    in many batch shapes, each of which would be another compilation.
+    obs [n, B, obs_dim]; mean, std [n, obs_dim, pop]; layers [(weight [n, out, in], bias [n, out])].
+    Returns the output population's firing rates [n, B, out] and each layer's mean firing
+    rate [len(layers)] (no gradient). ``compiled`` fuses the recurrences with torch.compile.
     """
-    return _LIFLayerwise.apply(syn, c, compiled and torch.is_grad_enabled() and syn.requires_grad)
+    params = [t for layer in layers for t in layer]
+    if torch.is_grad_enabled() and any(t.requires_grad for t in (mean, std, *params)):
+        return _LayerwiseMeanPath.apply(obs, mean, std, spike_ts, c, compiled, *params)
+    out, rates, _ = _layerwise(obs, mean, std, layers, spike_ts, c, compiled, keep=False)
+    return out, rates
 
 
 def lif_step(syn: Tensor, state: tuple[Tensor, Tensor, Tensor], c: NeuronConstants = NEURONS):

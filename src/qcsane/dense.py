@@ -1,0 +1,66 @@
+"""Hidden layers of the stacked MLPs (critics, log-std nets): product, then bias + activation fused.
+
+``dense_layer`` computes act(x W^T + b) for every member: one batched product, then one
+kernel for bias and activation, and a hand-written backward whose elementwise part
+(activation derivative, bias gradient) is again one kernel. The activation's derivative
+is taken from its output, which is all the backward keeps.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from qcsane.kernels import kernel, run_kernel
+
+# torch.nn.SELU's constants (Klambauer et al. 2017)
+SELU_ALPHA = 1.6732632423543772848170429916717
+SELU_SCALE = 1.0507009873554804934193349852946
+
+
+@kernel
+def bias_activation(pre: Tensor, bias: Tensor, activation: str) -> Tensor:
+    """act(pre + b) for pre [members, M, out], bias [members, out]."""
+    x = pre + bias.unsqueeze(1)
+    return F.selu(x) if activation == "selu" else F.relu(x)
+
+
+@kernel
+def bias_activation_backward(grad: Tensor, out: Tensor, activation: str) -> tuple[Tensor, Tensor]:
+    """Gradient of the pre-activation and of the bias, from the layer's output.
+
+    selu'(x) = scale for x > 0 and scale * alpha * exp(x) = out + scale * alpha otherwise;
+    relu'(x) = 1[out > 0].
+    """
+    if activation == "selu":
+        d_pre = grad * torch.where(out > 0, SELU_SCALE, out + SELU_SCALE * SELU_ALPHA)
+    else:
+        d_pre = grad * (out > 0).to(grad.dtype)
+    return d_pre, d_pre.sum(1)
+
+
+class _DenseLayer(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, x, weight, bias, activation: str, compiled: bool):  # type: ignore[override]
+        out = run_kernel("bias_activation", compiled, torch.bmm(x, weight.transpose(1, 2)), bias, activation)
+        ctx.save_for_backward(x, weight, out)
+        ctx.activation, ctx.compiled = activation, compiled
+        return out
+
+    @staticmethod
+    def backward(ctx, grad: Tensor):  # type: ignore[override]
+        x, weight, out = ctx.saved_tensors
+        d_pre, d_bias = run_kernel("bias_activation_backward", ctx.compiled, grad, out, ctx.activation)
+        d_x = torch.bmm(d_pre, weight) if ctx.needs_input_grad[0] else None
+        d_weight = torch.bmm(d_pre.transpose(1, 2), x) if ctx.needs_input_grad[1] else None
+        return d_x, d_weight, d_bias if ctx.needs_input_grad[2] else None, None, None
+
+
+def dense_layer(x: Tensor, weight: Tensor, bias: Tensor, activation: str, compiled: bool = False) -> Tensor:
+    """act(x W^T + b): x [members, M, in], weight [members, out, in], bias [members, out]."""
+    if activation not in ("selu", "relu"):
+        raise ValueError(f"unknown activation {activation!r} (selu or relu)")
+    if torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad or bias.requires_grad):
+        return _DenseLayer.apply(x, weight, bias, activation, compiled)
+    return run_kernel("bias_activation", compiled, torch.bmm(x, weight.transpose(1, 2)), bias, activation)

@@ -1,0 +1,48 @@
+"""Elementwise kernels run as written (eager) or fused by torch.compile: the same math either way.
+
+A kernel is a plain function of tensors registered here by name. ``run_kernel(name,
+compiled, ...)`` calls it eagerly, or through ``torch.compile`` so that its chain of
+elementwise operations becomes one pass over memory. Where compilation is unavailable
+(no C++ compiler on a CPU, no Triton for a GPU) the first failure is reported once as a
+warning and the eager kernels are used from then on.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+import torch
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+KERNELS: dict[str, Callable[..., Any]] = {}
+_COMPILED: dict[str, Any] = {}
+_COMPILE_FAILED: list[str] = []
+
+
+def kernel(fn: F) -> F:
+    """Register ``fn`` as a kernel under its own name."""
+    KERNELS[fn.__name__] = fn
+    return fn
+
+
+def compile_failed() -> bool:
+    """Whether torch.compile has failed in this process (eager kernels are then used)."""
+    return bool(_COMPILE_FAILED)
+
+
+def run_kernel(name: str, compiled: bool, *args: Any) -> Any:
+    """Call kernel ``name``, eagerly or compiled."""
+    fn = KERNELS[name]
+    if not compiled or _COMPILE_FAILED:
+        return fn(*args)
+    if name not in _COMPILED:
+        _COMPILED[name] = torch.compile(fn, fullgraph=True, dynamic=None)
+    try:
+        return _COMPILED[name](*args)
+    except Exception as exc:  # noqa: BLE001 - any compiler failure; a real bug re-raises eagerly below
+        _COMPILE_FAILED.append(repr(exc))
+        warnings.warn(f"torch.compile of the fused kernels failed, using eager kernels: {exc!r:.300}", stacklevel=2)
+        return fn(*args)

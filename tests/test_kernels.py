@@ -1,0 +1,127 @@
+"""The fused kernels and hand-written backwards compute what autograd computes through plain torch ops."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from qcsane import kernels, spiking
+from qcsane.dense import dense_layer
+from qcsane.networks import SpikingActor
+from qcsane.spiking import NEURONS, encode_stepwise, encoder_step_weights, receptive_fields
+
+
+def _stack(seed: int, members: int = 3, rows: int = 40, fan_in: int = 12, fan_out: int = 9):
+    g = torch.Generator().manual_seed(seed)
+    x = torch.randn(members, rows, fan_in, generator=g, dtype=torch.float64, requires_grad=True)
+    w = (0.5 * torch.randn(members, fan_out, fan_in, generator=g, dtype=torch.float64)).requires_grad_()
+    b = torch.randn(members, fan_out, generator=g, dtype=torch.float64, requires_grad=True)
+    return x, w, b
+
+
+@pytest.mark.parametrize("activation", ["selu", "relu"])
+@pytest.mark.parametrize("compiled", [False, True])
+def test_dense_layer_matches_autograd(activation, compiled) -> None:
+    x, w, b = _stack(0)
+    reference = {"selu": F.selu, "relu": F.relu}[activation](torch.baddbmm(b.unsqueeze(1), x, w.transpose(1, 2)))
+    upstream = torch.randn_like(reference)
+    expected = torch.autograd.grad(reference, (x, w, b), upstream)
+    out = dense_layer(x, w, b, activation, compiled)
+    got = torch.autograd.grad(out, (x, w, b), upstream)
+    torch.testing.assert_close(out, reference, rtol=1e-12, atol=1e-12)
+    for name, g, e in zip(("x", "weight", "bias"), got, expected):
+        torch.testing.assert_close(g, e, rtol=1e-11, atol=1e-12, msg=name)
+    with torch.no_grad():
+        torch.testing.assert_close(dense_layer(x, w, b, activation, compiled), reference, rtol=1e-12, atol=1e-12)
+
+
+def test_dense_layer_refuses_an_unknown_activation() -> None:
+    x, w, b = _stack(1)
+    with pytest.raises(ValueError, match="unknown activation 'tanh'"):
+        dense_layer(x, w, b, "tanh")
+
+
+def test_encoder_step_weights_sum_the_adjoint_recurrence() -> None:
+    """d(sum_t G_t . s_t)/da through the stepwise straight-through encoder is sum_t w_t G_t."""
+    act = torch.rand(2, 5, 7, dtype=torch.float64, requires_grad=True)
+    spikes = encode_stepwise(act, 6)
+    upstream = torch.randn_like(spikes)
+    (grad,) = torch.autograd.grad(spikes, act, upstream)
+    weights = torch.tensor(encoder_step_weights(6, NEURONS.encoder_threshold), dtype=torch.float64)
+    torch.testing.assert_close(grad, (upstream * weights.view(1, -1, 1, 1)).sum(1), rtol=1e-13, atol=1e-13)
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+def test_layerwise_mean_path_gradients_match_the_stepwise_order(compiled) -> None:
+    """Every parameter's gradient, 3 agents, firing-heavy weights (float64, so no spike flips)."""
+    torch.manual_seed(3)
+    fast = SpikingActor(3, 5, 2, hidden_sizes=(16, 12), layerwise=True, compiled=compiled).double()
+    slow = SpikingActor(3, 5, 2, hidden_sizes=(16, 12), layerwise=False).double()
+    with torch.no_grad():
+        for p in fast.snn.parameters():
+            p.mul_(3.0)
+    slow.load_state_dict(fast.state_dict())
+    obs = torch.randn(3, 8, 5, dtype=torch.float64)
+    upstream = torch.randn(3, 8, 20, dtype=torch.float64)
+    for actor in (fast, slow):
+        (actor.output_rates(obs) * upstream).sum().backward()
+    assert 0.05 < float(fast.last_firing_rates[0]) < 0.95, "the test needs neurons that fire and ones that don't"
+    for (name, pf), ps in zip(fast.named_parameters(), slow.parameters()):
+        if name.startswith(("log_std", "decoder")):  # not on the path to the rates
+            continue
+        torch.testing.assert_close(pf.grad, ps.grad, rtol=1e-9, atol=1e-12, msg=name)
+    for rf, rs in zip(fast.last_firing_rates, slow.last_firing_rates):
+        torch.testing.assert_close(rf, rs)
+
+
+def test_receptive_fields_and_encoder_agree_between_orders() -> None:
+    actor = SpikingActor(2, 4, 1, hidden_sizes=(8,), layerwise=True).double()
+    obs = torch.randn(2, 6, 4, dtype=torch.float64)
+    fast = actor.encoder_spikes(obs)
+    actor.layerwise = False
+    torch.testing.assert_close(fast, actor.encoder_spikes(obs))
+    assert receptive_fields(obs, actor.encoder_mean, actor.encoder_std).shape == (2, 6, 40)
+
+
+def test_compiled_inference_is_scoped(monkeypatch) -> None:
+    """Passes without gradient use eager kernels unless inside compiled_inference (then restored)."""
+    calls: list[tuple[str, bool]] = []
+    real = spiking.run_kernel
+    monkeypatch.setattr(
+        spiking, "run_kernel", lambda name, compiled, *a: calls.append((name, compiled)) or real(name, False, *a)
+    )
+    actor = SpikingActor(1, 3, 1, hidden_sizes=(8,), compiled=True)
+    obs = torch.randn(1, 2, 3)
+    with torch.no_grad():
+        actor(obs)
+        assert calls and not any(c for _, c in calls)
+        calls.clear()
+        with actor.compiled_inference():
+            actor(obs)
+        assert calls and all(c for _, c in calls)
+        calls.clear()
+        actor(obs)
+        assert not any(c for _, c in calls)
+
+
+def test_a_failing_compiler_warns_once_and_falls_back_to_eager(monkeypatch) -> None:
+    def broken(fn, **kwargs):
+        def call(*args):
+            raise RuntimeError("no C++ compiler")
+
+        return call
+
+    monkeypatch.setattr(kernels, "_COMPILED", {})
+    monkeypatch.setattr(kernels, "_COMPILE_FAILED", [])
+    monkeypatch.setattr(torch, "compile", broken)
+    syn, bias = torch.randn(1, 3, 4, 5), torch.randn(1, 5)
+    with pytest.warns(UserWarning, match="no C.. compiler"):
+        spikes = kernels.run_kernel("lif_spikes", True, syn, bias, NEURONS)
+    assert kernels.compile_failed()
+    torch.testing.assert_close(spikes, spiking.lif_spikes(syn, bias, NEURONS))
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        kernels.run_kernel("lif_spikes", True, syn, bias, NEURONS)
