@@ -172,10 +172,10 @@ class QCSANE:
         self.critic_opt.step()
 
         # Agents: every agent's L_pi through the updated critics in one stacked evaluation;
-        # the gradient is taken for the actor parameters only (critics stay as they are).
+        # the critics enter as constants, so the gradient reaches the actor parameters only.
         n, B = c.n_agents, obs.shape[0]
         pi_act, logp = self.actor(obs, eps=noise["pi"])
-        q_pi = self.critic(obs.repeat(n, 1), pi_act.reshape(n * B, -1)).view(c.n_critics, n, B, -1)
+        q_pi = self.critic(obs.repeat(n, 1), pi_act.reshape(n * B, -1), frozen=True).view(c.n_critics, n, B, -1)
         values = losses.actor_values(q_pi, c.critic_loss)
         loss_pi = losses.actor_loss(values, logp, c.alpha)
         self.actor_opt.zero_grad(set_to_none=True)

@@ -77,14 +77,20 @@ class StackedMLP(nn.Module):
     def linear_layers(self) -> list[StackedLinear]:
         return [cast(StackedLinear, layer) for layer in self.layers]
 
-    def forward(self, x: Tensor, member: int | None = None, compiled: bool | None = None) -> Tensor:
+    def forward(
+        self, x: Tensor, member: int | None = None, compiled: bool | None = None, frozen: bool = False
+    ) -> Tensor:
+        """``frozen``: treat the weights as constants (gradients flow to x only)."""
         fused = self.compiled if compiled is None else compiled
         last = len(self.layers) - 1
         for i, layer in enumerate(self.linear_layers):
+            weight, bias = pick(layer.weight, member), pick(layer.bias, member)
+            if frozen:
+                weight, bias = weight.detach(), bias.detach()
             if i < last or self.final_activation:
-                x = dense_layer(x, pick(layer.weight, member), pick(layer.bias, member), self.activation, fused)
+                x = dense_layer(x, weight, bias, self.activation, fused)
             else:
-                x = layer(x, member)
+                x = torch.baddbmm(bias.unsqueeze(1), x, weight.transpose(1, 2))
         return x
 
 
@@ -354,7 +360,11 @@ class CriticEnsemble(nn.Module):
         # compiled in every pass: critics are evaluated by the update only, at its fixed shapes
         self.net = StackedMLP(members, [obs_dim + act_dim, *hidden_sizes, n_heads], activation, compiled=compiled)
 
-    def forward(self, obs: Tensor, act: Tensor) -> Tensor:
-        """obs [M, obs_dim], act [M, act_dim] -> heads [members, M, c]."""
+    def forward(self, obs: Tensor, act: Tensor, frozen: bool = False) -> Tensor:
+        """obs [M, obs_dim], act [M, act_dim] -> heads [members, M, c].
+
+        ``frozen`` evaluates the critics as constants, for the actors' loss: the backward then
+        computes no critic weight gradients at all.
+        """
         x = torch.cat([obs, act], dim=-1)
-        return self.net(x.expand(self.members, *x.shape))
+        return self.net(x.expand(self.members, *x.shape), frozen=frozen)
