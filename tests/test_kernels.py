@@ -125,3 +125,34 @@ def test_a_failing_compiler_warns_once_and_falls_back_to_eager(monkeypatch) -> N
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         kernels.run_kernel("lif_spikes", True, syn, bias, NEURONS)
+
+
+def test_compiled_kernels_serve_many_shapes_without_recompiling_each() -> None:
+    """Agents of different sizes in one process (a sweep) share the kernels' compiled graphs.
+
+    torch.compile stops compiling a function after 8 graphs and runs it eagerly from then
+    on: the kernels must stay far below that, whatever the ensemble and layer sizes.
+    """
+    from torch._dynamo.eval_frame import _debug_get_cache_entry_list
+
+    from qcsane.agent import QCSANE
+    from qcsane.config import Config
+    from qcsane.envs import SpaceSpec
+
+    spec = SpaceSpec("test", 5, 2, (-1.0,) * 2, (1.0,) * 2)
+    for n, hidden, batch in [(2, (12, 10), 8), (3, (16,), 12), (4, (9, 7), 6)]:
+        agent = QCSANE(spec, Config(n_agents=n, hidden_sizes=hidden, batch_size=batch, replay_size=64))
+        rng = torch.Generator().manual_seed(n)
+        batch_data = {
+            "obs": torch.randn(batch, 5, generator=rng),
+            "act": torch.rand(batch, 2, generator=rng) * 2 - 1,
+            "rew": torch.randn(batch, generator=rng),
+            "next_obs": torch.randn(batch, 5, generator=rng),
+            "done": torch.zeros(batch),
+        }
+        agent.update(batch_data)
+    assert not kernels.compile_failed()
+    for name, fn in kernels.KERNELS.items():
+        if name in kernels._COMPILED:
+            entries = len(_debug_get_cache_entry_list(fn.__code__))
+            assert entries <= 4, f"kernel {name} has {entries} compiled graphs"

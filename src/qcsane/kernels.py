@@ -34,12 +34,21 @@ def compile_failed() -> bool:
 
 
 def run_kernel(name: str, compiled: bool, *args: Any) -> Any:
-    """Call kernel ``name``, eagerly or compiled."""
+    """Call kernel ``name``, eagerly or compiled.
+
+    Kernels run inside custom autograd functions (or without gradient), so their inputs are
+    taken detached: to the compiler a parameter is then a plain tensor, whose sizes may vary
+    between calls without a recompilation each.
+    """
     fn = KERNELS[name]
+    args = tuple(a.detach() if isinstance(a, torch.Tensor) else a for a in args)
     if not compiled or _COMPILE_FAILED:
         return fn(*args)
     if name not in _COMPILED:
-        _COMPILED[name] = torch.compile(fn, fullgraph=True, dynamic=None)
+        # dynamic: one graph serves every ensemble, batch and layer size (sizes 0 and 1 aside);
+        # specialising on sizes would recompile per shape and, past torch's limit of 8 graphs
+        # per function, fail.
+        _COMPILED[name] = torch.compile(fn, fullgraph=True, dynamic=True)
     try:
         return _COMPILED[name](*args)
     except Exception as exc:  # noqa: BLE001 - any compiler failure; a real bug re-raises eagerly below
