@@ -113,7 +113,7 @@ def test_a_failing_compiler_warns_once_and_falls_back_to_eager(monkeypatch) -> N
         return call
 
     monkeypatch.setattr(kernels, "_COMPILED", {})
-    monkeypatch.setattr(kernels, "_COMPILE_FAILED", [])
+    monkeypatch.setattr(kernels, "_COMPILE_FAILED", set())
     monkeypatch.setattr(torch, "compile", broken)
     syn, bias = torch.randn(1, 3, 4, 5), torch.randn(1, 5)
     with pytest.warns(UserWarning, match="no C.. compiler"):
@@ -122,16 +122,17 @@ def test_a_failing_compiler_warns_once_and_falls_back_to_eager(monkeypatch) -> N
     torch.testing.assert_close(spikes, spiking.lif_spikes(syn, bias, NEURONS))
     import warnings
 
-    with warnings.catch_warnings():
+    with warnings.catch_warnings():  # once per process, not per kernel or call
         warnings.simplefilter("error")
         kernels.run_kernel("lif_spikes", True, syn, bias, NEURONS)
+        kernels.run_kernel("bias_relu", True, syn[0], bias)
 
 
 def test_compiled_kernels_serve_many_shapes_without_recompiling_each() -> None:
     """Agents of different sizes in one process (a sweep) share the kernels' compiled graphs.
 
-    torch.compile stops compiling a function after 8 graphs and runs it eagerly from then
-    on: the kernels must stay far below that, whatever the ensemble and layer sizes.
+    torch.compile stops compiling a function after 8 graphs (then qcsane runs that kernel
+    eagerly): after the first agent, other ensemble, layer and batch sizes add no graph.
     """
     from torch._dynamo.eval_frame import _debug_get_cache_entry_list
 
@@ -140,19 +141,28 @@ def test_compiled_kernels_serve_many_shapes_without_recompiling_each() -> None:
     from qcsane.envs import SpaceSpec
 
     spec = SpaceSpec("test", 5, 2, (-1.0,) * 2, (1.0,) * 2)
-    for n, hidden, batch in [(2, (12, 10), 8), (3, (16,), 12), (4, (9, 7), 6)]:
+
+    def graphs() -> dict[str, int]:
+        return {
+            name: len(_debug_get_cache_entry_list(fn.__code__))
+            for name, fn in kernels.KERNELS.items()
+            if name in kernels._COMPILED
+        }
+
+    counts = []
+    for n, hidden, batch in [(2, (12, 10), 8), (3, (16, 11), 12), (4, (9, 7), 6)]:
         agent = QCSANE(spec, Config(n_agents=n, hidden_sizes=hidden, batch_size=batch, replay_size=64))
         rng = torch.Generator().manual_seed(n)
-        batch_data = {
-            "obs": torch.randn(batch, 5, generator=rng),
-            "act": torch.rand(batch, 2, generator=rng) * 2 - 1,
-            "rew": torch.randn(batch, generator=rng),
-            "next_obs": torch.randn(batch, 5, generator=rng),
-            "done": torch.zeros(batch),
-        }
-        agent.update(batch_data)
+        agent.update(
+            {
+                "obs": torch.randn(batch, 5, generator=rng),
+                "act": torch.rand(batch, 2, generator=rng) * 2 - 1,
+                "rew": torch.randn(batch, generator=rng),
+                "next_obs": torch.randn(batch, 5, generator=rng),
+                "done": torch.zeros(batch),
+            }
+        )
+        counts.append(graphs())
     assert not kernels.compile_failed()
-    for name, fn in kernels.KERNELS.items():
-        if name in kernels._COMPILED:
-            entries = len(_debug_get_cache_entry_list(fn.__code__))
-            assert entries <= 4, f"kernel {name} has {entries} compiled graphs"
+    assert {"lif_forward", "lif_backward", "encoder_forward", "bias_selu", "bias_selu_backward"} <= set(counts[0])
+    assert counts[1] == counts[0] == counts[2], counts

@@ -20,30 +20,36 @@ SELU_SCALE = 1.0507009873554804934193349852946
 
 
 @kernel
-def bias_activation(pre: Tensor, bias: Tensor, activation: str) -> Tensor:
-    """act(pre + b) for pre [members, M, out], bias [members, out]."""
-    x = pre + bias.unsqueeze(1)
-    return F.selu(x) if activation == "selu" else F.relu(x)
+def bias_selu(pre: Tensor, bias: Tensor) -> Tensor:
+    """selu(pre + b) for pre [members, M, out], bias [members, out]."""
+    return F.selu(pre + bias.unsqueeze(1))
 
 
 @kernel
-def bias_activation_backward(grad: Tensor, out: Tensor, activation: str) -> tuple[Tensor, Tensor]:
-    """Gradient of the pre-activation and of the bias, from the layer's output.
+def bias_relu(pre: Tensor, bias: Tensor) -> Tensor:
+    """relu(pre + b)."""
+    return F.relu(pre + bias.unsqueeze(1))
 
-    selu'(x) = scale for x > 0 and scale * alpha * exp(x) = out + scale * alpha otherwise;
-    relu'(x) = 1[out > 0].
-    """
-    if activation == "selu":
-        d_pre = grad * torch.where(out > 0, SELU_SCALE, out + SELU_SCALE * SELU_ALPHA)
-    else:
-        d_pre = grad * (out > 0).to(grad.dtype)
+
+@kernel
+def bias_selu_backward(grad: Tensor, out: Tensor) -> tuple[Tensor, Tensor]:
+    """Gradients of the pre-activation and of the bias from the output: selu'(x) is scale for
+    x > 0 and scale * alpha * exp(x) = out + scale * alpha otherwise."""
+    d_pre = grad * torch.where(out > 0, SELU_SCALE, out + SELU_SCALE * SELU_ALPHA)
+    return d_pre, d_pre.sum(1)
+
+
+@kernel
+def bias_relu_backward(grad: Tensor, out: Tensor) -> tuple[Tensor, Tensor]:
+    """relu'(x) = 1[out > 0]."""
+    d_pre = grad * (out > 0).to(grad.dtype)
     return d_pre, d_pre.sum(1)
 
 
 class _DenseLayer(torch.autograd.Function):
     @staticmethod
     def forward(ctx, x, weight, bias, activation: str, compiled: bool):  # type: ignore[override]
-        out = run_kernel("bias_activation", compiled, torch.bmm(x, weight.transpose(1, 2)), bias, activation)
+        out = run_kernel(f"bias_{activation}", compiled, torch.bmm(x, weight.transpose(1, 2)), bias)
         ctx.save_for_backward(x, weight, out)
         ctx.activation, ctx.compiled = activation, compiled
         return out
@@ -51,7 +57,7 @@ class _DenseLayer(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad: Tensor):  # type: ignore[override]
         x, weight, out = ctx.saved_tensors
-        d_pre, d_bias = run_kernel("bias_activation_backward", ctx.compiled, grad, out, ctx.activation)
+        d_pre, d_bias = run_kernel(f"bias_{ctx.activation}_backward", ctx.compiled, grad, out)
         d_x = torch.bmm(d_pre, weight) if ctx.needs_input_grad[0] else None
         d_weight = torch.bmm(d_pre.transpose(1, 2), x) if ctx.needs_input_grad[1] else None
         return d_x, d_weight, d_bias if ctx.needs_input_grad[2] else None, None, None
@@ -63,4 +69,4 @@ def dense_layer(x: Tensor, weight: Tensor, bias: Tensor, activation: str, compil
         raise ValueError(f"unknown activation {activation!r} (selu or relu)")
     if torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad or bias.requires_grad):
         return _DenseLayer.apply(x, weight, bias, activation, compiled)
-    return run_kernel("bias_activation", compiled, torch.bmm(x, weight.transpose(1, 2)), bias, activation)
+    return run_kernel(f"bias_{activation}", compiled, torch.bmm(x, weight.transpose(1, 2)), bias)

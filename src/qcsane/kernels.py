@@ -4,7 +4,7 @@ A kernel is a plain function of tensors registered here by name. ``run_kernel(na
 compiled, ...)`` calls it eagerly, or through ``torch.compile`` so that its chain of
 elementwise operations becomes one pass over memory. Where compilation is unavailable
 (no C++ compiler on a CPU, no Triton for a GPU) the first failure is reported once as a
-warning and the eager kernels are used from then on.
+warning and that kernel runs eagerly from then on.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ F = TypeVar("F", bound=Callable[..., Any])
 
 KERNELS: dict[str, Callable[..., Any]] = {}
 _COMPILED: dict[str, Any] = {}
-_COMPILE_FAILED: list[str] = []
+_COMPILE_FAILED: set[str] = set()  # kernels that failed to compile here: eager from then on
 
 
 def kernel(fn: F) -> F:
@@ -29,7 +29,7 @@ def kernel(fn: F) -> F:
 
 
 def compile_failed() -> bool:
-    """Whether torch.compile has failed in this process (eager kernels are then used)."""
+    """Whether torch.compile has failed for any kernel in this process (those run eagerly)."""
     return bool(_COMPILE_FAILED)
 
 
@@ -42,7 +42,7 @@ def run_kernel(name: str, compiled: bool, *args: Any) -> Any:
     """
     fn = KERNELS[name]
     args = tuple(a.detach() if isinstance(a, torch.Tensor) else a for a in args)
-    if not compiled or _COMPILE_FAILED:
+    if not compiled or name in _COMPILE_FAILED:
         return fn(*args)
     if name not in _COMPILED:
         # dynamic: one graph serves every ensemble, batch and layer size (sizes 0 and 1 aside);
@@ -52,6 +52,7 @@ def run_kernel(name: str, compiled: bool, *args: Any) -> Any:
     try:
         return _COMPILED[name](*args)
     except Exception as exc:  # noqa: BLE001 - any compiler failure; a real bug re-raises eagerly below
-        _COMPILE_FAILED.append(repr(exc))
-        warnings.warn(f"torch.compile of the fused kernels failed, using eager kernels: {exc!r:.300}", stacklevel=2)
+        if not _COMPILE_FAILED:
+            warnings.warn(f"torch.compile of a fused kernel failed, using eager kernels: {exc!r:.300}", stacklevel=2)
+        _COMPILE_FAILED.add(name)
         return fn(*args)
