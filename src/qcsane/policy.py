@@ -50,35 +50,39 @@ class NumpyPolicy:
             self.mu_head = (view(actor.mu_head.weight), view(actor.mu_head.bias))
             self.log_std_head = (view(actor.log_std_head.weight), view(actor.log_std_head.bias))
 
+    # Activations are kept feature-major ([features, ...] contiguous) so every product is
+    # W @ X with both operands contiguous: OpenBLAS is 3-5x slower on X @ W.T at these sizes.
     def _spiking_mu(self, obs: np.ndarray) -> np.ndarray:
         c, T, B = self.neurons, self.spike_ts, obs.shape[0]
         act = np.exp(-(1.0 / 2.0) * (obs[:, :, None] - self.mean) ** 2 / self.std**2).reshape(B, -1)
+        act = np.ascontiguousarray(act.T)  # [N, B]
         volt = np.zeros_like(act)
-        x = np.empty((T, B, act.shape[1]), dtype=act.dtype)
+        x = np.empty((act.shape[0], T, B), dtype=act.dtype)
         for t in range(T):
             volt = volt + act
-            x[t] = volt > c.encoder_threshold
-            volt = volt - x[t] * c.encoder_threshold
+            x[:, t] = volt > c.encoder_threshold
+            volt = volt - x[:, t] * c.encoder_threshold
         for w, b in self.layers:
-            syn = (x.reshape(T * B, -1) @ w.T + b).reshape(T, B, -1)
-            cur = np.zeros_like(syn[0])
+            syn = (w @ x.reshape(x.shape[0], T * B) + b[:, None]).reshape(-1, T, B)
+            cur = np.zeros_like(syn[:, 0])
             volt = np.zeros_like(cur)
             spike = np.zeros_like(cur)
             x = np.empty_like(syn)
             for t in range(T):
-                cur = cur * c.current_decay + syn[t]
+                cur = cur * c.current_decay + syn[:, t]
                 volt = volt * c.voltage_decay * (1.0 - spike) + cur
                 spike = (volt > c.threshold).astype(syn.dtype)
-                x[t] = spike
-        rates = x.mean(0).reshape(B, *self.dec_w.shape)
+                x[:, t] = spike
+        rates = x.mean(1).T.reshape(B, *self.dec_w.shape)
         return (rates * self.dec_w).sum(-1) + self.dec_b
 
     def _mlp(self, layers, x: np.ndarray, final_activation: bool) -> np.ndarray:
+        h = np.ascontiguousarray(x.T)
         for i, (w, b) in enumerate(layers):
-            x = x @ w.T + b
+            h = w @ h + b[:, None]
             if i < len(layers) - 1 or final_activation:
-                x = self.act_fn(x)
-        return x
+                h = self.act_fn(h)
+        return h.T
 
     def act(self, obs: np.ndarray, eps: np.ndarray | None = None) -> np.ndarray:
         """Deterministic action act_limit tanh(mu) or, with eps, act_limit tanh(mu + std eps)."""
@@ -86,9 +90,9 @@ class NumpyPolicy:
             mu = self._spiking_mu(obs)
             log_std = None if eps is None else self._mlp(self.log_std, obs, False)
         else:
-            h = self._mlp(self.trunk, obs, True)
-            mu = h @ self.mu_head[0].T + self.mu_head[1]
-            log_std = None if eps is None else h @ self.log_std_head[0].T + self.log_std_head[1]
+            h = np.ascontiguousarray(self._mlp(self.trunk, obs, True).T)
+            mu = (self.mu_head[0] @ h).T + self.mu_head[1]
+            log_std = None if eps is None else (self.log_std_head[0] @ h).T + self.log_std_head[1]
         if eps is not None and log_std is not None:
             mu = mu + np.exp(np.clip(log_std, LOG_STD_MIN, LOG_STD_MAX)) * eps
         return self.act_limit * np.tanh(mu)
