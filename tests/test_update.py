@@ -59,9 +59,10 @@ def test_actor_loss_does_not_touch_critic_gradients(walker_spec) -> None:
         torch.testing.assert_close(p.grad, q.grad, rtol=1e-5, atol=1e-7)
 
 
-def test_update_is_deterministic_given_seed_and_noise(walker_spec) -> None:
-    a = QCSANE(walker_spec, Config.preset("qc-sane", seed=3, **SMALL))
-    b = QCSANE(walker_spec, Config.preset("qc-sane", seed=3, **SMALL))
+@pytest.mark.parametrize("compile", [False, True])
+def test_update_is_deterministic_given_seed_and_noise(walker_spec, compile) -> None:
+    a = QCSANE(walker_spec, Config.preset("qc-sane", seed=3, **{**SMALL, "compile": compile}))
+    b = QCSANE(walker_spec, Config.preset("qc-sane", seed=3, **{**SMALL, "compile": compile}))
     batch = random_batch(walker_spec, 16)
     noise = a.draw_noise(16)
     a.update(batch, noise)
