@@ -15,14 +15,14 @@ from typing import Any, TypeVar
 
 import torch
 
-F = TypeVar("F", bound=Callable[..., Any])
+KernelFn = TypeVar("KernelFn", bound=Callable[..., Any])
 
 KERNELS: dict[str, Callable[..., Any]] = {}
 _COMPILED: dict[str, Any] = {}
 _COMPILE_FAILED: set[str] = set()  # kernels that failed to compile here: eager from then on
 
 
-def kernel(fn: F) -> F:
+def kernel(fn: KernelFn) -> KernelFn:
     """Register ``fn`` as a kernel under its own name."""
     KERNELS[fn.__name__] = fn
     return fn

@@ -36,6 +36,11 @@ def pick(param: Tensor, member: int | None) -> Tensor:
     return param if member is None else param[member : member + 1]
 
 
+def affine(x: Tensor, weight: Tensor, bias: Tensor) -> Tensor:
+    """x W^T + b for every member: x [members, M, in], weight [members, out, in], bias [members, out]."""
+    return torch.baddbmm(bias.unsqueeze(1), x, weight.transpose(1, 2))
+
+
 class StackedLinear(nn.Module):
     """``members`` independent affine maps, weight [members, out, in] (nn.Linear layout per member)."""
 
@@ -48,8 +53,7 @@ class StackedLinear(nn.Module):
 
     def forward(self, x: Tensor, member: int | None = None) -> Tensor:
         """x [members, M, in] -> [members, M, out]; with ``member``, that member alone (x [1, M, in])."""
-        weight, bias = pick(self.weight, member), pick(self.bias, member)
-        return torch.baddbmm(bias.unsqueeze(1), x, weight.transpose(1, 2))
+        return affine(x, pick(self.weight, member), pick(self.bias, member))
 
 
 class StackedMLP(nn.Module):
@@ -90,7 +94,7 @@ class StackedMLP(nn.Module):
             if i < last or self.final_activation:
                 x = dense_layer(x, weight, bias, self.activation, fused)
             else:
-                x = torch.baddbmm(bias.unsqueeze(1), x, weight.transpose(1, 2))
+                x = affine(x, weight, bias)
         return x
 
 
@@ -222,9 +226,12 @@ class SpikingActor(Actor):
         return [cast(StackedLinear, layer) for layer in self.snn]
 
     # -- the spiking mean path
+    def _receptive_fields(self, member: int | None) -> tuple[Tensor, Tensor]:
+        return pick(self.encoder_mean, member), pick(self.encoder_std, member)
+
     def encoder_spikes(self, obs: Tensor, member: int | None = None) -> Tensor:
         """Encoder spike trains [members, T, B, obs_dim * pop] (layerwise: for inspection, no gradient)."""
-        mean, std = pick(self.encoder_mean, member), pick(self.encoder_std, member)
+        mean, std = self._receptive_fields(member)
         if self.layerwise:
             with torch.no_grad():
                 return encoder_forward(obs, mean, std, self.spike_ts, self.neurons.encoder_threshold)
@@ -234,7 +241,7 @@ class SpikingActor(Actor):
         """Firing rates [members, B, act_dim * pop] of the output population."""
         if self.layerwise:
             layers = [(pick(layer.weight, member), pick(layer.bias, member)) for layer in self.snn_layers]
-            mean, std = pick(self.encoder_mean, member), pick(self.encoder_std, member)
+            mean, std = self._receptive_fields(member)
             out, layer_rates = layerwise_mean_path(
                 obs, mean, std, layers, self.spike_ts, self.neurons, self._use_compiled()
             )

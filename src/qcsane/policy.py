@@ -77,20 +77,21 @@ class NumpyPolicy:
         return (rates * self.dec_w).sum(-1) + self.dec_b
 
     def _mlp(self, layers, x: np.ndarray, final_activation: bool) -> np.ndarray:
+        """x [B, in] -> feature-major output [out, B]."""
         h = np.ascontiguousarray(x.T)
         for i, (w, b) in enumerate(layers):
             h = w @ h + b[:, None]
             if i < len(layers) - 1 or final_activation:
                 h = self.act_fn(h)
-        return h.T
+        return h
 
     def act(self, obs: np.ndarray, eps: np.ndarray | None = None) -> np.ndarray:
         """Deterministic action act_limit tanh(mu) or, with eps, act_limit tanh(mu + std eps)."""
         if self.spiking:
             mu = self._spiking_mu(obs)
-            log_std = None if eps is None else self._mlp(self.log_std, obs, False)
+            log_std = None if eps is None else self._mlp(self.log_std, obs, False).T
         else:
-            h = np.ascontiguousarray(self._mlp(self.trunk, obs, True).T)
+            h = self._mlp(self.trunk, obs, True)
             mu = (self.mu_head[0] @ h).T + self.mu_head[1]
             log_std = None if eps is None else (self.log_std_head[0] @ h).T + self.log_std_head[1]
         if eps is not None and log_std is not None:
