@@ -15,7 +15,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from qcsane.logger import read_csv  # noqa: E402
+from qcsane.files import read_csv  # noqa: E402
 
 
 def main(root: str, out: str) -> None:

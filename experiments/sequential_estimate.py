@@ -15,8 +15,8 @@ from pathlib import Path
 import torch
 
 from qcsane import QCSANE
-from qcsane import robustness as rb
 from qcsane.evaluation import run_episodes_sequential
+from qcsane.studies import robustness as rb
 
 
 def main(run: str, count: int = 20) -> None:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from qcsane.logger import read_csv
+from qcsane.files import read_csv
 
 
 def main(root: str, target: float | None = None) -> None:

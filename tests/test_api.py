@@ -6,24 +6,22 @@ import numpy as np
 import pytest
 import torch
 
-from qcsane import QCSANE, Config
-from qcsane.agent import ModelError
+from qcsane import QCSANE, Config, ModelError, Runtime, bench
 from qcsane.envs import EnvError, check_env_id
 from qcsane.evaluation import Episode, epoch_test_episodes, run_episodes, run_episodes_sequential
 
 ENV = "InvertedPendulum-v5"
-SMALL = dict(hidden_sizes=(32, 32), device="cpu", batch_size=16, replay_size=200, compile=False)
+SMALL = dict(hidden_sizes=(32, 32), batch_size=16, replay_size=200)
+CPU = Runtime("cpu", "stacked")
 
 
 def trained_agent(preset: str = "qc-sane") -> QCSANE:
-    from conftest import random_batch
-
-    agent = QCSANE(ENV, Config.preset(preset, **SMALL))
+    agent = QCSANE(ENV, Config.preset(preset, **SMALL), CPU)
     rng = np.random.default_rng(0)
     for _ in range(100):
         agent.normalizer.observe(rng.standard_normal(4) * 0.2)
     for step in range(5):
-        agent.update(random_batch(agent.spec, 16, seed=step))
+        agent.update(bench.random_batch(agent.spec, 16, seed=step, done_fraction=0.1))
     agent.select([0.0, 1.0, 0.5][: agent.config.n_agents])
     return agent
 
@@ -31,7 +29,8 @@ def trained_agent(preset: str = "qc-sane") -> QCSANE:
 def test_save_load_round_trip_acts_identically(tmp_path) -> None:
     agent = trained_agent()
     agent.save(tmp_path / "m.pt")
-    loaded = QCSANE.load(tmp_path / "m.pt", device="cpu")
+    loaded = QCSANE.load(tmp_path / "m.pt", device="cpu", runtime=Runtime(backend="compiled"))
+    assert loaded.runtime == Runtime("cpu", "compiled")  # another backend than it was trained with
     assert loaded.selected == agent.selected == 1
     obs = np.random.default_rng(1).standard_normal((7, 4))
     np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], agent.predict(obs, deterministic=True)[0])
@@ -58,14 +57,26 @@ def test_predict_single_and_batch_and_bad_input() -> None:
         agent.predict(np.array([0.0, np.nan, 0.0, 0.0]))
 
 
-def test_sb3_evaluate_policy_works_on_our_model() -> None:
+def test_sb3_evaluate_policy_plays_the_episodes_predict_plays() -> None:
+    """SB3's evaluate_policy on our model returns exactly the returns of stepping predict by hand."""
+    import gymnasium as gym
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.evaluation import evaluate_policy
 
     agent = trained_agent()
-    venv = make_vec_env(ENV, n_envs=2, seed=0)
-    mean, std = evaluate_policy(agent, venv, n_eval_episodes=4, deterministic=True)
-    assert np.isfinite(mean) and mean > 0
+    venv = make_vec_env(ENV, n_envs=1, seed=5)
+    returns, lengths = evaluate_policy(agent, venv, n_eval_episodes=3, deterministic=True, return_episode_rewards=True)
+    env, by_hand = gym.make(ENV), []
+    obs, _ = env.reset(seed=5)  # SB3 seeds the first reset with seed + rank, later ones continue its stream
+    for _ in range(3):
+        total, done = 0.0, False
+        while not done:
+            obs, reward, terminated, truncated, _ = env.step(agent.predict(obs, deterministic=True)[0])
+            total, done = total + float(reward), terminated or truncated
+        by_hand.append(total)
+        obs, _ = env.reset()
+    np.testing.assert_allclose(returns, by_hand)
+    assert len(set(lengths)) > 1 or lengths[0] > 1
 
 
 def test_batched_test_episodes_equal_sequential_ones() -> None:
@@ -78,7 +89,7 @@ def test_batched_test_episodes_equal_sequential_ones() -> None:
 
 
 def test_batched_equals_sequential_on_hopper_with_corruption() -> None:
-    agent = QCSANE("Hopper-v5", Config.preset("qc-sane", **SMALL))
+    agent = QCSANE("Hopper-v5", Config.preset("qc-sane", **SMALL), CPU)
 
     def corrupt(o, rng):
         o = o.copy()

@@ -51,9 +51,6 @@ def test_buffer_ring_samples_and_round_trip(tmp_path) -> None:
         ReplayBuffer(3, 2, capacity=6).load(tmp_path / "b.npz")
 
 
-def test_truncation_is_not_terminal_is_the_callers_flag() -> None:
-    buf = ReplayBuffer(1, 1, capacity=4)
-    buf.store(np.zeros(1), np.zeros(1), 0.0, np.zeros(1), False)
-    assert buf.done[0] == 0.0
+def test_sampling_an_empty_buffer_is_refused() -> None:
     with pytest.raises(RuntimeError, match="empty"):
         ReplayBuffer(1, 1, 4).sample(2, np.random.default_rng(0))

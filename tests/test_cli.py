@@ -7,7 +7,10 @@ import os
 
 import pytest
 
-from qcsane.cli import build_parser, config_from_args, main
+from qcsane import __version__
+from qcsane.cli import build_parser, main
+from qcsane.cli.common import config_from_args
+from qcsane.files import read_csv
 
 TRAIN = [
     "train",
@@ -38,14 +41,19 @@ TRAIN = [
     "100",
     "--device",
     "cpu",
-    "--no-progress",
+    "--backend",
+    "stacked",
 ]
 
 
+@pytest.mark.slow
 def test_train_info_evaluate_resume(tmp_path, capsys) -> None:
     out = tmp_path / "run"
     assert main(TRAIN + ["--out", str(out)]) == 0
-    assert "run directory" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "run directory" in printed
+    # not a terminal: progress comes as plain lines, no redraws
+    assert "train: step 100/200" in printed and "\x1b" not in printed and "\r" not in printed
     cfg = json.loads((out / "config.json").read_text())["config"]
     assert cfg["hidden_sizes"] == [16, 16] and cfg["critic_loss"] == "mse" and cfg["epochs"] == 2
     assert main(["info", str(out)]) == 0
@@ -57,7 +65,16 @@ def test_train_info_evaluate_resume(tmp_path, capsys) -> None:
     assert main(TRAIN + ["--out", str(out)]) == 2
     assert "exists; pass resume or overwrite" in capsys.readouterr().err
     # resume of a finished run trains no further and keeps its metrics
+    metrics = read_csv(out / "metrics.csv")
     assert main(["train", "--resume", str(out), "--no-progress"]) == 0
+    assert read_csv(out / "metrics.csv") == metrics
+    # with a larger budget it goes on from there: the first epochs stay as they were
+    assert main(["train", "--resume", str(out), "--no-progress", "--total-steps", "300"]) == 0
+    longer = read_csv(out / "metrics.csv")
+    assert longer[:2] == metrics and [r["step"] for r in longer] == ["100", "200", "300"]
+    # flags that would change the recorded settings are refused, by name
+    assert main(["train", "--resume", str(out), "--seed", "3", "--n-agents", "2"]) == 2
+    assert "remove --n-agents, --seed" in capsys.readouterr().err
 
 
 def test_flags_override_config_file_which_overrides_the_variant(tmp_path) -> None:
@@ -77,11 +94,16 @@ def test_flags_override_config_file_which_overrides_the_variant(tmp_path) -> Non
             "0.5",
         ]
     )
-    cfg = config_from_args(args)
+    cfg, runtime = config_from_args(args)
     assert (cfg.n_agents, cfg.seed, cfg.quantiles) == (4, 5, (0.2, 0.8, 0.5))
     args = build_parser().parse_args(["train", "--variant", "sac", "--total-steps", "25000"])
-    cfg = config_from_args(args)
+    cfg, _ = config_from_args(args)
     assert (cfg.actor, cfg.epochs) == ("mlp", 3)
+    # an older config file's runtime keys set the runtime, and flags override them
+    (tmp_path / "old.json").write_text('{"device": "cpu", "compile": false, "seed": 1}')
+    args = build_parser().parse_args(["train", "--config", str(tmp_path / "old.json"), "--device", "auto"])
+    cfg, runtime = config_from_args(args)
+    assert cfg.seed == 1 and (runtime.device, runtime.backend) == ("auto", "stacked")
 
 
 @pytest.mark.parametrize(
@@ -95,6 +117,8 @@ def test_flags_override_config_file_which_overrides_the_variant(tmp_path) -> Non
         (["evaluate", "{tmp}/none.pt"], "no model"),
         (["info", "{tmp}"], "not a run directory"),
         (["bench", "--batch", "0"], "--batch must be at least 1"),
+        (["train", "--env", "InvertedPendulum-v5", "--threads", "0", "--out", "{tmp}/e"], "--threads must be"),
+        (["train", "--env", "InvertedPendulum-v5", "--total-steps", "0", "--out", "{tmp}/f"], "--total-steps"),
     ],
 )
 def test_bad_input_gives_one_clear_error(tmp_path, capsys, argv, message) -> None:
@@ -103,6 +127,36 @@ def test_bad_input_gives_one_clear_error(tmp_path, capsys, argv, message) -> Non
     assert message in err and len(err.splitlines()) == 1, err
 
 
+def test_enumerated_fields_offer_their_choices(capsys) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        main(["train", "--env", "X", "--critic-loss", "huber"])
+    assert exit_info.value.code == 2
+    assert "invalid choice: 'huber'" in capsys.readouterr().err
+
+
+def test_version_and_user_facing_help(capsys) -> None:
+    with pytest.raises(SystemExit):
+        main(["--version"])
+    assert capsys.readouterr().out.strip() == f"qcsane {__version__}"
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    text = capsys.readouterr().out
+    assert "QC_SANE" in text and "robustness" in text and "thin function" not in text
+
+
+def test_a_bug_shows_its_traceback_and_exit_status_1(monkeypatch, capsys) -> None:
+    import qcsane.cli.evaluate as evaluate
+
+    def broken(args):
+        raise ZeroDivisionError("boom")
+
+    monkeypatch.setattr(evaluate, "cmd_info", broken)
+    assert main(["info", "anything"]) == 1
+    err = capsys.readouterr().err
+    assert "Traceback" in err and "ZeroDivisionError: boom" in err and "a bug" in err
+
+
+@pytest.mark.slow
 def test_bench_json_has_the_documented_keys(capsys) -> None:
     argv = [
         "bench",
@@ -124,7 +178,8 @@ def test_bench_json_has_the_documented_keys(capsys) -> None:
     result = json.loads(capsys.readouterr().out)
     for key in (
         "fast_ms_per_update",
-        "naive_ms_per_update",
+        "reference_ms_per_update",
+        "backends_ms_per_update",
         "speedup",
         "gflop_per_update",
         "achieved_gflops",
@@ -136,8 +191,10 @@ def test_bench_json_has_the_documented_keys(capsys) -> None:
     ):
         assert key in result, key
     assert result["speedup"] > 0 and result["gflop_per_update"] > 0
+    assert set(result["backends_ms_per_update"]) == {"stacked", "compiled", "reference"}
 
 
+@pytest.mark.slow
 def test_video_of_the_selected_agent(tmp_path) -> None:
     os.environ.setdefault("MUJOCO_GL", "egl")
     import gymnasium as gym
@@ -150,9 +207,9 @@ def test_video_of_the_selected_agent(tmp_path) -> None:
     except Exception as exc:  # no EGL/OSMesa on this machine
         pytest.skip(f"MuJoCo cannot render here: {exc}")
     from qcsane import QCSANE, Config
-    from qcsane.video import record_video
+    from qcsane.studies.video import record_video
 
-    agent = QCSANE("InvertedPendulum-v5", Config.preset("sac", hidden_sizes=(8, 8), max_ep_len=20, device="cpu"))
+    agent = QCSANE("InvertedPendulum-v5", Config.preset("sac", hidden_sizes=(8, 8), max_ep_len=20), device="cpu")
     path = tmp_path / "v.mp4"
     record_video(agent, "InvertedPendulum-v5", path, seed=0)
     assert path.stat().st_size > 1000

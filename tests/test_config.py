@@ -7,6 +7,7 @@ import math
 import pytest
 
 from qcsane.config import PRESETS, Config, ConfigError, field_docs
+from qcsane.runtime import Runtime
 
 
 def test_table_one_defaults() -> None:
@@ -45,7 +46,6 @@ def test_presets() -> None:
         (dict(hidden_sizes=(64, -1)), "hidden_sizes"),
         (dict(batch_size=-5), "batch_size"),
         (dict(activation="tanh"), "activation"),
-        (dict(device="tpu"), "device"),
         (dict(gamma=1.5), "gamma"),
         (dict(mean_range=(3, -3)), "mean_range"),
         (dict(critic_loss="tqc", tqc_quantiles=2, drop_per_net=2), "drop_per_net"),
@@ -66,3 +66,23 @@ def test_unknown_preset_and_field() -> None:
 def test_json_round_trip() -> None:
     c = Config.preset("popsan-quantile", quantiles=(0.1, 0.9, 0.2, 0.8))
     assert Config.from_dict(c.to_dict()) == c
+
+
+def test_runtime_is_validated_and_not_part_of_the_config() -> None:
+    assert Runtime().backend == "compiled" and Runtime("cpu", "stacked").compiled is False
+    for kwargs, match in [
+        (dict(device="tpu"), "device"),
+        (dict(backend="jit"), "backend"),
+        (dict(threads=0), "threads"),
+    ]:
+        with pytest.raises(ConfigError, match=match):
+            Runtime(**kwargs)
+    assert "device" not in Config().to_dict() and "compile" not in Config().to_dict()
+
+
+def test_older_configs_with_runtime_fields_still_load() -> None:
+    """Runs written before the runtime split stored device, fast and compile among the fields."""
+    old = {**Config(seed=4).to_dict(), "device": "cpu", "fast": True, "compile": False}
+    assert Config.from_dict(old) == Config(seed=4)
+    assert Runtime.from_legacy(old) == Runtime(device="cpu", backend="stacked")
+    assert Runtime.from_legacy({}) == Runtime()

@@ -6,10 +6,17 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from qcsane import kernels, spiking
-from qcsane.dense import dense_layer
-from qcsane.networks import SpikingActor
-from qcsane.spiking import NEURONS, encode_stepwise, encoder_step_weights, receptive_fields
+from qcsane import Config, Model
+from qcsane.envs import SpaceSpec
+from qcsane.fast import kernels, spiking
+from qcsane.fast.dense import dense_layer
+from qcsane.fast.spiking import encoder_step_weights
+from qcsane.neurons import NEURONS, receptive_fields
+from qcsane.nn.actors import SpikingActor
+from qcsane.reference import PopSANAgent, PseudoEncoderSpike
+from qcsane.runtime import Runtime
+
+COMPILE = [False, pytest.param(True, marks=pytest.mark.slow)]
 
 
 def _stack(seed: int, members: int = 3, rows: int = 40, fan_in: int = 12, fan_out: int = 9):
@@ -21,7 +28,7 @@ def _stack(seed: int, members: int = 3, rows: int = 40, fan_in: int = 12, fan_ou
 
 
 @pytest.mark.parametrize("activation", ["selu", "relu"])
-@pytest.mark.parametrize("compiled", [False, True])
+@pytest.mark.parametrize("compiled", COMPILE)
 def test_dense_layer_matches_autograd(activation, compiled) -> None:
     x, w, b = _stack(0)
     reference = {"selu": F.selu, "relu": F.relu}[activation](torch.baddbmm(b.unsqueeze(1), x, w.transpose(1, 2)))
@@ -45,59 +52,74 @@ def test_dense_layer_refuses_an_unknown_activation() -> None:
 def test_encoder_step_weights_sum_the_adjoint_recurrence() -> None:
     """d(sum_t G_t . s_t)/da through the stepwise straight-through encoder is sum_t w_t G_t."""
     act = torch.rand(2, 5, 7, dtype=torch.float64, requires_grad=True)
-    spikes = encode_stepwise(act, 6)
-    upstream = torch.randn_like(spikes)
-    (grad,) = torch.autograd.grad(spikes, act, upstream)
+    volt, spikes = torch.zeros_like(act), []
+    for _ in range(6):  # the published recurrence, autograd through the reference's pseudo-spike
+        volt = volt + act
+        spikes.append(PseudoEncoderSpike.apply(volt))
+        volt = volt - spikes[-1] * NEURONS.encoder_threshold
+    upstream = torch.randn(6, 2, 5, 7, dtype=torch.float64)
+    (grad,) = torch.autograd.grad(torch.stack(spikes), act, upstream)
     weights = torch.tensor(encoder_step_weights(6, NEURONS.encoder_threshold), dtype=torch.float64)
-    torch.testing.assert_close(grad, (upstream * weights.view(1, -1, 1, 1)).sum(1), rtol=1e-13, atol=1e-13)
+    torch.testing.assert_close(grad, (upstream * weights.view(-1, 1, 1, 1)).sum(0), rtol=1e-13, atol=1e-13)
 
 
-@pytest.mark.parametrize("compiled", [False, True])
-def test_layerwise_mean_path_gradients_match_the_stepwise_order(compiled) -> None:
+def reference_agents(actor: SpikingActor) -> list[PopSANAgent]:
+    config = Config(hidden_sizes=tuple(layer.bias.shape[1] for layer in actor.snn_layers[:-1]), activation="selu")
+    agents = []
+    for m in range(actor.members):
+        agent = PopSANAgent(actor.obs_dim, actor.act_dim, config, 1.0).double()
+        agent.load_state_dict(actor.member_state(m))
+        agents.append(agent)
+    return agents
+
+
+@pytest.mark.parametrize("compiled", COMPILE)
+def test_layerwise_mean_path_gradients_match_the_stepwise_reference(compiled) -> None:
     """Every parameter's gradient, 3 agents, firing-heavy weights (float64, so no spike flips)."""
     torch.manual_seed(3)
-    fast = SpikingActor(3, 5, 2, hidden_sizes=(16, 12), layerwise=True, compiled=compiled).double()
-    slow = SpikingActor(3, 5, 2, hidden_sizes=(16, 12), layerwise=False).double()
+    fast = SpikingActor(3, 5, 2, hidden_sizes=(16, 12), compiled=compiled).double()
     with torch.no_grad():
         for p in fast.snn.parameters():
             p.mul_(3.0)
-    slow.load_state_dict(fast.state_dict())
+    agents = reference_agents(fast)
     obs = torch.randn(3, 8, 5, dtype=torch.float64)
     upstream = torch.randn(3, 8, 20, dtype=torch.float64)
-    for actor in (fast, slow):
-        (actor.output_rates(obs) * upstream).sum().backward()
+    (fast.output_rates(obs) * upstream).sum().backward()
     assert 0.05 < float(fast.last_firing_rates[0]) < 0.95, "the test needs neurons that fire and ones that don't"
-    for (name, pf), ps in zip(fast.named_parameters(), slow.parameters()):
-        if name.startswith(("log_std", "decoder")):  # not on the path to the rates
-            continue
-        torch.testing.assert_close(pf.grad, ps.grad, rtol=1e-9, atol=1e-12, msg=name)
-    for rf, rs in zip(fast.last_firing_rates, slow.last_firing_rates):
-        torch.testing.assert_close(rf, rs)
+    for m, agent in enumerate(agents):
+        (agent.output_rates(obs[m]) * upstream[m]).sum().backward()
+        for name, p in agent.named_parameters():
+            if name.startswith(("log_std", "decoder")):  # not on the path to the rates
+                continue
+            torch.testing.assert_close(fast.member_grad(m, name), p.grad, rtol=1e-9, atol=1e-12, msg=name)
 
 
-def test_receptive_fields_and_encoder_agree_between_orders() -> None:
-    actor = SpikingActor(2, 4, 1, hidden_sizes=(8,), layerwise=True).double()
+def test_receptive_fields_and_encoder_agree_with_the_reference() -> None:
+    actor = SpikingActor(2, 4, 1, hidden_sizes=(8,)).double()
     obs = torch.randn(2, 6, 4, dtype=torch.float64)
-    fast = actor.encoder_spikes(obs)
-    actor.layerwise = False
-    torch.testing.assert_close(fast, actor.encoder_spikes(obs))
+    spikes = actor.encoder_spikes(obs)
+    for m, agent in enumerate(reference_agents(actor)):
+        torch.testing.assert_close(spikes[m], torch.stack(agent.encode(obs[m])).detach())
     assert receptive_fields(obs, actor.encoder_mean, actor.encoder_std).shape == (2, 6, 40)
 
 
-def test_compiled_inference_is_scoped(monkeypatch) -> None:
-    """Passes without gradient use eager kernels unless inside compiled_inference (then restored)."""
+def test_fixed_shapes_scope_compiles_passes_without_gradient(monkeypatch) -> None:
+    """Passes without gradient use eager kernels unless inside fixed_shapes (then restored)."""
     calls: list[tuple[str, bool]] = []
-    real = spiking.run_kernel
-    monkeypatch.setattr(
-        spiking, "run_kernel", lambda name, compiled, *a: calls.append((name, compiled)) or real(name, False, *a)
-    )
+    real = kernels.Kernel.__call__
+
+    def spy(self, compiled, *args):
+        calls.append((self.__name__, compiled))
+        return real(self, False, *args)
+
+    monkeypatch.setattr(kernels.Kernel, "__call__", spy)
     actor = SpikingActor(1, 3, 1, hidden_sizes=(8,), compiled=True)
     obs = torch.randn(1, 2, 3)
     with torch.no_grad():
         actor(obs)
         assert calls and not any(c for _, c in calls)
         calls.clear()
-        with actor.compiled_inference():
+        with actor.fixed_shapes():
             actor(obs)
         assert calls and all(c for _, c in calls)
         calls.clear()
@@ -112,22 +134,27 @@ def test_a_failing_compiler_warns_once_and_falls_back_to_eager(monkeypatch) -> N
 
         return call
 
-    monkeypatch.setattr(kernels, "_COMPILED", {})
-    monkeypatch.setattr(kernels, "_COMPILE_FAILED", set())
+    for k in kernels.KERNELS:
+        monkeypatch.setattr(k, "compiled_fn", None)
+        monkeypatch.setattr(k, "failed", False)
+    monkeypatch.setattr(kernels, "_warned", False)
     monkeypatch.setattr(torch, "compile", broken)
     syn, bias = torch.randn(1, 3, 4, 5), torch.randn(1, 5)
     with pytest.warns(UserWarning, match="no C.. compiler"):
-        spikes = kernels.run_kernel("lif_spikes", True, syn, bias, NEURONS)
+        spikes = spiking.lif_spikes(True, syn, bias, NEURONS)
     assert kernels.compile_failed()
-    torch.testing.assert_close(spikes, spiking.lif_spikes(syn, bias, NEURONS))
+    torch.testing.assert_close(spikes, spiking.lif_spikes.fn(syn, bias, NEURONS))
     import warnings
+
+    from qcsane.fast.dense import bias_relu
 
     with warnings.catch_warnings():  # once per process, not per kernel or call
         warnings.simplefilter("error")
-        kernels.run_kernel("lif_spikes", True, syn, bias, NEURONS)
-        kernels.run_kernel("bias_relu", True, syn[0], bias)
+        spiking.lif_spikes(True, syn, bias, NEURONS)
+        bias_relu(True, syn[0], bias)
 
 
+@pytest.mark.slow
 def test_compiled_kernels_serve_many_shapes_without_recompiling_each() -> None:
     """Agents of different sizes in one process (a sweep) share the kernels' compiled graphs.
 
@@ -136,22 +163,19 @@ def test_compiled_kernels_serve_many_shapes_without_recompiling_each() -> None:
     """
     from torch._dynamo.eval_frame import _debug_get_cache_entry_list
 
-    from qcsane.agent import QCSANE
-    from qcsane.config import Config
-    from qcsane.envs import SpaceSpec
-
     spec = SpaceSpec("test", 5, 2, (-1.0,) * 2, (1.0,) * 2)
 
     def graphs() -> dict[str, int]:
         return {
-            name: len(_debug_get_cache_entry_list(fn.__code__))
-            for name, fn in kernels.KERNELS.items()
-            if name in kernels._COMPILED
+            k.__name__: len(_debug_get_cache_entry_list(k.fn.__code__))
+            for k in kernels.KERNELS
+            if k.compiled_fn is not None
         }
 
     counts = []
     for n, hidden, batch in [(2, (12, 10), 8), (3, (16, 11), 12), (4, (9, 7), 6)]:
-        agent = QCSANE(spec, Config(n_agents=n, hidden_sizes=hidden, batch_size=batch, replay_size=64))
+        config = Config(n_agents=n, hidden_sizes=hidden, batch_size=batch, replay_size=64)
+        agent = Model(spec, config, Runtime(device="cpu", backend="compiled"))
         rng = torch.Generator().manual_seed(n)
         agent.update(
             {

@@ -1,24 +1,32 @@
-"""Parity with the published spiking actor: every reference file in QCSANE_GOLDEN_DIR."""
+"""Parity with the published spiking actor: the stacked actor and the reference, on every golden file.
+
+The files ship in tests/data/golden; $QCSANE_GOLDEN_DIR adds further directories (separated by
+the path separator) of the same format.
+"""
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 import torch
 
-from qcsane.networks import SpikingActor
+from qcsane.nn.actors import SpikingActor
+from qcsane.reference import PopSANAgent
 
-GOLDEN_DIR = Path(os.environ.get("QCSANE_GOLDEN_DIR", Path(__file__).resolve().parents[2] / "shared" / "golden"))
-FILES = sorted(GOLDEN_DIR.glob("*.npz"))
+DIRS = [Path(__file__).parent / "data" / "golden"] + [
+    Path(d) for d in os.environ.get("QCSANE_GOLDEN_DIR", "").split(os.pathsep) if d
+]
+FILES = sorted(f for d in DIRS for f in d.glob("*.npz"))
 OUTPUTS = ("encoder_spikes", "output_rates", "mu", "log_std", "logp", "action", "deterministic_action")
 RTOL = 1e-9
 
 
 def test_golden_files_present() -> None:
-    assert FILES, f"no *.npz reference files in {GOLDEN_DIR} (set QCSANE_GOLDEN_DIR)"
+    assert len([f for f in FILES if f.parent == DIRS[0]]) >= 2, f"reference files missing from {DIRS[0]}"
 
 
 def assert_close(name: str, got: np.ndarray, ref: np.ndarray) -> None:
@@ -28,79 +36,96 @@ def assert_close(name: str, got: np.ndarray, ref: np.ndarray) -> None:
     assert err <= RTOL, f"{name}: relative error {err:.3e} > {RTOL:g}"
 
 
-def run_case(path: Path, layerwise: bool, members: int) -> None:
+def load_case(path: Path):
     data = np.load(path, allow_pickle=False)
     scalar = lambda key: data[key].item()  # noqa: E731
-    obs_dim, act_dim = int(scalar("obs_dim")), int(scalar("act_dim"))
-    actor = SpikingActor(
-        members=members,
-        obs_dim=obs_dim,
-        act_dim=act_dim,
+    hp = SimpleNamespace(
+        obs_dim=int(scalar("obs_dim")),
+        act_dim=int(scalar("act_dim")),
         act_limit=float(scalar("act_limit")),
         encoder_pop_dim=int(scalar("encoder_pop_dim")),
         decoder_pop_dim=int(scalar("decoder_pop_dim")),
-        hidden_sizes=[int(h) for h in np.atleast_1d(data["hidden_sizes"])],
+        hidden_sizes=tuple(int(h) for h in np.atleast_1d(data["hidden_sizes"])),
         spike_ts=int(scalar("spike_ts")),
         mean_range=tuple(float(x) for x in data["mean_range"]),
         encoder_std=float(scalar("encoder_std")),
         activation=str(scalar("log_std_activation")),
-        layerwise=layerwise,
-    ).double()
-    params = {k[len("param/") :]: torch.from_numpy(data[k]) for k in data.files if k.startswith("param/")}
-    expected = set(actor.published_names())
-    assert set(params) == expected, (
-        f"{path.name}: parameter names differ: extra {sorted(set(params) - expected)}, "
-        f"missing {sorted(expected - set(params))}"
     )
-    for m in range(members):
-        actor.load_published(m, params)
+    params = {k[len("param/") :]: torch.from_numpy(data[k]) for k in data.files if k.startswith("param/")}
+    return data, hp, params
 
-    obs = torch.from_numpy(data["obs"])
-    eps = torch.from_numpy(data["eps"])
-    assert obs.shape[1] == obs_dim and eps.shape == (obs.shape[0], act_dim), f"{path.name}: bad obs/eps shapes"
-    obs_n, eps_n = obs.expand(members, *obs.shape), eps.expand(members, *eps.shape)
-    spikes = actor.encoder_spikes(obs_n)  # [n, T, B, N] -> published [B, N, T]
-    rates = actor.output_rates(obs_n)
-    mu, log_std = actor.mean_and_log_std(obs_n)
-    action, logp = actor(obs_n, eps=eps_n)
-    det, _ = actor(obs_n, deterministic=True, with_logprob=False)
-    clamped = torch.clamp(log_std, -20.0, 2.0)
-    got = {
-        "encoder_spikes": spikes.permute(0, 2, 3, 1),
-        "output_rates": rates,
-        "mu": mu,
-        "log_std": clamped,
-        "logp": logp,
-        "action": action,
-        "deterministic_action": det,
-    }
+
+def check_outputs_and_gradients(path, data, got: dict[str, torch.Tensor], members: int, grad_of) -> None:
+    """``got`` [members, ...] against the file; then the gradients of the file's scalar loss."""
     for m in range(members):
         for name in OUTPUTS:
             assert_close(f"{path.name} member {m} {name}", got[name][m].detach().numpy(), data[name])
-
     g = lambda key: torch.from_numpy(data[key]).expand(members, *data[key].shape)  # noqa: E731
     loss = (
-        (mu * g("grad_out_mu")).sum()
-        + (clamped * g("grad_out_log_std")).sum()
-        + (logp * g("grad_out_logp")).sum()
-        + (action * g("grad_out_action")).sum()
+        (got["mu"] * g("grad_out_mu")).sum()
+        + (got["log_std"] * g("grad_out_log_std")).sum()
+        + (got["logp"] * g("grad_out_logp")).sum()
+        + (got["action"] * g("grad_out_action")).sum()
     )
     assert_close(f"{path.name} loss", loss.detach().numpy() / members, data["loss"])
-    actor.zero_grad()
     loss.backward()
-    for name in expected:
-        ref = data[f"grad/{name}"]
-        for m in range(members):
-            assert_close(f"{path.name} member {m} grad/{name}", actor.published_grad(m, name).numpy(), ref)
+    for key in data.files:
+        if key.startswith("grad/"):
+            for m in range(members):
+                assert_close(f"{path.name} member {m} {key}", grad_of(m, key[len("grad/") :]).numpy(), data[key])
+
+
+def run_stacked(path: Path, members: int) -> None:
+    data, hp, params = load_case(path)
+    kw = {k: v for k, v in vars(hp).items() if k not in ("obs_dim", "act_dim")}
+    actor = SpikingActor(members, hp.obs_dim, hp.act_dim, **kw).double()
+    expected = set(actor.layout())
+    assert set(params) == expected, f"{path.name}: names differ: {sorted(set(params) ^ expected)}"
+    for m in range(members):
+        actor.load_member_state(m, params)
+    obs, eps = torch.from_numpy(data["obs"]), torch.from_numpy(data["eps"])
+    obs_n, eps_n = obs.expand(members, *obs.shape), eps.expand(members, *eps.shape)
+    mu, log_std = actor.mean_and_log_std(obs_n)
+    action, logp = actor(obs_n, eps=eps_n)
+    got = {
+        "encoder_spikes": actor.encoder_spikes(obs_n).permute(0, 2, 3, 1),  # [n, T, B, N] -> published [B, N, T]
+        "output_rates": actor.output_rates(obs_n),
+        "mu": mu,
+        "log_std": torch.clamp(log_std, -20.0, 2.0),
+        "logp": logp,
+        "action": action,
+        "deterministic_action": actor(obs_n, deterministic=True, with_logprob=False)[0],
+    }
+    check_outputs_and_gradients(path, data, got, members, actor.member_grad)
 
 
 @pytest.mark.parametrize("path", FILES, ids=[p.stem for p in FILES])
-@pytest.mark.parametrize("layerwise", [True, False], ids=["layerwise", "stepwise"])
-def test_parity(path: Path, layerwise: bool) -> None:
-    run_case(path, layerwise, members=1)
+def test_stacked_actor_matches_the_published_actor(path: Path) -> None:
+    run_stacked(path, members=1)
 
 
 @pytest.mark.parametrize("path", FILES[:1], ids=[p.stem for p in FILES[:1]])
 def test_parity_in_a_stacked_ensemble(path: Path) -> None:
     """Each member of a stacked ensemble computes exactly the published single actor."""
-    run_case(path, layerwise=True, members=3)
+    run_stacked(path, members=3)
+
+
+@pytest.mark.parametrize("path", FILES, ids=[p.stem for p in FILES])
+def test_reference_agent_matches_the_published_actor(path: Path) -> None:
+    data, hp, params = load_case(path)
+    agent = PopSANAgent(hp.obs_dim, hp.act_dim, hp, hp.act_limit).double()
+    agent.load_state_dict(params)  # the published names are the reference's own
+    obs, eps = torch.from_numpy(data["obs"]), torch.from_numpy(data["eps"])
+    mu, log_std = agent.mean_and_log_std(obs)
+    action, logp = agent(obs, eps)
+    got = {
+        "encoder_spikes": torch.stack(agent.encode(obs), -1),
+        "output_rates": agent.output_rates(obs),
+        "mu": mu,
+        "log_std": torch.clamp(log_std, -20.0, 2.0),
+        "logp": logp,
+        "action": action,
+        "deterministic_action": agent(obs, None)[0],
+    }
+    grads = dict(agent.named_parameters())
+    check_outputs_and_gradients(path, data, {k: v[None] for k, v in got.items()}, 1, lambda m, k: grads[k].grad)

@@ -6,13 +6,12 @@ import numpy as np
 import pytest
 import torch
 
-from qcsane.agent import QCSANE
-from qcsane.config import Config
+from qcsane import Config, Model
 
 
 @pytest.mark.parametrize("preset", ["qc-sane", "popsan", "sac"])
-def test_numpy_policy_equals_torch_actor(walker_spec, preset) -> None:
-    agent = QCSANE(walker_spec, Config.preset(preset, hidden_sizes=(64, 64), device="cpu")).to(torch.float64)
+def test_numpy_policy_equals_torch_actor(walker_spec, cpu, preset) -> None:
+    agent = Model(walker_spec, Config.preset(preset, hidden_sizes=(64, 64)), cpu).to(torch.float64)
     rng = np.random.default_rng(0)
     obs = rng.standard_normal((32, walker_spec.obs_dim)).clip(-3, 3)
     for member in range(agent.config.n_agents):
@@ -25,12 +24,11 @@ def test_numpy_policy_equals_torch_actor(walker_spec, preset) -> None:
         np.testing.assert_allclose(agent.act_fast(obs, deterministic=False), torch_sto, rtol=1e-9, atol=1e-12)
 
 
-def test_numpy_policy_sees_optimiser_steps(walker_spec) -> None:
-    from conftest import random_batch
-
-    agent = QCSANE(walker_spec, Config(hidden_sizes=(32, 32), batch_size=16, replay_size=64, compile=False))
+def test_numpy_policy_sees_optimiser_steps(walker_spec, batch, cpu) -> None:
+    agent = Model(walker_spec, Config(hidden_sizes=(32, 32), batch_size=16, replay_size=64), cpu)
     obs = np.full((1, walker_spec.obs_dim), 0.5, dtype=np.float32)
-    agent.act_fast(obs, True)  # builds the cached policy
+    before = agent.act_fast(obs, True).copy()  # builds the cached policy
     for _ in range(30):
-        agent.update(random_batch(walker_spec, 16))
+        agent.update(batch(walker_spec, 16))
+    assert not np.allclose(agent.act_fast(obs, True), before)
     np.testing.assert_allclose(agent.act_fast(obs, True), agent.act_normalized(obs, True), rtol=1e-5, atol=1e-6)

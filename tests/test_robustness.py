@@ -7,15 +7,15 @@ import json
 import gymnasium as gym
 import numpy as np
 import pytest
-from conftest import tiny_training
 
-from qcsane import QCSANE, Config
-from qcsane import robustness as rb
+from qcsane import QCSANE, Config, Runtime
 from qcsane.cli import main
 from qcsane.evaluation import run_episodes, run_episodes_sequential
+from qcsane.files import read_csv
+from qcsane.studies import robustness as rb
 
 ENV = "InvertedPendulum-v5"
-TINY = tiny_training(
+TINY = dict(
     hidden_sizes=(16, 16),
     steps_per_epoch=120,
     epochs=1,
@@ -24,6 +24,7 @@ TINY = tiny_training(
     update_every=30,
     batch_size=16,
     replay_size=500,
+    num_test_episodes=2,
     max_ep_len=60,
 )
 
@@ -33,7 +34,8 @@ def runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("runs")
     out = {}
     for name, kw in {"q3": {}, "q2": {"quantiles": (0.1, 0.9)}, "n2": {"n_agents": 2}}.items():
-        QCSANE(ENV, Config.preset("qc-sane", **TINY, **kw)).learn(run_dir=root / name, tensorboard=False)
+        agent = QCSANE(ENV, Config.preset("qc-sane", **TINY, **kw), Runtime("cpu", "stacked"))
+        agent.learn(run_dir=root / name, tensorboard=False)
         out[name] = root / name
     return out
 
@@ -51,6 +53,7 @@ def test_batched_grid_equals_sequential_cells_and_sigma_zero_is_clean(runs) -> N
     assert not np.array_equal(batched[0:4], batched[12:16])  # noise does change the outcome
 
 
+@pytest.mark.slow
 def test_parallel_workers_give_the_same_returns(runs) -> None:
     agent = QCSANE.load(runs["q3"] / "model_best.pt")
     episodes = [rb.cell_episode(c, agent.selected, "raw") for c in rb.grid_cells([0, 1], [0.5], 2, 2)]
@@ -81,8 +84,6 @@ def test_robustness_command_writes_every_output(runs, tmp_path, capsys) -> None:
     assert main(argv) == 0
     for name in ("robustness.csv", "robustness_summary.csv", "robustness_heatmap.png", "robustness_table.md"):
         assert (tmp_path / name).stat().st_size > 0, name
-    from qcsane.logger import read_csv
-
     rows = read_csv(tmp_path / "robustness.csv")
     assert len(rows) == 2 + 2 * 2 * 2 and {"dim", "sigma", "seed", "episode", "return", "length"} <= set(rows[0])
     table = (tmp_path / "robustness_table.md").read_text()

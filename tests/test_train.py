@@ -8,28 +8,20 @@ import signal
 import gymnasium as gym
 import numpy as np
 import pytest
-from conftest import tiny_training
 
-from qcsane.agent import QCSANE
-from qcsane.config import PRESETS, Config
-from qcsane.logger import read_csv
+from qcsane import QCSANE
+from qcsane.config import PRESETS
+from qcsane.files import read_csv
 from qcsane.train import Trainer, TrainingError
-
-ENV = "InvertedPendulum-v5"
-TINY = tiny_training()
-
-
-def tiny(preset: str = "qc-sane", **kw) -> Config:
-    return Config.preset(preset, **{**TINY, **kw})
 
 
 def comparable(rows):
     return [{k: v for k, v in r.items() if k not in ("time_s", "fps")} for r in rows]
 
 
-@pytest.mark.parametrize("preset", list(PRESETS))
-def test_every_preset_trains_and_writes_a_run_directory(tmp_path, preset) -> None:
-    agent = QCSANE(ENV, tiny(preset, epochs=2))
+@pytest.mark.parametrize("preset", [p if p == "qc-sane" else pytest.param(p, marks=pytest.mark.slow) for p in PRESETS])
+def test_every_preset_trains_and_writes_a_run_directory(tmp_path, tiny_agent, preset) -> None:
+    agent = tiny_agent(preset, epochs=2)
     agent.learn(run_dir=tmp_path / "run")
     run = tmp_path / "run"
     for name in ("config.json", "metrics.csv", "model_last.pt", "model_best.pt", "checkpoint.json"):
@@ -45,20 +37,21 @@ def test_every_preset_trains_and_writes_a_run_directory(tmp_path, preset) -> Non
     if agent.config.actor == "spiking":
         assert 0.0 <= float(rows[-1]["firing_rate_layer0"]) <= 1.0
     info = json.loads((run / "config.json").read_text())
-    assert info["config"]["n_agents"] == n and info["env"]["env_id"] == ENV and info["qcsane_version"]
+    assert info["config"]["n_agents"] == n and info["env"]["env_id"] == "InvertedPendulum-v5" and info["qcsane_version"]
+    assert info["runtime"] == {"device": "cpu", "backend": "stacked", "threads": None}
     # the selected agent is the arg-max of the logged test returns
     returns = [float(rows[-1][f"eval_return_agent{i}"]) for i in range(n)]
     assert int(rows[-1]["selected_agent"]) == int(np.argmax(returns))
 
 
-def test_resumed_run_equals_uninterrupted_run(tmp_path) -> None:
-    cfg = tiny(epochs=3, seed=4)
-    full = Trainer(QCSANE(ENV, cfg), run_dir=tmp_path / "full", tensorboard=False)
+@pytest.mark.slow
+def test_resumed_run_equals_uninterrupted_run(tmp_path, tiny_agent) -> None:
+    full = Trainer(tiny_agent(epochs=3, seed=4), run_dir=tmp_path / "full", tensorboard=False)
     full.run()
-    part = Trainer(QCSANE(ENV, cfg), run_dir=tmp_path / "part", tensorboard=False)
+    part = Trainer(tiny_agent(epochs=3, seed=4), run_dir=tmp_path / "part", tensorboard=False)
     part.run(callback=lambda row: row["epoch"] < 0)  # stop after the first epoch
     assert len(part.rows) == 1
-    resumed = Trainer(QCSANE(ENV, cfg), run_dir=tmp_path / "part", resume=True, tensorboard=False)
+    resumed = Trainer(tiny_agent(epochs=3, seed=4), run_dir=tmp_path / "part", resume=True, tensorboard=False)
     resumed.run()
     assert comparable(resumed.rows) == comparable(full.rows)
     assert comparable(read_csv(tmp_path / "part" / "metrics.csv")) == comparable(
@@ -80,15 +73,15 @@ class InterruptAt(gym.Wrapper):
         return self.env.step(action)
 
 
-def test_ctrl_c_mid_epoch_saves_and_resume_continues_identically(tmp_path) -> None:
-    cfg = tiny(epochs=2, seed=1)
-    full = Trainer(QCSANE(ENV, cfg), run_dir=tmp_path / "full", tensorboard=False)
+@pytest.mark.slow
+def test_ctrl_c_mid_epoch_saves_and_resume_continues_identically(tmp_path, tiny_agent) -> None:
+    full = Trainer(tiny_agent(epochs=2, seed=1), run_dir=tmp_path / "full", tensorboard=False)
     full.run()
-    trainer = Trainer(QCSANE(ENV, cfg), run_dir=tmp_path / "cut", tensorboard=False)
+    trainer = Trainer(tiny_agent(epochs=2, seed=1), run_dir=tmp_path / "cut", tensorboard=False)
     trainer.env = InterruptAt(trainer.env, 237)  # mid-epoch, mid-episode, after some update rounds
     trainer.run()
     assert trainer.t == 237 and json.loads((tmp_path / "cut" / "checkpoint.json").read_text())["step"] == 237
-    resumed = Trainer(QCSANE(ENV, cfg), run_dir=tmp_path / "cut", resume=True, tensorboard=False)
+    resumed = Trainer(tiny_agent(epochs=2, seed=1), run_dir=tmp_path / "cut", resume=True, tensorboard=False)
     resumed.run()
     assert comparable(resumed.rows) == comparable(full.rows)
     a, b = QCSANE.load(tmp_path / "full" / "model_last.pt"), QCSANE.load(tmp_path / "cut" / "model_last.pt")
@@ -96,27 +89,27 @@ def test_ctrl_c_mid_epoch_saves_and_resume_continues_identically(tmp_path) -> No
     np.testing.assert_array_equal(a.predict(obs, deterministic=True)[0], b.predict(obs, deterministic=True)[0])
 
 
-def test_existing_run_directory_is_refused(tmp_path) -> None:
+def test_existing_run_directory_is_refused(tmp_path, tiny_agent) -> None:
     (tmp_path / "run").mkdir()
     (tmp_path / "run" / "metrics.csv").write_text("x")
     with pytest.raises(TrainingError, match="exists; pass resume or overwrite"):
-        Trainer(QCSANE(ENV, tiny()), run_dir=tmp_path / "run")
+        Trainer(tiny_agent(), run_dir=tmp_path / "run")
     with pytest.raises(TrainingError, match="not a run directory; refusing to delete it"):
-        Trainer(QCSANE(ENV, tiny()), run_dir=tmp_path / "run", overwrite=True)
+        Trainer(tiny_agent(), run_dir=tmp_path / "run", overwrite=True)
     (tmp_path / "run" / "config.json").write_text("{}")
-    Trainer(QCSANE(ENV, tiny()), run_dir=tmp_path / "run", overwrite=True)
+    Trainer(tiny_agent(), run_dir=tmp_path / "run", overwrite=True)
     assert not (tmp_path / "run" / "metrics.csv").exists()
 
 
-def test_resume_without_checkpoint_or_with_corrupt_one_is_refused(tmp_path) -> None:
+def test_resume_without_checkpoint_or_with_corrupt_one_is_refused(tmp_path, tiny_agent) -> None:
     with pytest.raises(TrainingError, match="no checkpoint"):
-        Trainer(QCSANE(ENV, tiny()), run_dir=tmp_path / "empty", resume=True)
-    t = Trainer(QCSANE(ENV, tiny(epochs=1)), run_dir=tmp_path / "run", tensorboard=False)
+        Trainer(tiny_agent(), run_dir=tmp_path / "empty", resume=True)
+    t = Trainer(tiny_agent(epochs=1), run_dir=tmp_path / "run", tensorboard=False)
     t.run()
     folder = tmp_path / "run" / json.loads((tmp_path / "run" / "checkpoint.json").read_text())["folder"]
     (folder / "state.pt").write_bytes(b"garbage")
     with pytest.raises(TrainingError, match="checkpoint unreadable"):
-        Trainer(QCSANE(ENV, tiny(epochs=1)), run_dir=tmp_path / "run", resume=True)
+        Trainer(tiny_agent(epochs=1), run_dir=tmp_path / "run", resume=True)
 
 
 class NaNAt(gym.Wrapper):
@@ -132,19 +125,58 @@ class NaNAt(gym.Wrapper):
         return obs, r, term, trunc, info
 
 
-def test_nan_observation_is_refused_with_the_step_number() -> None:
-    trainer = Trainer(QCSANE(ENV, tiny()), tensorboard=False)
+def test_nan_observation_is_refused_with_the_step_number(tiny_agent) -> None:
+    trainer = Trainer(tiny_agent(), tensorboard=False)
     trainer.env = NaNAt(trainer.env, 42)
     with pytest.raises(TrainingError, match="at step 41"):
         trainer.run()
     assert len(trainer.buffer) == 41  # nothing poisoned the buffer
 
 
-def test_classic_control_env_with_wider_action_bounds_trains(tmp_path) -> None:
+def test_classic_control_env_with_wider_action_bounds_trains(tmp_path, tiny_agent) -> None:
     """Pendulum-v1: Box spaces, actions in [-2, 2] (act_limit 2), truncation only."""
-    agent = QCSANE("Pendulum-v1", tiny("popsan", epochs=1, max_ep_len=100))
+    agent = tiny_agent("popsan", env="Pendulum-v1", epochs=1, max_ep_len=100)
     assert agent.actor.act_limit == 2.0
     agent.learn(run_dir=tmp_path / "p")
     acts, _ = agent.predict(np.zeros((16, 3)))
     assert acts.shape == (16, 1) and np.all(np.abs(acts) <= 2.0)
     assert len(read_csv(tmp_path / "p" / "metrics.csv")) == 1
+
+
+class AlternatingEnds(gym.Wrapper):
+    """Even episodes end in a terminal at their 5th step, odd ones are truncated at their 8th."""
+
+    def __init__(self, env):
+        super().__init__(env)
+        self.episode, self.k = -1, 0
+
+    def reset(self, **kw):
+        self.episode, self.k = self.episode + 1, 0
+        return self.env.reset(**kw)
+
+    def step(self, action):
+        obs, r, _, _, info = self.env.step(action)
+        self.k += 1
+        even = self.episode % 2 == 0
+        return obs, r, even and self.k == 5, not even and self.k == 8, info
+
+
+def test_terminal_steps_store_done_and_truncations_do_not(tiny_agent) -> None:
+    """The stored flag d is the terminal alone: a time-limit truncation bootstraps (d = 0)."""
+    env = AlternatingEnds(gym.make("Pendulum-v1"))
+    agent = tiny_agent("popsan", env=env, max_ep_len=1000, update_after=10_000, steps_per_epoch=60, epochs=1)
+    trainer = Trainer(agent, agent.env_source, tensorboard=False)
+    ends: list[tuple[bool, bool]] = []
+    real_step = trainer.env.step
+
+    def step(action):
+        out = real_step(action)
+        ends.append((bool(out[2]), bool(out[3])))
+        return out
+
+    trainer.env.step = step  # type: ignore[method-assign]
+    trainer.run(total_steps=60)
+    terminal = np.array([t for t, _ in ends])
+    truncated = np.array([u for _, u in ends])
+    assert terminal.any() and truncated.any() and not (terminal & truncated).any()
+    np.testing.assert_array_equal(trainer.buffer.done[:60], terminal.astype(np.float32))

@@ -6,23 +6,26 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from conftest import random_batch
 
-from qcsane import losses
-from qcsane.agent import QCSANE
+from qcsane import Model, Runtime, losses
 from qcsane.config import PRESETS, Config
 from qcsane.envs import space_spec
 
-SMALL = dict(hidden_sizes=(32, 32), batch_size=16, replay_size=100, device="cpu", compile=False)
+SMALL = dict(hidden_sizes=(32, 32), batch_size=16, replay_size=100)
+EAGER, COMPILED = Runtime("cpu", "stacked"), Runtime("cpu", "compiled")
+
+
+def make_model(spec, config, runtime=EAGER) -> Model:
+    return Model(spec, config, runtime)
 
 
 @pytest.mark.parametrize("loss", ["quantile", "quantile_per_head", "tqc", "mse"])
-def test_update_changes_every_trainable_parameter_and_moves_targets_by_tau(walker_spec, loss) -> None:
-    agent = QCSANE(walker_spec, Config.preset("qc-sane", critic_loss=loss, **SMALL)).to(torch.float64)
+def test_update_changes_every_trainable_parameter_and_moves_targets_by_tau(walker_spec, batch, loss) -> None:
+    agent = make_model(walker_spec, Config.preset("qc-sane", critic_loss=loss, **SMALL)).to(torch.float64)
     actor0 = {k: v.clone() for k, v in agent.actor.state_dict().items()}
     critic0 = {k: v.clone() for k, v in agent.critic.state_dict().items()}
     target0 = {k: v.clone() for k, v in agent.critic_target.state_dict().items()}
-    agent.update(random_batch(walker_spec, 16))
+    agent.update(batch(walker_spec, 16))
     for name, p in agent.actor.named_parameters():
         for m in range(agent.config.n_agents):
             assert not torch.equal(p[m], actor0[name][m]), f"agent {m} parameter {name} did not change"
@@ -35,14 +38,14 @@ def test_update_changes_every_trainable_parameter_and_moves_targets_by_tau(walke
         torch.testing.assert_close(p, expected, rtol=0, atol=1e-15)
 
 
-def test_actor_loss_does_not_touch_critic_gradients(walker_spec) -> None:
+def test_actor_loss_does_not_touch_critic_gradients(walker_spec, batch) -> None:
     """After an update the critics hold the gradient of the critic loss alone."""
     cfg = Config.preset("qc-sane", **SMALL)
-    agent, ref = QCSANE(walker_spec, cfg), QCSANE(walker_spec, cfg)
-    batch = random_batch(walker_spec, 16)
+    agent, ref = make_model(walker_spec, cfg), make_model(walker_spec, cfg)
+    data = batch(walker_spec, 16)
     noise = agent.draw_noise(16)
-    agent.update(batch, noise)
-    b = ref.batch_to_tensors(batch)
+    agent.update(data, noise)
+    b = ref.batch_to_tensors(data)
     with torch.no_grad():
         a2, logp2 = ref.actor(b["next_obs"].unsqueeze(0), eps=noise["next"], member=0)
         y = losses.critic_target(
@@ -59,32 +62,22 @@ def test_actor_loss_does_not_touch_critic_gradients(walker_spec) -> None:
         torch.testing.assert_close(p.grad, q.grad, rtol=1e-5, atol=1e-7)
 
 
-@pytest.mark.parametrize("compile", [False, True])
-def test_update_is_deterministic_given_seed_and_noise(walker_spec, compile) -> None:
-    a = QCSANE(walker_spec, Config.preset("qc-sane", seed=3, **{**SMALL, "compile": compile}))
-    b = QCSANE(walker_spec, Config.preset("qc-sane", seed=3, **{**SMALL, "compile": compile}))
-    batch = random_batch(walker_spec, 16)
+@pytest.mark.parametrize(
+    "runtime", [EAGER, pytest.param(COMPILED, marks=pytest.mark.slow)], ids=["stacked", "compiled"]
+)
+def test_update_is_deterministic_given_seed_and_noise(walker_spec, batch, runtime) -> None:
+    a = make_model(walker_spec, Config.preset("qc-sane", seed=3, **SMALL), runtime)
+    b = make_model(walker_spec, Config.preset("qc-sane", seed=3, **SMALL), runtime)
+    data = batch(walker_spec, 16)
     noise = a.draw_noise(16)
-    a.update(batch, noise)
-    b.update(batch, noise)
+    a.update(data, noise)
+    b.update(data, noise)
     for pa, pb in zip(a.actor.parameters(), b.actor.parameters()):
         assert torch.equal(pa, pb)
 
 
-def test_fast_and_stepwise_updates_agree(walker_spec) -> None:
-    fast = QCSANE(walker_spec, Config.preset("qc-sane", seed=1, fast=True, **SMALL)).to(torch.float64)
-    slow = QCSANE(walker_spec, Config.preset("qc-sane", seed=1, fast=False, **SMALL)).to(torch.float64)
-    for step in range(3):
-        batch = random_batch(walker_spec, 16, seed=step)
-        noise = fast.draw_noise(16)
-        fast.update(batch, noise)
-        slow.update(batch, noise)
-    for (name, pf), ps in zip(fast.actor.named_parameters(), slow.actor.parameters()):
-        torch.testing.assert_close(pf, ps, rtol=1e-9, atol=1e-12, msg=name)
-
-
 def test_agents_differ_and_select_switches_the_acting_agent(walker_spec) -> None:
-    agent = QCSANE(walker_spec, Config.preset("qc-sane", **SMALL))
+    agent = make_model(walker_spec, Config.preset("qc-sane", **SMALL))
     obs = np.zeros((1, walker_spec.obs_dim), dtype=np.float32) + 0.3
     acts = [agent.act_normalized(obs, deterministic=True, member=i) for i in range(3)]
     assert not np.allclose(acts[0], acts[1]) and not np.allclose(acts[1], acts[2])
@@ -96,23 +89,23 @@ def test_agents_differ_and_select_switches_the_acting_agent(walker_spec) -> None
         agent.select([1.0, 2.0])
 
 
-def test_critic_target_uses_the_selected_agent(walker_spec) -> None:
-    batch = random_batch(walker_spec, 16)
+def test_critic_target_uses_the_selected_agent(walker_spec, batch) -> None:
+    data = batch(walker_spec, 16)
     results = []
     for sel in (0, 2):
-        agent = QCSANE(walker_spec, Config.preset("qc-sane", seed=5, **SMALL))
+        agent = make_model(walker_spec, Config.preset("qc-sane", seed=5, **SMALL))
         agent.selected = sel
-        agent.update(batch, agent.draw_noise(16))
+        agent.update(data, agent.draw_noise(16))
         results.append([p.clone() for p in agent.critic.parameters()])
     assert any(not torch.equal(a, b) for a, b in zip(*results))
 
 
 @pytest.mark.parametrize("preset", list(PRESETS))
-def test_every_preset_builds_and_updates_on_mujoco_spaces(preset) -> None:
+def test_every_preset_builds_and_updates_on_mujoco_spaces(batch, preset) -> None:
     env = gym.make("Hopper-v5")
     spec = space_spec(env, "Hopper-v5")
-    agent = QCSANE(spec, Config.preset(preset, **SMALL))
-    stats = agent.update(random_batch(spec, 16))
+    agent = make_model(spec, Config.preset(preset, **SMALL))
+    stats = agent.update(batch(spec, 16))
     assert all(torch.isfinite(v) for v in stats.values())
     obs, _ = env.reset(seed=0)
     action, _ = agent.predict(obs, deterministic=False)
@@ -120,16 +113,17 @@ def test_every_preset_builds_and_updates_on_mujoco_spaces(preset) -> None:
     env.close()
 
 
-def test_compiled_spiking_kernels_compute_the_same_update(walker_spec) -> None:
+@pytest.mark.slow
+def test_compiled_spiking_kernels_compute_the_same_update(walker_spec, batch) -> None:
     """The torch.compile'd kernels (LIF, encoder, bias + SELU) are the eager ones, fused (float64)."""
-    plain = QCSANE(walker_spec, Config.preset("qc-sane", seed=8, **SMALL)).to(torch.float64)
-    compiled = QCSANE(walker_spec, Config.preset("qc-sane", seed=8, **{**SMALL, "compile": True})).to(torch.float64)
+    plain = make_model(walker_spec, Config.preset("qc-sane", seed=8, **SMALL)).to(torch.float64)
+    compiled = make_model(walker_spec, Config.preset("qc-sane", seed=8, **SMALL), COMPILED).to(torch.float64)
     assert compiled.actor.compiled and compiled.critic.net.compiled and not plain.actor.compiled
     for step in range(2):
-        batch = random_batch(walker_spec, 16, seed=step)
+        data = batch(walker_spec, 16, seed=step)
         noise = plain.draw_noise(16)
-        plain.update(batch, noise)
-        compiled.update(batch, noise)
+        plain.update(data, noise)
+        compiled.update(data, noise)
     for net in ("actor", "critic", "critic_target"):
         for (name, a), b in zip(getattr(plain, net).named_parameters(), getattr(compiled, net).parameters()):
             torch.testing.assert_close(a, b, rtol=1e-7, atol=1e-9, msg=f"{net}.{name}")

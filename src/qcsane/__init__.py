@@ -2,7 +2,9 @@
 
 __version__ = "0.1.0"
 
-from qcsane.agent import QCSANE  # noqa: E402
+from qcsane.api import QCSANE  # noqa: E402
 from qcsane.config import Config, ConfigError  # noqa: E402
+from qcsane.model import Model, ModelError  # noqa: E402
+from qcsane.runtime import Runtime  # noqa: E402
 
-__all__ = ["QCSANE", "Config", "ConfigError", "__version__"]
+__all__ = ["QCSANE", "Config", "ConfigError", "Model", "ModelError", "Runtime", "__version__"]

@@ -1,28 +1,25 @@
-"""``qcsane bench``: updates per second (fast vs published-structure baseline), FLOPs, peak, latency.
+"""Update speed of every backend against the reference (published structure), FLOPs, peak, acting latency.
 
 Everything is measured in one process with one thread count: medians over repeats after
-warm-up, the update variants timed in alternating blocks. The baseline lives in
-``benchmarks/naive_qcsane.py`` of the source tree.
+warm-up, the update variants timed in alternating blocks. The baseline is
+:class:`qcsane.reference.ReferenceQCSANE`.
 """
 
 from __future__ import annotations
 
-import argparse
-import importlib.util
-import json
 import statistics
 import time
-from pathlib import Path
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 import torch
 
-from qcsane.agent import QCSANE
 from qcsane.config import Config
 from qcsane.envs import SpaceSpec
-
-NAIVE_PATH = Path(__file__).resolve().parents[2] / "benchmarks" / "naive_qcsane.py"
+from qcsane.model import Model
+from qcsane.reference import ReferenceQCSANE
+from qcsane.runtime import Runtime
 
 
 def update_flops(config: Config, obs_dim: int, act_dim: int, batch: int) -> dict[str, float]:
@@ -72,12 +69,14 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize()
 
 
-def time_per_call(fn, device: torch.device, repeats: int, inner: int, warmup: int = 3) -> float:
+def time_per_call(fn: Callable[[], Any], device: torch.device, repeats: int, inner: int, warmup: int = 3) -> float:
     """Median seconds per call over ``repeats`` blocks of ``inner`` calls."""
     return time_interleaved({"fn": (fn, inner)}, device, repeats, warmup)["fn"]
 
 
-def time_interleaved(fns: dict[str, tuple[Any, int]], device: torch.device, repeats: int, warmup: int = 3):
+def time_interleaved(
+    fns: dict[str, tuple[Callable[[], Any], int]], device: torch.device, repeats: int, warmup: int = 3
+) -> dict[str, float]:
     """Median seconds per call of each function, timed in alternating blocks.
 
     Round r times one block of ``inner`` calls of every function, so a slow phase of a
@@ -106,17 +105,7 @@ def matmul_peak(device: torch.device, size: int = 1024, repeats: int = 5) -> flo
     return 2 * size**3 / seconds / 1e9
 
 
-def load_naive():
-    if not NAIVE_PATH.exists():
-        return None
-    spec = importlib.util.spec_from_file_location("naive_qcsane", NAIVE_PATH)
-    module = importlib.util.module_from_spec(spec)
-    assert spec.loader is not None
-    spec.loader.exec_module(module)
-    return module.NaiveQCSANE
-
-
-def acting_latency(agent: QCSANE, repeats: int = 2000) -> float:
+def acting_latency(agent: Model, repeats: int = 2000) -> float:
     """Median milliseconds of one deterministic predict() for one raw observation, one thread."""
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -143,7 +132,7 @@ def run_bench(
     device: str = "cpu",
     repeats: int = 5,
     inner: int = 10,
-    skip_naive: bool = False,
+    skip_reference: bool = False,
     threads: int | None = None,
     compile: bool = True,
 ) -> dict[str, Any]:
@@ -151,38 +140,33 @@ def run_bench(
     if threads:
         torch.set_num_threads(threads)
     levels = tuple(np.linspace(0.1, 0.9, quantiles)) if quantiles > 1 else (0.5,)
-    config = Config(
-        n_agents=n_agents, quantiles=levels, batch_size=batch, device=device, replay_size=max(batch, 1), compile=False
-    )
+    config = Config(n_agents=n_agents, quantiles=levels, batch_size=batch, replay_size=max(batch, 1))
     spec = SpaceSpec("bench", obs_dim, act_dim, (-1.0,) * act_dim, (1.0,) * act_dim)
-    agent = QCSANE(spec, config)
+    agent = Model(spec, config, Runtime(device=device, backend="stacked"))
     dev = agent.device
     data = random_batch(spec, batch)
-    timed: dict[str, tuple[Any, int]] = {"eager": (lambda: agent.update(data), inner)}
+    timed: dict[str, tuple[Callable[[], Any], int]] = {"stacked": (lambda: agent.update(data), inner)}
     result: dict[str, Any] = {}
     if compile:
-        compiled = QCSANE(spec, config.replace(compile=True))
+        compiled = Model(spec, config, Runtime(device=device, backend="compiled"))
         start = time.perf_counter()
         compiled.update(data)
         result["compile_s"] = time.perf_counter() - start
         timed["compiled"] = (lambda: compiled.update(data), inner)
-    naive_cls = None if skip_naive or dev.type != "cpu" else load_naive()
-    if naive_cls is not None:
-        naive = naive_cls(agent)
+    if not skip_reference:
+        reference = ReferenceQCSANE(agent)
         tensors = agent.batch_to_tensors(data)
-        timed["naive"] = (lambda: naive.update(tensors, agent.draw_noise(batch)), max(1, inner // 2))
+        timed["reference"] = (lambda: reference.update(tensors, agent.draw_noise(batch)), max(1, inner // 2))
     seconds = time_interleaved(timed, dev, repeats)
-    result["eager_fast_ms_per_update"] = seconds["eager"] * 1e3
-    if compile:
-        result["compiled_fast_ms_per_update"] = seconds["compiled"] * 1e3
-    fast_s = seconds["compiled" if compile else "eager"]
+    result["backends_ms_per_update"] = {name: s * 1e3 for name, s in seconds.items()}
+    default = "compiled" if compile else "stacked"
+    fast_s = seconds[default]
     result["fast_ms_per_update"] = fast_s * 1e3
-    result["fast_path"] = "layerwise+compile" if compile else "layerwise"
-    if naive_cls is not None:
-        result.update(naive_ms_per_update=seconds["naive"] * 1e3, speedup=seconds["naive"] / fast_s)
+    result["fast_path"] = default
+    if not skip_reference:
+        result.update(reference_ms_per_update=seconds["reference"] * 1e3, speedup=seconds["reference"] / fast_s)
     else:
-        reason = "skipped" if skip_naive else ("CPU only" if dev.type != "cpu" else f"{NAIVE_PATH} not found")
-        result.update(naive_ms_per_update=None, speedup=None, naive_note=reason)
+        result.update(reference_ms_per_update=None, speedup=None)
     flops = update_flops(config, obs_dim, act_dim, batch)
     result.update(
         gflop_per_update=flops["total"] / 1e9,
@@ -200,13 +184,14 @@ def run_bench(
 
 def format_table(r: dict[str, Any]) -> str:
     fmt = lambda v, spec: "n/a" if v is None else format(v, spec)  # noqa: E731
+    ms = r["backends_ms_per_update"]
     rows = [
         ("device / threads / torch", f"{r['device']} / {r['threads']} / {r['torch']}"),
-        ("fast update, eager (ms)", fmt(r["eager_fast_ms_per_update"], ".2f")),
-        ("fast update, compiled (ms)", fmt(r.get("compiled_fast_ms_per_update"), ".2f")),
+        ("update, backend stacked (ms)", fmt(ms.get("stacked"), ".2f")),
+        ("update, backend compiled (ms)", fmt(ms.get("compiled"), ".2f")),
         ("one-off compile (s)", fmt(r.get("compile_s"), ".1f")),
-        ("naive update (ms)", fmt(r["naive_ms_per_update"], ".2f")),
-        (f"speedup ({r['fast_path']} vs naive)", fmt(r["speedup"], ".2f") + ("x" if r["speedup"] else "")),
+        ("update, reference (ms)", fmt(r["reference_ms_per_update"], ".2f")),
+        (f"speedup ({r['fast_path']} vs reference)", fmt(r["speedup"], ".2f") + ("x" if r["speedup"] else "")),
         ("updates / s (fast)", fmt(r["updates_per_s"], ".1f")),
         ("GFLOP per update", fmt(r["gflop_per_update"], ".3f")),
         ("achieved GFLOP/s", fmt(r["achieved_gflops"], ".1f")),
@@ -215,41 +200,3 @@ def format_table(r: dict[str, Any]) -> str:
     ]
     width = max(len(k) for k, _ in rows)
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
-
-
-def cmd_bench(args: argparse.Namespace) -> int:
-    for name in ("n_agents", "quantiles", "obs_dim", "act_dim", "batch", "repeats"):
-        if getattr(args, name) < 1:
-            raise ValueError(f"--{name.replace('_', '-')} must be at least 1")
-    result = run_bench(
-        args.n_agents,
-        args.quantiles,
-        args.obs_dim,
-        args.act_dim,
-        args.batch,
-        args.device,
-        args.repeats,
-        args.inner,
-        args.skip_naive,
-        args.threads,
-        not args.no_compile,
-    )
-    print(json.dumps(result) if args.json else format_table(result))
-    return 0
-
-
-def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("bench", help="time the update (fast vs naive), FLOPs, matmul peak and acting latency")
-    p.add_argument("--n-agents", type=int, default=3)
-    p.add_argument("--quantiles", type=int, default=3, help="number of quantile heads c")
-    p.add_argument("--obs-dim", type=int, default=17)
-    p.add_argument("--act-dim", type=int, default=6)
-    p.add_argument("--batch", type=int, default=256)
-    p.add_argument("--device", default="cpu", choices=["auto", "cpu", "cuda"])
-    p.add_argument("--repeats", type=int, default=5)
-    p.add_argument("--inner", type=int, default=10, help="updates per timed block")
-    p.add_argument("--threads", type=int, help="torch threads (default: torch's)")
-    p.add_argument("--skip-naive", action="store_true")
-    p.add_argument("--no-compile", action="store_true", help="time the eager fast path only (no torch.compile)")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.set_defaults(func=cmd_bench)

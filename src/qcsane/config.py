@@ -1,4 +1,8 @@
-"""The single source of truth for every hyper-parameter: Table I of the paper as defaults."""
+"""The single source of truth for every hyper-parameter: Table I of the paper as defaults.
+
+How the math is executed (device, backend, threads) is not a hyper-parameter: see
+:mod:`qcsane.runtime`.
+"""
 
 from __future__ import annotations
 
@@ -8,14 +12,15 @@ import math
 from dataclasses import dataclass, fields
 from typing import Any
 
+from qcsane.errors import ConfigError
+
+__all__ = ["Config", "ConfigError", "PRESETS", "CHOICES", "field_docs"]
+
 ACTORS = ("spiking", "mlp")
 ACTIVATIONS = ("selu", "relu")
 CRITIC_LOSSES = ("quantile", "quantile_per_head", "tqc", "mse")
-DEVICES = ("auto", "cpu", "cuda")
-
-
-class ConfigError(ValueError):
-    """A configuration value is invalid; the message names the field and what is allowed."""
+# Fields that older versions stored in Config; they are runtime choices now (see qcsane.runtime).
+RUNTIME_FIELDS = ("device", "fast", "compile")
 
 
 @dataclass
@@ -92,12 +97,6 @@ class Config:
     # --- run ---
     seed: int = 0
     """Seed of torch, numpy, the action sampler and the environment resets."""
-    device: str = "auto"
-    """'auto' (CUDA when available), 'cpu' or 'cuda'."""
-    fast: bool = True
-    """Layer-by-layer spiking evaluation with stacked ensembles (same function as step-by-step)."""
-    compile: bool = True
-    """torch.compile the fast path's elementwise kernels (5-15 s once; eager fallback with a warning)."""
 
     def __post_init__(self) -> None:
         self.mean_range = tuple(float(x) for x in self.mean_range)  # type: ignore[assignment]
@@ -121,12 +120,7 @@ class Config:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 raise ConfigError(f"{name} must be a non-negative integer, got {value!r}")
-        for name, allowed in (
-            ("actor", ACTORS),
-            ("activation", ACTIVATIONS),
-            ("critic_loss", CRITIC_LOSSES),
-            ("device", DEVICES),
-        ):
+        for name, allowed in CHOICES.items():
             if getattr(self, name) not in allowed:
                 raise ConfigError(f"{name} must be one of {', '.join(allowed)}; got {getattr(self, name)!r}")
         if not 0.0 <= self.gamma <= 1.0:
@@ -177,7 +171,12 @@ class Config:
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> Config:
-        """Build from a mapping (JSON/YAML); unknown keys are refused by name."""
+        """Build from a mapping (JSON/YAML); unknown keys are refused by name.
+
+        The runtime keys older versions stored here (device, fast, compile) are dropped:
+        read them with :func:`qcsane.runtime.Runtime.from_legacy` where they matter.
+        """
+        values = {k: v for k, v in values.items() if k not in RUNTIME_FIELDS}
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:
@@ -199,6 +198,14 @@ class Config:
     def to_json(self) -> str:
         """The config as indented JSON."""
         return json.dumps(self.to_dict(), indent=2)
+
+
+CHOICES: dict[str, tuple[str, ...]] = {
+    "actor": ACTORS,
+    "activation": ACTIVATIONS,
+    "critic_loss": CRITIC_LOSSES,
+}
+"""The enumerated fields and their allowed values."""
 
 
 def field_docs() -> dict[str, str]:

@@ -1,16 +1,24 @@
-"""Gymnasium environments: creation, space checks and the facts the networks need."""
+"""Gymnasium environments: ids, instances and factories; space checks; the facts the networks need.
+
+Anything a user may pass as an environment (:data:`EnvLike`) becomes an
+:class:`EnvSource`: it gives the training environment and fresh copies for the test
+episodes, so an env instance keeps its wrappers and an unregistered class works.
+"""
 
 from __future__ import annotations
 
+import copy
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
+from qcsane.errors import EnvError
 
-class EnvError(ValueError):
-    """An environment cannot be used (unknown id, unsupported spaces)."""
+EnvLike = str | gym.Env | Callable[[], gym.Env]
+"""A registered id, an environment instance (wrappers kept) or a function that makes one."""
 
 
 @dataclass(frozen=True)
@@ -80,6 +88,13 @@ def episode_limit(env_id: str, max_ep_len: int | None) -> int | None:
     return registered if max_ep_len is None else min(registered, max_ep_len)
 
 
+def _rescaled(env: gym.Env, spec: SpaceSpec) -> gym.Env:
+    if spec.symmetric:
+        return env
+    # An asymmetric box is mapped affinely onto [-1, 1], where the tanh policy lives.
+    return gym.wrappers.RescaleAction(env, np.float32(-1.0), np.float32(1.0))
+
+
 def make_env(env_id: str, max_episode_steps: int | None = None, **kwargs: Any) -> gym.Env:
     """gym.make with a clear error for unknown ids and a rescale for asymmetric action bounds.
 
@@ -89,11 +104,19 @@ def make_env(env_id: str, max_episode_steps: int | None = None, **kwargs: Any) -
         env = gym.make(env_id, max_episode_steps=episode_limit(env_id, max_episode_steps), **kwargs)
     except gym.error.Error as exc:  # unknown id, missing extra, bad version
         raise EnvError(f"cannot make environment {env_id!r}: {exc}") from exc
-    spec = space_spec(env, env_id)
-    if not spec.symmetric:
-        # An asymmetric box is mapped affinely onto [-1, 1], where the tanh policy lives.
-        env = gym.wrappers.RescaleAction(env, np.float32(-1.0), np.float32(1.0))
-    return env
+    return _rescaled(env, space_spec(env, env_id))
+
+
+def prepare_env(env: gym.Env, max_episode_steps: int | None = None) -> gym.Env:
+    """A user's environment made ready like :func:`make_env`: spaces checked, episodes capped, actions rescaled.
+
+    The cap is a TimeLimit outside the user's wrappers, so an own, shorter limit still ends
+    episodes first.
+    """
+    spec = space_spec(env)
+    if max_episode_steps is not None:
+        env = gym.wrappers.TimeLimit(env, max_episode_steps)
+    return _rescaled(env, spec)
 
 
 def check_env_id(env_id: str) -> SpaceSpec:
@@ -103,3 +126,95 @@ def check_env_id(env_id: str) -> SpaceSpec:
         return space_spec(env, env_id)
     finally:
         env.close()
+
+
+class EnvSource:
+    """Where environments come from: an id, a user's instance or a factory.
+
+    :meth:`train_env` is the environment Algorithm 1 steps (for an instance: that instance,
+    wrappers and all); :meth:`test_env` makes a fresh copy for a test episode (``eval_env``
+    when given, else from the id or factory, else a deep copy of the instance taken before
+    training touched it).
+    """
+
+    def __init__(self, env: EnvLike, eval_env: EnvLike | None = None) -> None:
+        self.env_id: str | None = env if isinstance(env, str) else None
+        self._instance: gym.Env | None = None
+        self._factory: Callable[[], gym.Env] | None = None
+        self._pristine: gym.Env | None = None
+        if isinstance(env, gym.Env):
+            self._instance = env
+            self.spec = space_spec(env)
+            if eval_env is None:
+                try:
+                    self._pristine = copy.deepcopy(env)
+                except Exception as exc:  # noqa: BLE001 - any reason a copy cannot be made
+                    raise EnvError(
+                        f"{self.spec.env_id}: cannot copy this environment instance for the test episodes ({exc}); "
+                        "pass a factory (a function returning a new env) or eval_env="
+                    ) from exc
+        elif isinstance(env, str):
+            self.spec = check_env_id(env)
+        elif callable(env):
+            self._factory = env
+            probe = self._call_factory()
+            self.spec = space_spec(probe)
+            probe.close()
+        else:
+            raise EnvError(f"an environment must be an id, a gymnasium.Env or a function returning one; got {env!r}")
+        self._eval = None if eval_env is None else EnvSource(eval_env)
+        if self._eval is not None:
+            other = self._eval.spec
+            if (other.obs_dim, other.act_dim, other.act_high) != (
+                self.spec.obs_dim,
+                self.spec.act_dim,
+                self.spec.act_high,
+            ):
+                raise EnvError(f"eval_env {other.env_id} has other spaces than {self.spec.env_id}")
+
+    @property
+    def name(self) -> str:
+        return self.spec.env_id
+
+    def _call_factory(self) -> gym.Env:
+        assert self._factory is not None
+        env = self._factory()
+        if not isinstance(env, gym.Env):
+            raise EnvError(f"the environment factory returned {type(env).__name__}, not a gymnasium.Env")
+        return env
+
+    def _make(self, max_episode_steps: int | None) -> gym.Env:
+        if self.env_id is not None:
+            return make_env(self.env_id, max_episode_steps=max_episode_steps)
+        if self._factory is not None:
+            return prepare_env(self._call_factory(), max_episode_steps)
+        assert self._pristine is not None
+        return prepare_env(copy.deepcopy(self._pristine), max_episode_steps)
+
+    def train_env(self, max_episode_steps: int | None = None) -> gym.Env:
+        """The environment to train on."""
+        if self._instance is not None:
+            return prepare_env(self._instance, max_episode_steps)
+        return self._make(max_episode_steps)
+
+    def test_env(self, max_episode_steps: int | None = None) -> gym.Env:
+        """A fresh environment for test episodes."""
+        if self._eval is not None:
+            return self._eval.test_env(max_episode_steps)
+        return self._make(max_episode_steps)
+
+
+def env_source(env: EnvLike | EnvSource) -> EnvSource:
+    """``env`` as an :class:`EnvSource`."""
+    return env if isinstance(env, EnvSource) else EnvSource(env)
+
+
+def spec_of(env: EnvLike | EnvSource) -> SpaceSpec:
+    """The spaces of an id, instance, factory or source (an id is made once to check it)."""
+    if isinstance(env, EnvSource):
+        return env.spec
+    if isinstance(env, str):
+        return check_env_id(env)
+    if isinstance(env, gym.Env):
+        return space_spec(env)
+    return EnvSource(env).spec

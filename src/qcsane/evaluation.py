@@ -13,7 +13,9 @@ from dataclasses import dataclass
 import gymnasium as gym
 import numpy as np
 
-from qcsane.envs import make_env
+from qcsane.envs import EnvLike, EnvSource, env_source
+from qcsane.model import Model
+from qcsane.seeds import SeedStream, derive_seed
 
 # An observation corruption: (raw obs of one env, that episode's noise generator) -> obs.
 Corruption = Callable[[np.ndarray, np.random.Generator], np.ndarray]
@@ -34,20 +36,21 @@ class Episode:
     space: str = "raw"
 
 
-def episode_seed(*keys: int) -> int:
-    """A reset seed derived from integer keys (run seed, epoch, episode index, ...)."""
-    return int(np.random.SeedSequence([int(k) for k in keys]).generate_state(1)[0])
-
-
 def epoch_test_episodes(n_agents: int, num_episodes: int, run_seed: int, epoch: int) -> list[Episode]:
     """The end-of-epoch test: every agent plays the same num_episodes seeds (common random numbers)."""
-    seeds = [episode_seed(run_seed, 1, epoch, j) for j in range(num_episodes)]
+    seeds = [derive_seed(run_seed, SeedStream.TEST_EPISODE, epoch, j) for j in range(num_episodes)]
+    return [Episode(i, s) for i in range(n_agents) for s in seeds]
+
+
+def evaluation_episodes(n_agents: int, num_episodes: int, seed: int) -> list[Episode]:
+    """``qcsane evaluate``'s episodes: every agent plays the same num_episodes seeds."""
+    seeds = [derive_seed(seed, SeedStream.EVALUATE, j) for j in range(num_episodes)]
     return [Episode(i, s) for i in range(n_agents) for s in seeds]
 
 
 def run_episodes(
-    agent,
-    env_id: str,
+    agent: Model,
+    env: EnvLike | EnvSource,
     episodes: Sequence[Episode],
     max_ep_len: int,
     envs: list[gym.Env] | None = None,
@@ -56,11 +59,14 @@ def run_episodes(
 
     At each step the active episodes are grouped by agent into an [n, k, obs] block (k the
     largest group, padded), so the whole ensemble acts in one stacked forward pass.
-    ``envs`` may supply reusable environments (at least len(episodes)).
+    ``env`` gives fresh environments (:meth:`EnvSource.test_env`); ``envs`` may supply
+    reusable ones instead (at least len(episodes)).
     """
     count = len(episodes)
     own = envs is None
-    envs = envs if envs is not None else [make_env(env_id, max_episode_steps=max_ep_len) for _ in range(count)]
+    if envs is None:
+        source = env_source(env)
+        envs = [source.test_env(max_ep_len) for _ in range(count)]
     n_agents = agent.config.n_agents
     obs_dim = agent.spec.obs_dim
     rngs = [np.random.default_rng(ep.noise_seed) for ep in episodes]
@@ -91,8 +97,8 @@ def run_episodes(
                     obs[j] = _observe(o, episodes[j], rngs[j])
     finally:
         if own:
-            for env in envs:
-                env.close()
+            for e in envs:
+                e.close()
     return returns, lengths
 
 
@@ -100,7 +106,7 @@ def _observe(raw: np.ndarray, ep: Episode, rng: np.random.Generator) -> np.ndarr
     return raw if ep.corruption is None or ep.space != "raw" else ep.corruption(raw, rng)
 
 
-def _batched_actions(agent, obs_norm: np.ndarray, members: np.ndarray, n_agents: int) -> np.ndarray:
+def _batched_actions(agent: Model, obs_norm: np.ndarray, members: np.ndarray, n_agents: int) -> np.ndarray:
     """Deterministic actions for rows of obs_norm, row r acted on by agent members[r]."""
     if n_agents == 1 or np.all(members == members[0]):
         return agent.act_normalized(obs_norm, deterministic=True, member=int(members[0]))
@@ -117,26 +123,26 @@ def _batched_actions(agent, obs_norm: np.ndarray, members: np.ndarray, n_agents:
 
 
 def run_episodes_sequential(
-    agent, env_id: str, episodes: Sequence[Episode], max_ep_len: int
+    agent: Model, env: EnvLike | EnvSource, episodes: Sequence[Episode], max_ep_len: int
 ) -> tuple[np.ndarray, np.ndarray]:
     """The definition: each episode alone, one observation per forward pass."""
-    env = make_env(env_id, max_episode_steps=max_ep_len)
+    test_env = env_source(env).test_env(max_ep_len)
     returns, lengths = np.zeros(len(episodes)), np.zeros(len(episodes), dtype=np.int64)
     try:
         for k, ep in enumerate(episodes):
             rng = np.random.default_rng(ep.noise_seed)
-            o = _observe(env.reset(seed=ep.seed)[0], ep, rng)
+            o = _observe(test_env.reset(seed=ep.seed)[0], ep, rng)
             while True:
                 z = agent.normalizer.normalize(o[None])
                 if ep.space == "normalized" and ep.corruption is not None:
                     z[0] = ep.corruption(z[0], rng)
                 a = agent.act_normalized(z, deterministic=True, member=ep.agent)[0]
-                o, r, terminated, truncated, _ = env.step(a)
+                o, r, terminated, truncated, _ = test_env.step(a)
                 returns[k] += r
                 lengths[k] += 1
                 if terminated or truncated:
                     break
                 o = _observe(o, ep, rng)
     finally:
-        env.close()
+        test_env.close()
     return returns, lengths

@@ -2,46 +2,21 @@
 
 from __future__ import annotations
 
-import csv
-import io
 import math
-import subprocess
+import sys
+import time
 from pathlib import Path
 from typing import Any
 
-from qcsane.runio import atomic_write_bytes
-
-
-def git_commit() -> str | None:
-    """The commit of the source tree qcsane runs from, if it is a git checkout."""
-    try:
-        out = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True, text=True, timeout=5
-        )
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return out.stdout.strip() or None if out.returncode == 0 else None
-
-
-def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
-    """All rows, columns in order of first appearance, written atomically."""
-    columns: list[str] = []
-    for row in rows:
-        columns += [k for k in row if k not in columns]
-    text = io.StringIO()
-    writer = csv.DictWriter(text, fieldnames=columns, restval="")
-    writer.writeheader()
-    writer.writerows(rows)
-    atomic_write_bytes(path, text.getvalue().encode())
-
-
-def read_csv(path: Path) -> list[dict[str, str]]:
-    with open(path, newline="") as fh:
-        return list(csv.DictReader(fh))
+from qcsane.files import write_csv
 
 
 class RunLogger:
-    """Writes the epoch rows to metrics.csv and TensorBoard and drives an optional rich progress bar."""
+    """Writes the epoch rows to metrics.csv and TensorBoard and shows progress.
+
+    On a terminal the progress is a live bar; written to a file or pipe it is a plain
+    line every twentieth of the run (a bar's redraws would fill a log with control codes).
+    """
 
     def __init__(self, run_dir: Path | None, progress: bool = False, tensorboard: bool = True) -> None:
         self.run_dir, self.progress_enabled, self.tensorboard = run_dir, progress, tensorboard
@@ -50,6 +25,7 @@ class RunLogger:
         self._progress: Any = None
         self._task: Any = None
         self._purge_step: int | None = None
+        self._plain: dict[str, Any] | None = None  # progress as plain lines: total, every, start time/step
 
     def _tb(self):
         if self._writer is None and self.tensorboard and self.run_dir is not None:
@@ -65,6 +41,9 @@ class RunLogger:
 
     def start(self, total: int, step: int) -> None:
         if not self.progress_enabled:
+            return
+        if not sys.stdout.isatty():
+            self._plain = {"total": total, "every": max(total // 20, 1), "t0": time.perf_counter(), "s0": step}
             return
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
@@ -82,6 +61,15 @@ class RunLogger:
     def advance(self, step: int) -> None:
         if self._progress is not None and step % 100 == 0:
             self._progress.update(self._task, completed=step)
+        elif self._plain is not None and step % self._plain["every"] == 0:
+            p = self._plain
+            rate = (step - p["s0"]) / max(time.perf_counter() - p["t0"], 1e-9)
+            left = (p["total"] - step) / max(rate, 1e-9)
+            print(
+                f"train: step {step}/{p['total']} ({100 * step / p['total']:.0f}%), {rate:.1f} steps/s, "
+                f"about {left / 60:.1f} min left",
+                flush=True,
+            )
 
     def scalar(self, tag: str, value: float, step: int) -> None:
         writer = self._tb()
@@ -103,6 +91,8 @@ class RunLogger:
         if self._progress is not None:
             self._progress.update(self._task, completed=row["step"], fps=f"{row['fps']:.0f}", info=info)
             self._progress.console.print(f"epoch {row['epoch']} step {row['step']}: {info}")
+        elif self._plain is not None:
+            print(f"epoch {row['epoch']} step {row['step']}: {info}", flush=True)
 
     def message(self, text: str) -> None:
         if self._progress is not None:

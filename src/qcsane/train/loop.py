@@ -1,9 +1,15 @@
-"""Algorithm 1 of the paper as the published code runs it, with run directories and resume.
+"""Algorithm 1 of the paper as the published code runs it, into an optional run directory.
+
+Per environment step t: act (uniformly random for t <= start_steps, else the selected
+agent's sampled action), store (s, a, r, s', d) with d the terminal flag alone (a
+time-limit truncation is not a terminal), and from t >= update_after every update_every
+steps run update_every updates. After every steps_per_epoch steps: test every agent
+(batched deterministic episodes), follow the winner (select), log, save.
 
 Reproducibility: every training episode is reset with a seed derived from (seed, episode
-index), so a checkpoint can rebuild the environment mid-episode exactly by resetting it
-with that seed and replaying the episode's actions. Together with the saved RNG states,
-buffer and optimisers, a resumed run continues as if it had never stopped.
+index) (:class:`~qcsane.seeds.SeedStream`), so a checkpoint can rebuild the environment
+mid-episode exactly by resetting it with that seed and replaying the episode's actions
+(:mod:`qcsane.train.checkpoint`).
 """
 
 from __future__ import annotations
@@ -11,33 +17,36 @@ from __future__ import annotations
 import random
 import shutil
 import signal
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 from qcsane.buffer import ReplayBuffer
-from qcsane.envs import make_env
-from qcsane.evaluation import episode_seed, epoch_test_episodes, run_episodes
-from qcsane.logger import RunLogger
-from qcsane.runio import atomic_write_bytes, atomic_write_json
-
-STATE_FORMAT = 1
-
-
-class TrainingError(RuntimeError):
-    """Training cannot go on (bad environment output, unusable run directory)."""
+from qcsane.envs import EnvLike, EnvSource, env_source
+from qcsane.errors import TrainingError
+from qcsane.evaluation import epoch_test_episodes, run_episodes
+from qcsane.files import atomic_write_json
+from qcsane.model import Model
+from qcsane.seeds import SeedStream, derive_seed
+from qcsane.train import checkpoint
+from qcsane.train.logger import RunLogger
 
 
 class Trainer:
-    """Runs Algorithm 1 for a :class:`~qcsane.agent.QCSANE` agent, optionally into a run directory."""
+    """Runs Algorithm 1 for a :class:`~qcsane.model.Model`, optionally into a run directory.
+
+    ``env`` (an id, instance, factory or :class:`~qcsane.envs.EnvSource`; default: the
+    model's environment id) gives the training environment and the test episodes'.
+    """
 
     def __init__(
         self,
-        agent,
+        agent: Model,
+        env: EnvLike | EnvSource | None = None,
         run_dir: str | Path | None = None,
         progress: bool = False,
         resume: bool = False,
@@ -53,10 +62,9 @@ class Trainer:
             if not (self.run_dir / "config.json").exists():
                 raise TrainingError(f"{self.run_dir} is not empty and not a run directory; refusing to delete it")
             shutil.rmtree(self.run_dir)
-        self.env = make_env(agent.env_id, max_episode_steps=c.max_ep_len)
-        self.test_envs = [
-            make_env(agent.env_id, max_episode_steps=c.max_ep_len) for _ in range(c.n_agents * c.num_test_episodes)
-        ]
+        self.source = env_source(env if env is not None else agent.env_id)
+        self.env = self.source.train_env(c.max_ep_len)
+        self.test_envs = [self.source.test_env(c.max_ep_len) for _ in range(c.n_agents * c.num_test_episodes)]
         self.buffer = ReplayBuffer(
             agent.spec.obs_dim, agent.spec.act_dim, c.replay_size, c.norm_update_every, c.obs_clip
         )
@@ -69,7 +77,7 @@ class Trainer:
         self.episode = 0
         self.episode_actions: list[np.ndarray] = []
         self.ep_ret, self.ep_len = 0.0, 0
-        self.obs = self.env.reset(seed=episode_seed(c.seed, 0, 0))[0]
+        self.obs = self._reset(0)
         self.rows: list[dict[str, Any]] = []
         # running sums of the current epoch's update statistics (tensors: no device sync per update)
         self.sums: dict[str, Any] = {}
@@ -80,9 +88,9 @@ class Trainer:
         self._stop = False
         self.logger = RunLogger(self.run_dir, progress=progress, tensorboard=tensorboard)
         if resume:
-            self._load_checkpoint()
+            checkpoint.load(self)
         elif self.run_dir is not None:
-            atomic_write_json(self.run_dir / "config.json", self._run_info())
+            atomic_write_json(self.run_dir / "config.json", checkpoint.run_info(self))
 
     # ------------------------------------------------------------------ main loop
     def run(self, total_steps: int | None = None, callback: Callable[[dict[str, Any]], Any] | None = None) -> None:
@@ -90,7 +98,7 @@ class Trainer:
         c, agent = self.config, self.agent
         total = int(total_steps) if total_steps is not None else c.total_steps
         if total < 1:
-            raise ValueError(f"total_steps must be positive, got {total}")
+            raise TrainingError(f"total_steps must be positive, got {total}")
         previous = signal.getsignal(signal.SIGINT)
         in_main = _in_main_thread()
         if in_main:
@@ -107,8 +115,7 @@ class Trainer:
                     action = agent.act_fast(agent.normalizer.normalize(self.obs[None]), deterministic=False)[0]
                 next_obs, raw_reward, terminated, truncated, _ = self.env.step(action)
                 reward = float(raw_reward)
-                if not np.all(np.isfinite(next_obs)) or not np.isfinite(reward):
-                    raise TrainingError(f"environment returned a non-finite observation or reward at step {t}")
+                self._check_finite(next_obs, reward, t)
                 self.buffer.store(self.obs, action, reward, next_obs, terminated)
                 self.episode_actions.append(np.asarray(action, dtype=np.float32))
                 self.ep_ret += float(reward)
@@ -136,7 +143,7 @@ class Trainer:
                         break
             if self._stop and self.run_dir is not None:
                 self.elapsed = base_elapsed + time.perf_counter() - run_start
-                self.save_checkpoint()
+                checkpoint.save(self)
                 self.logger.message(f"interrupted at step {self.t}: checkpoint saved in {self.run_dir}")
         finally:
             if in_main:
@@ -149,11 +156,23 @@ class Trainer:
             raise KeyboardInterrupt
         self._stop = True
 
+    def _reset(self, episode: int) -> np.ndarray:
+        """Reset the training env for episode ``episode`` (its seed is a function of it alone)."""
+        obs = self.env.reset(seed=derive_seed(self.config.seed, SeedStream.TRAIN_EPISODE, episode))[0]
+        self._check_finite(obs, 0.0, self.t)
+        return obs
+
+    @staticmethod
+    def _check_finite(obs: Any, reward: float, step: int) -> None:
+        # before the transition is stored: a NaN must not reach the buffer or the normaliser
+        if not np.all(np.isfinite(obs)) or not np.isfinite(reward):
+            raise TrainingError(f"environment returned a non-finite observation or reward at step {step}")
+
     def _new_episode(self) -> None:
         self.episode += 1
         self.episode_actions = []
         self.ep_ret, self.ep_len = 0.0, 0
-        self.obs = self.env.reset(seed=episode_seed(self.config.seed, 0, self.episode))[0]
+        self.obs = self._reset(self.episode)
 
     # ------------------------------------------------------------------ epochs
     def _end_epoch(self, fps: float) -> dict[str, Any]:
@@ -162,7 +181,7 @@ class Trainer:
         self.sums, self.n_updates, self.train_returns = {}, 0, []
         epoch = (self.t - 1) // c.steps_per_epoch
         episodes = epoch_test_episodes(c.n_agents, c.num_test_episodes, c.seed, epoch)
-        returns, _ = run_episodes(agent, agent.env_id, episodes, c.max_ep_len, envs=self.test_envs)
+        returns, _ = run_episodes(agent, self.source, episodes, c.max_ep_len, envs=self.test_envs)
         per_agent = returns.reshape(c.n_agents, c.num_test_episodes).mean(1)
         selected = agent.select(per_agent)
         row: dict[str, Any] = {"step": self.t, "epoch": epoch, "time_s": round(self.elapsed, 3), "fps": round(fps, 2)}
@@ -182,109 +201,10 @@ class Trainer:
             agent.save(self.run_dir / "model_last.pt")
             if improved:
                 agent.save(self.run_dir / "model_best.pt")
-            self.save_checkpoint()
+            checkpoint.save(self)
         self.logger.epoch(row)
         return row
 
-    # ------------------------------------------------------------------ checkpoints
-    def _run_info(self) -> dict[str, Any]:
-        from qcsane import __version__
-        from qcsane.logger import git_commit
-
-        return {
-            "config": self.config.to_dict(),
-            "env": self.agent.spec.to_dict(),
-            "qcsane_version": __version__,
-            "torch_version": torch.__version__,
-            "git_commit": git_commit(),
-            "observation_space": str(self.env.observation_space),
-            "action_space": str(self.env.action_space),
-        }
-
-    def _trainer_state(self) -> dict[str, Any]:
-        return {
-            "format": STATE_FORMAT,
-            "t": self.t,
-            "episode": self.episode,
-            "episode_actions": np.array(self.episode_actions, dtype=np.float32).reshape(-1, self.agent.spec.act_dim),
-            "ep_ret": self.ep_ret,
-            "ep_len": self.ep_len,
-            "obs": np.asarray(self.obs),
-            "rows": self.rows,
-            "epoch_sums": {k: float(v) for k, v in self.sums.items()},
-            "epoch_updates": self.n_updates,
-            "epoch_train_returns": list(self.train_returns),
-            "best_return": self.best_return,
-            "elapsed": self.elapsed,
-            "rng": {
-                "torch": torch.get_rng_state(),
-                "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
-                "numpy": np.random.get_state(),
-                "python": random.getstate(),
-                "sample": self.sample_rng.bit_generator.state,
-                "action_space": self.env.action_space.np_random.bit_generator.state,
-            },
-        }
-
-    def save_checkpoint(self) -> None:
-        """Write model, trainer state and buffer into a new folder, then switch the pointer to it."""
-        assert self.run_dir is not None
-        folder = self.run_dir / f"checkpoint_{self.t:09d}"
-        folder.mkdir(parents=True, exist_ok=True)
-        self.buffer.save(folder / "buffer.npz")
-        import io
-
-        buf = io.BytesIO()
-        torch.save({"model": self.agent.model_state(), "trainer": self._trainer_state()}, buf)
-        atomic_write_bytes(folder / "state.pt", buf.getvalue())
-        atomic_write_json(self.run_dir / "checkpoint.json", {"folder": folder.name, "step": self.t})
-        for old in self.run_dir.glob("checkpoint_*"):
-            if old.name != folder.name:
-                shutil.rmtree(old, ignore_errors=True)
-
-    def _load_checkpoint(self) -> None:
-        import json
-
-        assert self.run_dir is not None
-        pointer = self.run_dir / "checkpoint.json"
-        if not pointer.exists():
-            raise TrainingError(f"cannot resume: no checkpoint in {self.run_dir}")
-        try:
-            folder = self.run_dir / json.loads(pointer.read_text())["folder"]
-            state = torch.load(folder / "state.pt", map_location="cpu", weights_only=False)
-            self.agent.load_model_state(state["model"])
-            self.buffer.load(folder / "buffer.npz")
-        except Exception as exc:
-            raise TrainingError(f"cannot resume from {self.run_dir}: checkpoint unreadable ({exc})") from exc
-        self.buffer.normalizer = self.agent.normalizer
-        ts = state["trainer"]
-        self.t, self.episode, self.rows = ts["t"], ts["episode"], ts["rows"]
-        self.best_return, self.elapsed = ts["best_return"], ts["elapsed"]
-        self.sums, self.n_updates = dict(ts["epoch_sums"]), ts["epoch_updates"]
-        self.train_returns = list(ts["epoch_train_returns"])
-        rng = ts["rng"]
-        torch.set_rng_state(rng["torch"])
-        if rng["cuda"] is not None and torch.cuda.is_available():
-            torch.cuda.set_rng_state_all(rng["cuda"])
-        np.random.set_state(rng["numpy"])
-        random.setstate(rng["python"])
-        self.sample_rng.bit_generator.state = rng["sample"]
-        # Rebuild the running episode: same reset seed, same actions (MuJoCo is deterministic).
-        obs = self.env.reset(seed=episode_seed(self.config.seed, 0, self.episode))[0]
-        for a in ts["episode_actions"]:
-            obs = self.env.step(a)[0]
-        if not np.array_equal(np.asarray(obs), ts["obs"]):
-            raise TrainingError(
-                "cannot resume: replaying the episode did not reproduce the saved observation "
-                "(is the environment deterministic given its reset seed?)"
-            )
-        self.obs, self.episode_actions = obs, list(ts["episode_actions"])
-        self.ep_ret, self.ep_len = ts["ep_ret"], ts["ep_len"]
-        self.env.action_space.np_random.bit_generator.state = rng["action_space"]
-        self.logger.resume(self.rows, self.t)
-
 
 def _in_main_thread() -> bool:
-    import threading
-
     return threading.current_thread() is threading.main_thread()

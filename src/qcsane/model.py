@@ -1,13 +1,16 @@
-"""QCSANE: the ensemble of agents, the critics, one update step, acting, selection, save/load."""
+"""The QC_SANE model: the ensemble of agents, the critics, one update step, acting, selection, save/load.
+
+:class:`Model` knows the environment only through its spaces (:class:`~qcsane.envs.SpaceSpec`);
+the training loop drives it from above (:mod:`qcsane.train`, and :class:`qcsane.QCSANE`,
+which adds ``learn``).
+"""
 
 from __future__ import annotations
 
 import io
-from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
-import gymnasium as gym
 import numpy as np
 import torch
 from torch import Tensor
@@ -15,26 +18,18 @@ from torch import Tensor
 from qcsane import losses
 from qcsane.buffer import RunningNormalizer
 from qcsane.config import Config
-from qcsane.envs import SpaceSpec, check_env_id, make_env, space_spec
-from qcsane.networks import Actor, CriticEnsemble, MLPActor, SpikingActor
+from qcsane.envs import EnvLike, SpaceSpec, spec_of
+from qcsane.errors import ModelError
+from qcsane.files import atomic_write_bytes
+from qcsane.nn.actors import Actor, MLPActor, SpikingActor
+from qcsane.nn.critics import CriticEnsemble
+from qcsane.runtime import Runtime
 
 MODEL_FORMAT = 1
+M = TypeVar("M", bound="Model")
 
 
-class ModelError(ValueError):
-    """A model file is missing, corrupt, or does not fit the environment."""
-
-
-def resolve_device(name: str) -> torch.device:
-    """'auto' -> CUDA when available, else CPU; 'cuda' without a GPU is an error."""
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name == "cuda" and not torch.cuda.is_available():
-        raise ValueError("device 'cuda' requested but torch.cuda.is_available() is False")
-    return torch.device(name)
-
-
-def build_actor(config: Config, spec: SpaceSpec) -> Actor:
+def build_actor(config: Config, spec: SpaceSpec, compiled: bool) -> Actor:
     """The actor ensemble the config asks for."""
     act_limit = spec.act_limit
     limit: Any = float(act_limit[0]) if np.all(act_limit == act_limit[0]) else torch.as_tensor(act_limit)
@@ -51,49 +46,31 @@ def build_actor(config: Config, spec: SpaceSpec) -> Actor:
             config.mean_range,
             config.encoder_std,
             config.activation,
-            layerwise=config.fast,
-            compiled=fused_kernels(config),
+            compiled=compiled,
         )
     return MLPActor(
-        config.n_agents,
-        spec.obs_dim,
-        spec.act_dim,
-        limit,
-        config.hidden_sizes,
-        config.activation,
-        fused_kernels(config),
+        config.n_agents, spec.obs_dim, spec.act_dim, limit, config.hidden_sizes, config.activation, compiled
     )
 
 
-def fused_kernels(config: Config) -> bool:
-    """Whether the networks use the torch.compile'd kernels."""
-    return config.fast and config.compile
+class Model:
+    """Soft actor-critic with an ensemble of (spiking) actors and quantile critics: the networks and their update.
 
-
-class QCSANE:
-    """Soft actor-critic with an ensemble of (spiking) actors and quantile critics.
-
-    >>> agent = QCSANE("InvertedPendulum-v5", Config.preset("qc-sane", seed=0))  # doctest: +SKIP
-    >>> agent.learn(total_steps=20_000)                                        # doctest: +SKIP
-    >>> action, _ = agent.predict(obs, deterministic=True)                      # doctest: +SKIP
+    ``runtime`` says where and how the math runs (device, backend, threads); it is not
+    part of the model and is not saved with it.
     """
 
-    def __init__(self, env: str | gym.Env | SpaceSpec, config: Config | None = None) -> None:
+    def __init__(self, spec: SpaceSpec, config: Config | None = None, runtime: Runtime | None = None) -> None:
         self.config = config or Config()
-        if isinstance(env, SpaceSpec):
-            self.spec = env
-        elif isinstance(env, str):
-            probe = make_env(env)
-            self.spec = space_spec(probe, env)
-            probe.close()
-        else:
-            self.spec = space_spec(env)
+        self.runtime = runtime or Runtime()
+        self.spec = spec
         self.env_id = self.spec.env_id
-        self.device = resolve_device(self.config.device)
+        self.runtime.apply_threads()
+        self.device = self.runtime.torch_device()
         torch.manual_seed(self.config.seed)
-        c, s = self.config, self.spec
-        self.actor = build_actor(c, s).to(self.device)
-        critic_args = (c.n_critics, s.obs_dim, s.act_dim, c.hidden_sizes, c.n_heads, c.activation, fused_kernels(c))
+        c, s, compiled = self.config, self.spec, self.runtime.compiled
+        self.actor = build_actor(c, s, compiled).to(self.device)
+        critic_args = (c.n_critics, s.obs_dim, s.act_dim, c.hidden_sizes, c.n_heads, c.activation, compiled)
         self.critic = CriticEnsemble(*critic_args).to(self.device)
         self.critic_target = CriticEnsemble(*critic_args).to(self.device)
         self.critic_target.load_state_dict(self.critic.state_dict())
@@ -120,11 +97,11 @@ class QCSANE:
         self.critic_opt = torch.optim.Adam(self.critic_params, lr=c.critic_lr, fused=True)
         self.target_params: list[Tensor] = list(self.critic_target.parameters())
 
-    def to(self, dtype: torch.dtype) -> QCSANE:
+    def to(self: M, dtype: torch.dtype) -> M:
         """Cast networks (e.g. float64 for exactness tests); optimiser state is reset."""
         for net in (self.actor, self.critic, self.critic_target):
             net.to(dtype)
-        self.kappa = self.kappa.to(dtype)
+        self.kappa = torch.tensor(self.config.quantiles, device=self.device, dtype=dtype)  # not float32-rounded
         self._build_optimizers()
         self._policies.clear()
         return self
@@ -159,7 +136,7 @@ class QCSANE:
         noise = noise if noise is not None else self.draw_noise(obs.shape[0])
 
         # Critics: y = r + gamma (1 - d) (min_j mean_k Qbar_j^k(s', a') - alpha log pi(a'|s'))
-        with torch.no_grad(), self.actor.compiled_inference():
+        with torch.no_grad(), self.actor.fixed_shapes():
             next_act, next_logp = self.actor(next_obs.unsqueeze(0), eps=noise["next"], member=self.selected)
             target_heads = self.critic_target(next_obs, next_act[0])
             y = losses.critic_target(
@@ -198,7 +175,7 @@ class QCSANE:
         """Follow the winner: the agent with the highest test return acts from now on."""
         returns = np.asarray(returns, dtype=np.float64)
         if returns.shape != (self.config.n_agents,):
-            raise ValueError(f"select needs one return per agent ({self.config.n_agents}), got shape {returns.shape}")
+            raise ModelError(f"select needs one return per agent ({self.config.n_agents}), got shape {returns.shape}")
         self.selected = int(np.argmax(returns))
         return self.selected
 
@@ -228,9 +205,7 @@ class QCSANE:
             return self.act_normalized(obs, deterministic)
         policy = self._policies.get(self.selected)
         if policy is None:
-            from qcsane.policy import NumpyPolicy
-
-            policy = self._policies[self.selected] = NumpyPolicy(self.actor, self.selected, self.config.activation)
+            policy = self._policies[self.selected] = self.actor.numpy_policy(self.selected)
         dtype = np.float64 if self.dtype == torch.float64 else np.float32
         x = np.asarray(obs, dtype=dtype)
         eps = None if deterministic else torch.randn(x.shape[0], self.spec.act_dim, dtype=self.dtype).numpy()
@@ -247,29 +222,14 @@ class QCSANE:
         obs = np.asarray(observation, dtype=np.float64)
         single = obs.ndim == 1
         if obs.shape[-1] != self.spec.obs_dim or obs.ndim not in (1, 2):
-            raise ValueError(
+            raise ModelError(
                 f"observation must have shape ({self.spec.obs_dim},) or (B, {self.spec.obs_dim}), got {obs.shape}"
             )
         if not np.all(np.isfinite(obs)):
-            raise ValueError("observation contains NaN or inf")
+            raise ModelError("observation contains NaN or inf")
         batch = self.normalizer.normalize(obs.reshape(-1, self.spec.obs_dim))
         action = self.act_fast(batch, deterministic)
         return (action[0] if single else action), state
-
-    # ------------------------------------------------------------------ training
-    def learn(
-        self,
-        total_steps: int | None = None,
-        callback: Callable[[dict[str, Any]], Any] | None = None,
-        run_dir: str | Path | None = None,
-        progress: bool = False,
-        **kwargs: Any,
-    ) -> QCSANE:
-        """Run Algorithm 1 (see :mod:`qcsane.train`) and return self."""
-        from qcsane.train import Trainer
-
-        Trainer(self, run_dir=run_dir, progress=progress, **kwargs).run(total_steps, callback)
-        return self
 
     # ------------------------------------------------------------------ persistence
     def model_state(self) -> dict[str, Any]:
@@ -298,15 +258,22 @@ class QCSANE:
 
     def save(self, path: str | Path) -> Path:
         """Write the model to ``path`` atomically (a crash leaves the previous file intact)."""
-        from qcsane.runio import atomic_write_bytes
-
         buf = io.BytesIO()
         torch.save(self.model_state(), buf)
         return atomic_write_bytes(Path(path), buf.getvalue())
 
     @classmethod
-    def load(cls, path: str | Path, device: str | None = None, env: str | gym.Env | None = None) -> QCSANE:
-        """Load a saved model; with ``env``, refuse one whose spaces differ."""
+    def load(
+        cls: type[M],
+        path: str | Path,
+        device: str | None = None,
+        env: EnvLike | None = None,
+        runtime: Runtime | None = None,
+    ) -> M:
+        """Load a saved model (a file, or a run directory's best model) onto any device and backend.
+
+        With ``env`` (an id, an instance or a factory), refuse one whose spaces differ.
+        """
         path = Path(path)
         if path.is_dir():
             path = path / "model_best.pt" if (path / "model_best.pt").exists() else path / "model_last.pt"
@@ -316,19 +283,19 @@ class QCSANE:
             state = torch.load(path, map_location="cpu", weights_only=False)
             if state.get("format") != MODEL_FORMAT:
                 raise ModelError(f"{path}: unknown model format {state.get('format')!r}")
-            config = Config.from_dict({**state["config"], **({"device": device} if device else {})})
+            config = Config.from_dict(state["config"])
             spec = SpaceSpec.from_dict(state["spec"])
         except ModelError:
             raise
         except Exception as exc:  # truncated, not a torch file, wrong structure
             raise ModelError(f"{path} is not a readable qcsane model: {exc}") from exc
         if env is not None:
-            other = check_env_id(env) if isinstance(env, str) else space_spec(env)
+            other = spec_of(env)
             if (other.obs_dim, other.act_dim, other.act_high) != (spec.obs_dim, spec.act_dim, spec.act_high):
                 raise ModelError(
                     f"model {path} was trained on {spec.env_id} (obs {spec.obs_dim}, act {spec.act_dim}); "
                     f"{other.env_id} has obs {other.obs_dim}, act {other.act_dim}"
                 )
-        agent = cls(spec, config)
-        agent.load_model_state(state)
-        return agent
+        model = cls(spec, config, (runtime or Runtime()).replace(device=device))
+        model.load_model_state(state)
+        return model

@@ -26,7 +26,7 @@ def heatmaps(
     fmt: str = "{:.0f}",
 ) -> Path:
     """One annotated heatmap per (title, dims, [dims, sigmas] matrix), side by side, shared scale."""
-    from qcsane.runio import atomic_write
+    from qcsane.files import atomic_write
 
     plt = _pyplot()
     values = np.concatenate([m.ravel() for _, _, m in panels])

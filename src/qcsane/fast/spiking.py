@@ -1,117 +1,35 @@
-"""Spiking neurons of PopSAN: the regular-spike population encoder and current-based LIF.
+"""PopSAN's encoder and spiking MLP evaluated layer by layer, with a hand-written backward.
 
-Every function takes a leading ensemble dimension n (one slice per agent) and a time
-dimension T = spike_ts. Two evaluation orders compute the same function:
+Layer l receives layer l-1's spikes at every step, so its synaptic input for all
+T = spike_ts steps is one batched matrix product; the cheap elementwise recurrence (the
+LIF step of :mod:`qcsane.neurons`) then runs as one kernel inside a custom autograd
+function. The function is the published time-step-by-time-step one
+(:mod:`qcsane.reference`); ``tests/test_parity.py`` and ``tests/test_reference.py``
+hold them equal.
 
-* ``layerwise`` (the fast default): layer l receives layer l-1's spikes at every step,
-  so its synaptic input for all T steps is one matrix product; the cheap elementwise
-  recurrence then runs inside a custom autograd function with a hand-written backward.
-* ``stepwise`` (the published order): one time step at a time through every layer, with
-  autograd through surrogate spike functions. Kept as the reference the fast path is
-  tested against.
+Every function takes a leading ensemble dimension n (one slice per agent); layer inputs
+are [n, T, B, N].
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import torch
 from torch import Tensor
 
-from qcsane.kernels import kernel, run_kernel
-
-
-@dataclass(frozen=True)
-class NeuronConstants:
-    """Constants of the published PopSAN neurons, named after their physics."""
-
-    current_decay: float = 0.5
-    """Synaptic current kept from one step to the next."""
-    voltage_decay: float = 0.75
-    """Membrane voltage kept from one step to the next (before the reset by a spike)."""
-    threshold: float = 0.5
-    """Membrane voltage above which a LIF neuron spikes."""
-    surrogate_window: float = 0.5
-    """Half-width of the rectangular surrogate gradient around the threshold."""
-    encoder_threshold: float = 0.999
-    """Threshold (and subtractive reset) of the regular-spike encoder neurons."""
-
-
-NEURONS = NeuronConstants()
-
-
-# ---------------------------------------------------------------------------- surrogates
-class _RectSpike(torch.autograd.Function):
-    """Heaviside spike with the rectangular surrogate 1[|v - threshold| < window]."""
-
-    @staticmethod
-    def forward(ctx, volt: Tensor, threshold: float, window: float) -> Tensor:  # type: ignore[override]
-        ctx.save_for_backward(volt)
-        ctx.threshold, ctx.window = threshold, window
-        return volt.gt(threshold).to(volt.dtype)
-
-    @staticmethod
-    def backward(ctx, grad: Tensor):  # type: ignore[override]
-        (volt,) = ctx.saved_tensors
-        return grad * ((volt - ctx.threshold).abs() < ctx.window).to(grad.dtype), None, None
-
-
-class _StraightThroughSpike(torch.autograd.Function):
-    """Heaviside spike whose gradient passes straight through (the encoder's pseudo-gradient)."""
-
-    @staticmethod
-    def forward(ctx, volt: Tensor, threshold: float) -> Tensor:  # type: ignore[override]
-        return volt.gt(threshold).to(volt.dtype)
-
-    @staticmethod
-    def backward(ctx, grad: Tensor):  # type: ignore[override]
-        return grad, None
-
-
-def rect_spike(volt: Tensor, c: NeuronConstants = NEURONS) -> Tensor:
-    """LIF spike with the rectangular surrogate gradient."""
-    return _RectSpike.apply(volt, c.threshold, c.surrogate_window)
-
-
-def straight_through_spike(volt: Tensor, c: NeuronConstants = NEURONS) -> Tensor:
-    """Encoder spike with the straight-through gradient."""
-    return _StraightThroughSpike.apply(volt, c.encoder_threshold)
-
-
-# ---------------------------------------------------------------------------- encoder
-def receptive_fields(obs: Tensor, mean: Tensor, std: Tensor) -> Tensor:
-    """Gaussian receptive-field activity a = exp(-(o - mean)^2 / 2 std^2).
-
-    obs [n, B, obs_dim]; mean, std [n, obs_dim, pop] -> [n, B, obs_dim * pop].
-    """
-    act = torch.exp(-(1.0 / 2.0) * (obs.unsqueeze(-1) - mean.unsqueeze(1)).pow(2) / std.unsqueeze(1).pow(2))
-    return act.flatten(-2)
-
-
-def encode_stepwise(act: Tensor, spike_ts: int, c: NeuronConstants = NEURONS) -> Tensor:
-    """Regular spike trains [n, T, B, N] from receptive-field activity [n, B, N], autograd per step."""
-    volt = torch.zeros_like(act)
-    out = []
-    for _ in range(spike_ts):
-        volt = volt + act
-        spike = straight_through_spike(volt, c)
-        volt = volt - spike * c.encoder_threshold
-        out.append(spike)
-    return torch.stack(out, 1)
+from qcsane.fast.kernels import kernel
+from qcsane.neurons import NEURONS, NeuronConstants, encoder_step, lif_step, receptive_fields
 
 
 # ---------------------------------------------------------------------------- layerwise kernels
-# Eager or torch.compile'd (see qcsane.kernels); layer inputs are [n, T, B, N].
+# Eager or torch.compile'd (see qcsane.fast.kernels).
 @kernel
-def encoder_forward(obs: Tensor, mean: Tensor, std: Tensor, spike_ts: int, threshold: float) -> Tensor:
+def encoder_forward(obs: Tensor, mean: Tensor, std: Tensor, spike_ts: int, c: NeuronConstants) -> Tensor:
     """Encoder spike trains [n, T, B, obs_dim * pop] for observations [n, B, obs_dim]."""
     act = receptive_fields(obs, mean, std)
     volt = torch.zeros_like(act)
     spikes = []
     for _ in range(spike_ts):
-        volt = volt + act
-        spike = volt.gt(threshold).to(act.dtype)
-        volt = volt - spike * threshold
+        volt, spike = encoder_step(volt, act, c)
         spikes.append(spike)
     return torch.stack(spikes, 1)
 
@@ -148,9 +66,7 @@ def lif_forward(syn: Tensor, bias: Tensor, c: NeuronConstants) -> tuple[Tensor, 
     spike = torch.zeros_like(cur)
     volts, spikes = [], []
     for t in range(syn.shape[1]):
-        cur = cur * c.current_decay + (syn[:, t] + bias)
-        volt = volt * c.voltage_decay * (1.0 - spike) + cur
-        spike = volt.gt(c.threshold).to(syn.dtype)
+        cur, volt, spike = lif_step(cur, volt, spike, syn[:, t] + bias, c)
         volts.append(volt)
         spikes.append(spike)
     return torch.stack(spikes, 1), torch.stack(volts, 1)
@@ -159,7 +75,7 @@ def lif_forward(syn: Tensor, bias: Tensor, c: NeuronConstants) -> tuple[Tensor, 
 @kernel
 def lif_spikes(syn: Tensor, bias: Tensor, c: NeuronConstants) -> Tensor:
     """The spikes of :func:`lif_forward` alone (compiled, the voltages are never written)."""
-    return lif_forward(syn, bias, c)[0]
+    return lif_forward.fn(syn, bias, c)[0]
 
 
 @kernel
@@ -207,7 +123,7 @@ def _layerwise(
     keep: bool,
 ) -> tuple[Tensor, Tensor, list[Tensor]]:
     """Output rates, each layer's mean firing rate, and (``keep``) what the backward needs."""
-    x = run_kernel("encoder_forward", compiled, obs, mean, std, spike_ts, c.encoder_threshold)
+    x = encoder_forward(compiled, obs, mean, std, spike_ts, c)
     saved = [x] if keep else []
     rates = []
     for weight, bias in layers:
@@ -215,10 +131,10 @@ def _layerwise(
         n, T, B, K = x.shape
         syn = torch.bmm(x.reshape(n, T * B, K), weight.transpose(1, 2)).view(n, T, B, -1)
         if keep:
-            x, volts = run_kernel("lif_forward", compiled, syn, bias, c)
+            x, volts = lif_forward(compiled, syn, bias, c)
             saved += [volts, x]  # the spikes are the next layer's input
         else:
-            x = run_kernel("lif_spikes", compiled, syn, bias, c)
+            x = lif_spikes(compiled, syn, bias, c)
         rates.append(x.mean())
     return x.mean(1), torch.stack(rates), saved[:-1]  # the output spikes are not needed again
 
@@ -252,14 +168,14 @@ class _LayerwiseMeanPath(torch.autograd.Function):
             weight, x, volts = params[2 * i], saved[2 * i], saved[2 * i + 1]
             n, T, B, K = x.shape
             weights = encoder_step_weights(T, c.encoder_threshold) if i == 0 else None
-            d_syn, d_bias, *weighted = run_kernel("lif_backward", compiled, grad.contiguous(), volts, c, weights)
+            d_syn, d_bias, *weighted = lif_backward(compiled, grad.contiguous(), volts, c, weights)
             rows = d_syn.view(n, T * B, -1)
             grads = [torch.bmm(rows.transpose(1, 2), x.reshape(n, T * B, K)), d_bias, *grads]
             if i > 0:
                 grad = torch.bmm(rows, weight).view(n, T, B, K)
         # the encoder only needs sum_t w_t dx_t = (sum_t w_t dI_t) W: one product over B rows, not T * B
         d_act = torch.bmm(weighted[0], params[0])
-        d_mean, d_std = run_kernel("encoder_backward", compiled, d_act, obs, mean, std)
+        d_mean, d_std = encoder_backward(compiled, d_act, obs, mean, std)
         return None, d_mean, d_std, None, None, None, *grads
 
 
@@ -283,12 +199,3 @@ def layerwise_mean_path(
         return _LayerwiseMeanPath.apply(obs, mean, std, spike_ts, c, compiled, *params)
     out, rates, _ = _layerwise(obs, mean, std, layers, spike_ts, c, compiled, keep=False)
     return out, rates
-
-
-def lif_step(syn: Tensor, state: tuple[Tensor, Tensor, Tensor], c: NeuronConstants = NEURONS):
-    """One LIF time step as published: returns the new (current, voltage, spike)."""
-    cur, volt, spike = state
-    cur = cur * c.current_decay + syn
-    volt = volt * c.voltage_decay * (1.0 - spike) + cur
-    spike = rect_spike(volt, c)
-    return cur, volt, spike

@@ -12,11 +12,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from qcsane.kernels import kernel, run_kernel
-
-# torch.nn.SELU's constants (Klambauer et al. 2017)
-SELU_ALPHA = 1.6732632423543772848170429916717
-SELU_SCALE = 1.0507009873554804934193349852946
+from qcsane.fast.kernels import Kernel, kernel
+from qcsane.functional import SELU_ALPHA, SELU_SCALE
 
 
 @kernel
@@ -46,18 +43,26 @@ def bias_relu_backward(grad: Tensor, out: Tensor) -> tuple[Tensor, Tensor]:
     return d_pre, d_pre.sum(1)
 
 
+# activation -> (forward kernel, backward kernel)
+BIAS_ACTIVATION: dict[str, tuple[Kernel, Kernel]] = {
+    "selu": (bias_selu, bias_selu_backward),
+    "relu": (bias_relu, bias_relu_backward),
+}
+
+
 class _DenseLayer(torch.autograd.Function):
     @staticmethod
     def forward(ctx, x, weight, bias, activation: str, compiled: bool):  # type: ignore[override]
-        out = run_kernel(f"bias_{activation}", compiled, torch.bmm(x, weight.transpose(1, 2)), bias)
+        forward_kernel, ctx.backward_kernel = BIAS_ACTIVATION[activation]
+        out = forward_kernel(compiled, torch.bmm(x, weight.transpose(1, 2)), bias)
         ctx.save_for_backward(x, weight, out)
-        ctx.activation, ctx.compiled = activation, compiled
+        ctx.compiled = compiled
         return out
 
     @staticmethod
     def backward(ctx, grad: Tensor):  # type: ignore[override]
         x, weight, out = ctx.saved_tensors
-        d_pre, d_bias = run_kernel(f"bias_{ctx.activation}_backward", ctx.compiled, grad, out)
+        d_pre, d_bias = ctx.backward_kernel(ctx.compiled, grad, out)
         d_x = torch.bmm(d_pre, weight) if ctx.needs_input_grad[0] else None
         d_weight = torch.bmm(d_pre.transpose(1, 2), x) if ctx.needs_input_grad[1] else None
         return d_x, d_weight, d_bias if ctx.needs_input_grad[2] else None, None, None
@@ -65,8 +70,8 @@ class _DenseLayer(torch.autograd.Function):
 
 def dense_layer(x: Tensor, weight: Tensor, bias: Tensor, activation: str, compiled: bool = False) -> Tensor:
     """act(x W^T + b): x [members, M, in], weight [members, out, in], bias [members, out]."""
-    if activation not in ("selu", "relu"):
-        raise ValueError(f"unknown activation {activation!r} (selu or relu)")
+    if activation not in BIAS_ACTIVATION:
+        raise ValueError(f"unknown activation {activation!r} ({' or '.join(BIAS_ACTIVATION)})")
     if torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad or bias.requires_grad):
         return _DenseLayer.apply(x, weight, bias, activation, compiled)
-    return run_kernel(f"bias_{activation}", compiled, torch.bmm(x, weight.transpose(1, 2)), bias)
+    return BIAS_ACTIVATION[activation][0](compiled, torch.bmm(x, weight.transpose(1, 2)), bias)

@@ -1,0 +1,77 @@
+"""The user's entry point: :class:`QCSANE`, a :class:`~qcsane.model.Model` bound to an environment, with ``learn``."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from qcsane.config import Config
+from qcsane.envs import EnvLike, EnvSource, SpaceSpec, env_source
+from qcsane.model import Model
+from qcsane.runtime import Runtime
+from qcsane.train import Trainer
+
+
+class QCSANE(Model):
+    """Soft actor-critic with an ensemble of (spiking) actors and quantile critics, on any Gymnasium env.
+
+    ``env`` is a registered id, an environment instance (trained on as it is, wrappers
+    kept; an unregistered class is fine) or a function returning a new environment.
+    Test episodes run on fresh copies: from ``eval_env`` when given, else from the id or
+    the function, else deep copies of the instance. ``runtime`` (or the ``device`` and
+    ``backend`` shortcuts) says where and how the math runs; it is not part of the model.
+
+    >>> agent = QCSANE("InvertedPendulum-v5", Config.preset("qc-sane", seed=0))  # doctest: +SKIP
+    >>> agent.learn(total_steps=20_000)                                        # doctest: +SKIP
+    >>> action, _ = agent.predict(obs, deterministic=True)                      # doctest: +SKIP
+    """
+
+    def __init__(
+        self,
+        env: EnvLike | EnvSource | SpaceSpec,
+        config: Config | None = None,
+        runtime: Runtime | None = None,
+        *,
+        eval_env: EnvLike | None = None,
+        device: str | None = None,
+        backend: str | None = None,
+    ) -> None:
+        self.env_source: EnvSource | None = None
+        if isinstance(env, SpaceSpec):
+            spec = env
+        else:
+            self.env_source = EnvSource(env, eval_env) if not isinstance(env, EnvSource) else env
+            spec = self.env_source.spec
+        super().__init__(spec, config, (runtime or Runtime()).replace(device=device, backend=backend))
+
+    @classmethod
+    def load(
+        cls,
+        path: str | Path,
+        device: str | None = None,
+        env: EnvLike | None = None,
+        runtime: Runtime | None = None,
+    ) -> QCSANE:
+        """Load a saved model (see :meth:`Model.load`); ``env`` also becomes the environment it learns on."""
+        model = super().load(path, device=device, env=env, runtime=runtime)
+        if env is not None:
+            model.env_source = env_source(env)
+        return model
+
+    def learn(
+        self,
+        total_steps: int | None = None,
+        callback: Callable[[dict[str, Any]], Any] | None = None,
+        run_dir: str | Path | None = None,
+        progress: bool = False,
+        **kwargs: Any,
+    ) -> QCSANE:
+        """Run Algorithm 1 (:mod:`qcsane.train`) for ``total_steps`` (default: the config's budget).
+
+        ``callback(row)`` gets every epoch's metrics row; returning False stops training.
+        ``kwargs`` go to :class:`~qcsane.train.Trainer` (resume, overwrite, tensorboard).
+        """
+        env = self.env_source if self.env_source is not None else self.env_id
+        Trainer(self, env, run_dir=run_dir, progress=progress, **kwargs).run(total_steps, callback)
+        return self

@@ -1,0 +1,54 @@
+"""The ``qcsane`` command line: one module per group of subcommands; the only place with argparse."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import traceback
+
+from qcsane import __version__
+from qcsane.cli import bench, evaluate, studies, train
+from qcsane.errors import QcsaneError
+
+DESCRIPTION = (
+    "QC_SANE: soft actor-critic with an ensemble of population-coded spiking actors, quantile "
+    "critics and SELU-normalised networks, for robust continuous control on Gymnasium environments. "
+    "Train, evaluate, and run the paper's robustness and sensitivity studies."
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="qcsane", description=DESCRIPTION)
+    parser.add_argument("--version", action="version", version=f"qcsane {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show the traceback of every error")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for module in (train, evaluate, bench, studies):
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run one subcommand. Bad input: one line on stderr, exit 2. A bug: its traceback, exit 1."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except QcsaneError as exc:
+        if args.debug:
+            traceback.print_exc()
+        print(f"qcsane {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"qcsane {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # noqa: BLE001 - anything else is a bug: show where it happened
+        traceback.print_exc()
+        print(
+            f"qcsane {args.command}: unexpected error (a bug; please report it with the traceback): {exc!r}",
+            file=sys.stderr,
+        )
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

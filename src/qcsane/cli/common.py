@@ -1,0 +1,103 @@
+"""What several subcommands share: Config fields as flags, runtime flags, config files."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+from qcsane.config import CHOICES, PRESETS, Config, field_docs
+from qcsane.errors import QcsaneError
+from qcsane.runtime import BACKENDS, DEVICES, Runtime
+
+
+class CLIError(QcsaneError):
+    """A bad command line: printed as one line, exit status 2."""
+
+
+def add_config_flags(parser: argparse.ArgumentParser) -> None:
+    """Every Config field as a kebab-case flag; unset flags stay None so a base config shows through."""
+    docs = field_docs()
+    group = parser.add_argument_group("hyper-parameters (Config fields; defaults: the variant's, Table I)")
+    for f in dataclasses.fields(Config):
+        flag = "--" + f.name.replace("_", "-")
+        default = f.default
+        help_text = docs.get(f.name, "") + f" (default {default})"
+        if isinstance(default, bool):
+            group.add_argument(flag, action=argparse.BooleanOptionalAction, default=None, help=help_text)
+        elif isinstance(default, tuple):
+            item = float if isinstance(default[0], float) else int
+            group.add_argument(flag, type=item, nargs="+", default=None, metavar="X", help=help_text)
+        elif f.name in CHOICES:
+            group.add_argument(flag, choices=CHOICES[f.name], default=None, help=help_text)
+        else:
+            group.add_argument(
+                flag, type=type(default), default=None, metavar=type(default).__name__.upper(), help=help_text
+            )
+
+
+def config_flags_given(args: argparse.Namespace) -> list[str]:
+    """The Config flags set on the command line."""
+    return [
+        "--" + f.name.replace("_", "-") for f in dataclasses.fields(Config) if getattr(args, f.name, None) is not None
+    ]
+
+
+def add_runtime_flags(parser: argparse.ArgumentParser, threads: bool = True) -> None:
+    """--device, --backend (and --threads): how the math runs, not what it computes."""
+    group = parser.add_argument_group("runtime (not part of the model)")
+    group.add_argument("--device", choices=DEVICES, help="where to run (default auto: CUDA when available)")
+    group.add_argument(
+        "--backend", choices=BACKENDS, help="stacked: eager kernels; compiled (default): torch.compile'd kernels"
+    )
+    if threads:
+        group.add_argument("--threads", type=int, help="torch CPU threads (default torch's; 1 for one run per core)")
+
+
+def runtime_from_args(args: argparse.Namespace, base: Runtime | None = None) -> Runtime:
+    """The runtime flags over ``base`` (default: the defaults)."""
+    threads = getattr(args, "threads", None)
+    if threads is not None and threads < 1:
+        raise CLIError("--threads must be at least 1")
+    return (base or Runtime()).replace(device=args.device, backend=args.backend, threads=threads)
+
+
+def load_config_file(path: str) -> dict[str, Any]:
+    """A mapping of Config fields from YAML or JSON (a run's config.json works too)."""
+    p = Path(path)
+    if not p.exists():
+        raise CLIError(f"config file {path} does not exist")
+    text = p.read_text()
+    try:
+        if p.suffix in (".yaml", ".yml"):
+            import yaml
+
+            data = yaml.safe_load(text) or {}
+        else:
+            data = json.loads(text)
+    except Exception as exc:
+        raise CLIError(f"cannot parse config file {path}: {exc}") from exc
+    if isinstance(data, dict) and "config" in data and isinstance(data["config"], dict):
+        data = data["config"]  # a run's config.json
+    if not isinstance(data, dict):
+        raise CLIError(f"config file {path} must hold a mapping of Config fields")
+    return data
+
+
+def config_from_args(args: argparse.Namespace) -> tuple[Config, Runtime]:
+    """Variant preset < --config file < flags; the file's runtime keys (device, ...) < runtime flags."""
+    values: dict[str, Any] = dict(PRESETS[args.variant or "qc-sane"])
+    legacy: dict[str, Any] = {}
+    if args.config:
+        values.update(load_config_file(args.config))
+        legacy = values
+    for f in dataclasses.fields(Config):
+        v = getattr(args, f.name, None)
+        if v is not None:
+            values[f.name] = tuple(v) if isinstance(v, list) else v
+    if getattr(args, "total_steps", None) is not None:
+        steps = values.get("steps_per_epoch", Config.steps_per_epoch)
+        values["epochs"] = max(1, -(-args.total_steps // steps))
+    return Config.from_dict(values), runtime_from_args(args, Runtime.from_legacy(legacy))

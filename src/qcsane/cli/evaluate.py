@@ -1,0 +1,87 @@
+"""``qcsane evaluate`` (deterministic test episodes of every agent, optional video) and ``qcsane info``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from qcsane.cli.common import CLIError, add_runtime_flags, runtime_from_args
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("evaluate", help="test every agent of a model or run with deterministic episodes")
+    p.add_argument("model", help="model file, or a run directory (its model_best.pt)")
+    p.add_argument("--episodes", type=int, default=10, help="episodes per agent (default 10)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the episodes' resets (default 0)")
+    p.add_argument("--env", help="evaluate on this environment id instead of the training one")
+    p.add_argument("--video", help="record the selected agent's first episode to this .mp4")
+    p.add_argument("--json", action="store_true", help="also print one JSON object")
+    add_runtime_flags(p, threads=False)
+    p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("info", help="summarise a run directory")
+    p.add_argument("run", help="run directory")
+    p.set_defaults(func=cmd_info)
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from qcsane.evaluation import evaluation_episodes, run_episodes
+    from qcsane.model import Model
+
+    if args.episodes < 1:
+        raise CLIError("--episodes must be at least 1")
+    agent = Model.load(args.model, env=args.env, runtime=runtime_from_args(args))
+    env_id = args.env or agent.env_id
+    n = agent.config.n_agents
+    episodes = evaluation_episodes(n, args.episodes, args.seed)
+    returns, lengths = run_episodes(agent, env_id, episodes, agent.config.max_ep_len)
+    returns = returns.reshape(n, args.episodes)
+    for i in range(n):
+        mark = " (selected)" if i == agent.selected else ""
+        print(
+            f"agent {i}{mark}: return {returns[i].mean():.2f} +- {returns[i].std():.2f} "
+            f"over {args.episodes} episodes, mean length {lengths.reshape(n, -1)[i].mean():.0f}"
+        )
+    if args.video:
+        from qcsane.studies.video import record_video
+
+        ret = record_video(agent, env_id, args.video, seed=episodes[0].seed)
+        print(f"video of the selected agent (return {ret:.2f}) written to {args.video}")
+    if args.json:
+        summary = {"env": env_id, "selected": agent.selected, "returns": returns.tolist()}
+        print(json.dumps({**summary, "mean": returns.mean(1).tolist(), "std": returns.std(1).tolist()}))
+    return 0
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    from qcsane.config import Config
+    from qcsane.files import read_csv
+
+    run = Path(args.run)
+    if not (run / "config.json").exists():
+        raise CLIError(f"{run} is not a run directory (no config.json)")
+    info = json.loads((run / "config.json").read_text())
+    cfg = Config.from_dict(info["config"])
+    print(f"run {run}: {info['env']['env_id']}, qcsane {info.get('qcsane_version')}, commit {info.get('git_commit')}")
+    levels = f" {list(cfg.quantiles)}" if cfg.critic_loss.startswith("quantile") else ""
+    print(
+        f"  actor {cfg.actor}, {cfg.n_agents} agents, critic loss {cfg.critic_loss}{levels}, "
+        f"activation {cfg.activation}, seed {cfg.seed}"
+    )
+    if (run / "metrics.csv").exists():
+        rows = read_csv(run / "metrics.csv")
+        if rows:
+            best = max(rows, key=lambda r: float(r["eval_return_selected"]))
+            last = rows[-1]
+            print(
+                f"  {len(rows)} epochs, step {last['step']} of {cfg.total_steps}, "
+                f"{float(last['time_s']):.0f} s, {float(last['fps']):.0f} steps/s"
+            )
+            print(
+                f"  last test return {float(last['eval_return_selected']):.2f} (agent {last['selected_agent']}), "
+                f"best {float(best['eval_return_selected']):.2f} at step {best['step']}"
+            )
+    for name in ("model_best.pt", "model_last.pt", "checkpoint.json"):
+        print(f"  {name}: {'yes' if (run / name).exists() else 'missing'}")
+    return 0

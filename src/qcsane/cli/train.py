@@ -1,0 +1,102 @@
+"""``qcsane train``: a new run, or the continuation of one."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from qcsane.cli.common import (
+    CLIError,
+    add_config_flags,
+    add_runtime_flags,
+    config_flags_given,
+    config_from_args,
+    runtime_from_args,
+)
+from qcsane.config import PRESETS, Config
+from qcsane.runtime import Runtime
+
+DEFAULT_OUT = "runs/qcsane"
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "train",
+        help="train QC_SANE or one of the paper's ablations on a Gymnasium environment",
+        description="Train QC_SANE (or an ablation preset) on a Gymnasium environment with Box spaces. "
+        "Settings: the variant's preset, then --config FILE, then flags. The run directory gets "
+        "config.json, metrics.csv, tensorboard/, model_best.pt, model_last.pt and a checkpoint; "
+        "Ctrl-C saves a checkpoint and --resume continues exactly where the run stopped.",
+    )
+    p.add_argument("--env", help="Gymnasium id with Box spaces, e.g. Walker2d-v5")
+    p.add_argument("--variant", choices=list(PRESETS), help="named preset (default qc-sane)")
+    p.add_argument("--config", help="YAML or JSON file of Config fields (a base; flags override it)")
+    p.add_argument("--out", help=f"run directory (default {DEFAULT_OUT})")
+    p.add_argument(
+        "--resume", metavar="DIR", help="continue the run in DIR from its last checkpoint, with its settings"
+    )
+    p.add_argument("--overwrite", action="store_true", help="delete an existing run directory first")
+    p.add_argument("--total-steps", type=int, help="environment steps (sets epochs; the run stops there)")
+    p.add_argument("--no-progress", action="store_true", help="no progress display")
+    p.add_argument("--no-tensorboard", action="store_true", help="do not write TensorBoard events")
+    add_runtime_flags(p)
+    add_config_flags(p)
+    p.set_defaults(func=cmd_train)
+
+
+def _resume_settings(args: argparse.Namespace) -> tuple[Config, Runtime, str, Path]:
+    """The recorded config and runtime of the run in --resume (runtime flags may change the latter)."""
+    ignored = config_flags_given(args) + [
+        flag for flag, given in (("--env", args.env), ("--variant", args.variant), ("--config", args.config)) if given
+    ]
+    if ignored:
+        raise CLIError(
+            f"--resume continues the run with its recorded settings; remove {', '.join(ignored)} "
+            "(only --total-steps, --device, --backend, --threads and display flags apply)"
+        )
+    run = Path(args.resume)
+    if args.out and Path(args.out) != run:
+        raise CLIError(f"--resume {run} continues in {run}; --out {args.out} names another directory")
+    if args.overwrite:
+        raise CLIError("--resume and --overwrite exclude each other")
+    info_file = run / "config.json"
+    if not info_file.exists():
+        raise CLIError(f"cannot resume: {run} has no config.json")
+    info = json.loads(info_file.read_text())
+    recorded = Runtime(**info["runtime"]) if "runtime" in info else Runtime.from_legacy(info["config"])
+    return Config.from_dict(info["config"]), runtime_from_args(args, recorded), info["env"]["env_id"], run
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from qcsane.api import QCSANE
+    from qcsane.train import Trainer
+
+    if args.total_steps is not None and args.total_steps < 1:
+        raise CLIError("--total-steps must be at least 1")
+    if args.resume:
+        config, runtime, env_id, out = _resume_settings(args)
+    else:
+        if not args.env:
+            raise CLIError("--env is required (e.g. --env Walker2d-v5)")
+        config, runtime = config_from_args(args)
+        env_id, out = args.env, Path(args.out or DEFAULT_OUT)
+    agent = QCSANE(env_id, config, runtime)
+    trainer = Trainer(
+        agent,
+        agent.env_source,
+        run_dir=out,
+        progress=not args.no_progress,
+        resume=bool(args.resume),
+        overwrite=args.overwrite,
+        tensorboard=not args.no_tensorboard,
+    )
+    total = args.total_steps if args.total_steps is not None else config.total_steps
+    trainer.run(total)
+    if trainer.rows:
+        last = trainer.rows[-1]
+        print(
+            f"done: step {last['step']}, selected agent {last['selected_agent']}, "
+            f"test return {last['eval_return_selected']:.2f} (best {trainer.best_return:.2f}); run directory {out}"
+        )
+    return 0

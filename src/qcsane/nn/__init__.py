@@ -1,0 +1,1 @@
+"""Stacked networks: the n agents and the m critics, each ensemble one set of [members, ...] weights."""

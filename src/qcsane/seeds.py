@@ -1,0 +1,31 @@
+"""Named seed streams: every random choice of a run derives its seed from (run seed, stream, keys).
+
+Streams are independent of each other (numpy's SeedSequence), so e.g. adding test
+episodes never shifts the training episodes' resets.
+"""
+
+from __future__ import annotations
+
+from enum import IntEnum
+
+import numpy as np
+
+
+class SeedStream(IntEnum):
+    """What a derived seed is for (the values are part of the reproducibility contract: never renumber)."""
+
+    TRAIN_EPISODE = 0
+    """Reset of training episode k: keys (k,)."""
+    TEST_EPISODE = 1
+    """Reset of the end-of-epoch test episode j of epoch e: keys (e, j)."""
+    EVALUATE = 2
+    """Reset of episode j of ``qcsane evaluate``: keys (j,)."""
+    ROBUSTNESS_RESET = 3
+    """Reset of episode e of a robustness cell: keys (e,)."""
+    ROBUSTNESS_NOISE = 4
+    """Sensor-noise generator of a robustness episode: keys (e, dim + 1, sigma in micro-units)."""
+
+
+def derive_seed(run_seed: int, stream: SeedStream, *keys: int) -> int:
+    """A 32-bit seed derived from the run seed, the stream and integer keys."""
+    return int(np.random.SeedSequence([int(run_seed), int(stream), *(int(k) for k in keys)]).generate_state(1)[0])

@@ -1,0 +1,311 @@
+"""The robustness study (Fig. 5): Gaussian noise in one observation dimension at a time.
+
+Every cell (dimension, sigma) is evaluated over seeds x episodes of deterministic
+episodes; all of them, and the clean baseline, run as one batch of environments with one
+policy forward per step, split over worker processes (one per core).
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import time
+from collections import defaultdict
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from qcsane.errors import StudyError
+from qcsane.evaluation import Episode, run_episodes
+from qcsane.files import atomic_write_bytes, atomic_write_json, read_csv, write_csv
+from qcsane.model import Model
+from qcsane.seeds import SeedStream, derive_seed
+from qcsane.studies.plots import heatmaps
+from qcsane.studies.tables import markdown_table, mean_std
+
+DEFAULT_SIGMAS = (1.0, 0.8, 0.6, 0.4, 0.2)
+CLEAN = -1  # the "dimension" of the clean baseline rows
+
+
+@dataclass(frozen=True)
+class GaussianSensorNoise:
+    """Adds N(0, sigma^2) to observation dimension ``dim`` (a picklable corruption)."""
+
+    dim: int
+    sigma: float
+
+    def __call__(self, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        out = np.array(obs, dtype=np.float64, copy=True)
+        out[self.dim] += rng.normal(0.0, self.sigma)
+        return out
+
+
+class SensorNoise(gym.ObservationWrapper):
+    """Gymnasium wrapper: Gaussian noise of std ``sigma`` on observation dimension ``dim``.
+
+    The noise stream is its own generator, seeded by ``seed`` (and re-seeded by
+    ``reset(seed=...)`` when one is given), so it does not disturb the environment's.
+    """
+
+    def __init__(self, env: gym.Env, dim: int, sigma: float, seed: int | None = None) -> None:
+        super().__init__(env)
+        shape = env.observation_space.shape
+        if shape is None or len(shape) != 1 or not 0 <= dim < shape[0]:
+            raise StudyError(f"dim must be in [0, {shape[0] if shape else 0}), got {dim}")
+        if sigma < 0:
+            raise StudyError(f"sigma must be >= 0, got {sigma}")
+        self.noise = GaussianSensorNoise(dim, float(sigma))
+        self.rng = np.random.default_rng(seed)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        if seed is not None:
+            self.rng = np.random.default_rng(derive_seed(seed, SeedStream.ROBUSTNESS_NOISE))
+        return super().reset(seed=seed, options=options)
+
+    def observation(self, observation: np.ndarray) -> np.ndarray:
+        return self.noise(observation, self.rng).astype(observation.dtype)
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One episode of the grid: where the noise goes and which seeds."""
+
+    dim: int
+    sigma: float
+    seed: int
+    episode: int
+
+
+def parse_dims(spec: str, obs_dim: int) -> list[int]:
+    """'all' or a comma list like '0,3,5'; refuses dimensions outside the observation."""
+    if spec == "all":
+        return list(range(obs_dim))
+    try:
+        dims = [int(x) for x in spec.split(",") if x.strip() != ""]
+    except ValueError as exc:
+        raise StudyError(f"--dims must be 'all' or comma-separated integers, got {spec!r}") from exc
+    bad = [d for d in dims if not 0 <= d < obs_dim]
+    if bad or not dims:
+        raise StudyError(f"unknown observation dimension(s) {bad or spec}: the model has dimensions 0..{obs_dim - 1}")
+    return dims
+
+
+def grid_cells(dims: Sequence[int], sigmas: Sequence[float], seeds: int, episodes: int) -> list[Cell]:
+    """The clean baseline (dim = -1, sigma = 0) followed by every (dim, sigma) cell."""
+    if any(s < 0 for s in sigmas):
+        raise StudyError(f"sigmas must be >= 0, got {list(sigmas)}")
+    if seeds < 1 or episodes < 1:
+        raise StudyError("--seeds and --episodes must be at least 1")
+    cells = [Cell(CLEAN, 0.0, s, e) for s in range(seeds) for e in range(episodes)]
+    cells += [Cell(d, float(sig), s, e) for d in dims for sig in sigmas for s in range(seeds) for e in range(episodes)]
+    return cells
+
+
+def cell_episode(cell: Cell, agent: int, noise_space: str) -> Episode:
+    """Reset seed from (seed, episode) alone, so every cell sees the same starts as the baseline."""
+    corruption = None if cell.dim == CLEAN else GaussianSensorNoise(cell.dim, cell.sigma)
+    noise_seed = derive_seed(
+        cell.seed, SeedStream.ROBUSTNESS_NOISE, cell.episode, cell.dim + 1, round(cell.sigma * 1e6)
+    )
+    reset_seed = derive_seed(cell.seed, SeedStream.ROBUSTNESS_RESET, cell.episode)
+    return Episode(agent, reset_seed, corruption, noise_seed, noise_space)
+
+
+# ---------------------------------------------------------------------------- running
+_WORKER: dict[str, Any] = {}
+
+
+def _worker_init(model_path: str, device: str) -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    _WORKER["agent"] = Model.load(model_path, device=device)
+
+
+def _worker_run(job: tuple[str, list[Episode], int]) -> tuple[np.ndarray, np.ndarray]:
+    env_id, episodes, max_ep_len = job
+    return run_episodes(_WORKER["agent"], env_id, episodes, max_ep_len)
+
+
+def run_grid(
+    model_path: str | Path,
+    episodes: list[Episode],
+    workers: int | None = None,
+    chunks_per_worker: int = 4,
+    progress: Callable[[int], None] | None = None,
+    device: str = "cpu",
+) -> tuple[np.ndarray, np.ndarray]:
+    """Returns and lengths of ``episodes`` for the model at ``model_path``, over worker processes."""
+    agent = Model.load(model_path, device=device)
+    env_id, max_ep_len = agent.env_id, agent.config.max_ep_len
+    workers = max(1, min(workers or os.cpu_count() or 1, len(episodes)))
+    if workers == 1:
+        out = run_episodes(agent, env_id, episodes, max_ep_len)
+        if progress:
+            progress(len(episodes))
+        return out
+    n_chunks = min(len(episodes), workers * chunks_per_worker)
+    bounds = np.linspace(0, len(episodes), n_chunks + 1).astype(int)
+    jobs = [(env_id, episodes[a:b], max_ep_len) for a, b in zip(bounds[:-1], bounds[1:])]
+    returns, lengths = np.zeros(len(episodes)), np.zeros(len(episodes), dtype=np.int64)
+    ctx = mp.get_context("spawn")  # no torch state shared with a forked parent
+    with ctx.Pool(workers, initializer=_worker_init, initargs=(str(model_path), device)) as pool:
+        for (a, b), (r, ln) in zip(zip(bounds[:-1], bounds[1:]), pool.imap(_worker_run, jobs)):
+            returns[a:b], lengths[a:b] = r, ln
+            if progress:
+                progress(b - a)
+    return returns, lengths
+
+
+def summarize(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """(agent, dim, sigma) -> mean and std of the episode returns."""
+    groups: dict[tuple[int, int, float], list[float]] = defaultdict(list)
+    for r in rows:
+        groups[(int(r["agent"]), int(r["dim"]), float(r["sigma"]))].append(float(r["return"]))
+    return [
+        {"agent": a, "dim": d, "sigma": s, "mean": float(np.mean(v)), "std": float(np.std(v)), "n": len(v)}
+        for (a, d, s), v in sorted(groups.items())
+    ]
+
+
+def robustness_table(summary: list[dict[str, Any]], sigmas: Sequence[float], agent: int) -> str:
+    """The paper's layout: one row per dimension, one '(mean, std)' cell per sigma."""
+    cells = {(r["dim"], r["sigma"]): r for r in summary if r["agent"] == agent}
+    rows: list[list[Any]] = []
+    clean = cells.get((CLEAN, 0.0))
+    if clean:
+        rows.append(["clean", *(mean_std(clean["mean"], clean["std"]) for _ in sigmas)])
+    for d in sorted({k[0] for k in cells if k[0] != CLEAN}):
+        rows.append([d, *(mean_std(cells[(d, s)]["mean"], cells[(d, s)]["std"]) for s in sigmas)])
+    return markdown_table(["dim", *(f"sigma={s:g}" for s in sigmas)], rows)
+
+
+def heatmap_matrix(summary: list[dict[str, Any]], sigmas: Sequence[float], agent: int) -> tuple[list[int], np.ndarray]:
+    """Dimensions and a [dims, sigmas] matrix of mean returns for one agent."""
+    cells = {(r["dim"], r["sigma"]): r["mean"] for r in summary if r["agent"] == agent}
+    dims = sorted({k[0] for k in cells if k[0] != CLEAN})
+    return dims, np.array([[cells[(d, float(s))] for s in sigmas] for d in dims])
+
+
+# ---------------------------------------------------------------------------- the study
+def grid_params(
+    sigmas: Sequence[float] = DEFAULT_SIGMAS,
+    seeds: int = 10,
+    episodes: int = 5,
+    dims: str = "all",
+    noise_space: str = "raw",
+    agent: str = "selected",
+    model: str = "best",
+) -> dict[str, Any]:
+    """The settings of one robustness grid (what a cached grid is recognised by)."""
+    return {
+        "sigmas": [float(s) for s in sigmas],
+        "seeds": seeds,
+        "episodes": episodes,
+        "dims": dims,
+        "noise_space": noise_space,
+        "agent": agent,
+        "model": model,
+    }
+
+
+def resolve_model(target: str | Path, which: str = "best") -> tuple[Path, Path]:
+    """(model file, folder the outputs go to) for a run directory or a model file."""
+    path = Path(target)
+    if path.is_dir():
+        model = path / f"model_{which}.pt"
+        if not model.exists():
+            raise StudyError(f"run {path} has no model_{which}.pt (has it finished an epoch?)")
+        return model, path
+    if not path.exists():
+        raise StudyError(f"no run directory or model at {path}")
+    return path, path.parent
+
+
+def run_robustness(
+    target: str | Path,
+    params: dict[str, Any],
+    out: Path | None = None,
+    workers: int | None = None,
+    show_progress: bool = True,
+) -> dict[str, Any]:
+    """Run (and write) one robustness grid; returns its summary and metadata."""
+    model_path, folder = resolve_model(target, params["model"])
+    out = Path(out) if out is not None else folder
+    agent = Model.load(model_path, device="cpu")
+    dims = parse_dims(params["dims"], agent.spec.obs_dim)
+    cells = grid_cells(dims, params["sigmas"], params["seeds"], params["episodes"])
+    members = list(range(agent.config.n_agents)) if params["agent"] == "all" else [agent.selected]
+    episodes = [cell_episode(c, m, params["noise_space"]) for m in members for c in cells]
+    start = time.perf_counter()
+    returns, lengths = _with_progress(model_path, episodes, workers, show_progress)
+    seconds = time.perf_counter() - start
+    rows = [
+        {
+            "agent": m,
+            "dim": c.dim,
+            "sigma": c.sigma,
+            "seed": c.seed,
+            "episode": c.episode,
+            "return": float(r),
+            "length": int(ln),
+        }
+        for (m, c), r, ln in zip([(m, c) for m in members for c in cells], returns, lengths)
+    ]
+    summary = summarize(rows)
+    write_csv(out / "robustness.csv", rows)
+    write_csv(out / "robustness_summary.csv", summary)
+    sigmas = params["sigmas"]
+    clean = {r["agent"]: r["mean"] for r in summary if r["dim"] == CLEAN}
+    panels = [
+        (
+            f"{agent.env_id} agent {m}" + (" (selected)" if m == agent.selected else "") + f", clean {clean[m]:.0f}",
+            *heatmap_matrix(summary, sigmas, m),
+        )
+        for m in members
+    ]
+    heatmaps(panels, sigmas, out / "robustness_heatmap.png")
+    table = "".join(
+        f"### agent {m}\n\n" * (len(members) > 1) + robustness_table(summary, sigmas, m) + "\n" for m in members
+    )
+    atomic_write_bytes(out / "robustness_table.md", table.encode())
+    meta = {
+        "params": params,
+        "model": str(model_path),
+        "env_id": agent.env_id,
+        "episodes": len(episodes),
+        "steps": int(lengths.sum()),
+        "seconds": round(seconds, 2),
+        "selected": agent.selected,
+    }
+    atomic_write_json(out / "robustness.json", meta)
+    return {"summary": summary, "meta": meta, "out": out}
+
+
+def _with_progress(model_path: Path, episodes: list[Episode], workers: int | None, show_progress: bool):
+    if not show_progress:
+        return run_grid(model_path, episodes, workers)
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn, TimeRemainingColumn
+
+    with Progress(
+        "[bold]robustness", BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn()
+    ) as bar:
+        task = bar.add_task("episodes", total=len(episodes))
+        return run_grid(model_path, episodes, workers, progress=lambda k: bar.advance(task, k))
+
+
+def cached_or_run(run: str | Path, params: dict[str, Any], workers: int | None) -> list[dict[str, Any]]:
+    """The run's robustness summary, reused when it was made with the same grid."""
+    folder = Path(run)
+    meta_file = folder / "robustness.json"
+    if meta_file.exists() and json.loads(meta_file.read_text()).get("params") == params:
+        return [
+            {k: (float(v) if k in ("sigma", "mean", "std") else int(v)) for k, v in r.items()}
+            for r in read_csv(folder / "robustness_summary.csv")
+        ]
+    return run_robustness(run, params, workers=workers)["summary"]
