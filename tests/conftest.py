@@ -45,13 +45,13 @@ def batch() -> Callable[..., dict[str, np.ndarray]]:
     return make
 
 
-@pytest.fixture
+@pytest.fixture(scope="session")
 def tiny() -> Callable[..., dict[str, Any]]:
     """tiny(**overrides): the Config fields of a seconds-long training run."""
     return lambda **overrides: {**TINY_TRAINING, **overrides}
 
 
-@pytest.fixture
+@pytest.fixture(scope="session")
 def cpu() -> Runtime:
     """Eager kernels on the CPU: what every test uses unless it tests compilation."""
     return Runtime(device="cpu", backend="stacked")

@@ -8,33 +8,23 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from qcsane import QCSANE, Config, Runtime
+from qcsane import QCSANE, Config
 from qcsane.cli import main
 from qcsane.evaluation import run_episodes, run_episodes_sequential
 from qcsane.files import read_csv
 from qcsane.studies import robustness as rb
 
 ENV = "InvertedPendulum-v5"
-TINY = dict(
-    hidden_sizes=(16, 16),
-    steps_per_epoch=120,
-    epochs=1,
-    start_steps=60,
-    update_after=60,
-    update_every=30,
-    batch_size=16,
-    replay_size=500,
-    num_test_episodes=2,
-    max_ep_len=60,
-)
+SMALL = dict(hidden_sizes=(16, 16), steps_per_epoch=120, epochs=1, start_steps=60, update_after=60, update_every=30)
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
+def runs(tmp_path_factory, tiny, cpu):
     root = tmp_path_factory.mktemp("runs")
     out = {}
     for name, kw in {"q3": {}, "q2": {"quantiles": (0.1, 0.9)}, "n2": {"n_agents": 2}}.items():
-        agent = QCSANE(ENV, Config.preset("qc-sane", **TINY, **kw), Runtime("cpu", "stacked"))
+        fields = tiny(**SMALL, batch_size=16, replay_size=500, max_ep_len=60, **kw)
+        agent = QCSANE(ENV, Config.preset("qc-sane", **fields), cpu)
         agent.learn(run_dir=root / name, tensorboard=False)
         out[name] = root / name
     return out
