@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from qcsane.files import read_csv
+from qcsane.studies.tables import markdown_table
 
 
 def main(root: str, target: float | None = None) -> None:
@@ -29,21 +30,20 @@ def main(root: str, target: float | None = None) -> None:
                 "first": first[0] if first else float("nan"),
             }
         )
-    extra = f" first step with test return >= {target:g} (per seed) |" if target is not None else ""
-    print(
-        "| variant | seeds | steps | final test return (mean ± std) | best test return (mean ± std) | minutes/run |"
-        + extra
-    )
-    print("|---|---|---|---|---|---|" + ("---|" if extra else ""))
+    header = ["variant", "seeds", "steps", "final test return (mean ± std)", "best test return (mean ± std)"]
+    header.append("minutes/run")
+    if target is not None:
+        header.append(f"first step with test return >= {target:g} (per seed)")
+    table = []
     for variant, runs in groups.items():
         final = np.array([r["final"] for r in runs])
         best = np.array([r["best"] for r in runs])
-        minutes = np.mean([r["time_min"] for r in runs])
-        firsts = (" " + ", ".join(f"{r['first']:.0f}" for r in runs) + " |") if extra else ""
-        print(
-            f"| {variant} | {len(runs)} | {int(runs[0]['steps'])} | {final.mean():.1f} ± {final.std():.1f} | "
-            f"{best.mean():.1f} ± {best.std():.1f} | {minutes:.1f} |" + firsts
-        )
+        row = [variant, len(runs), int(runs[0]["steps"]), f"{final.mean():.1f} ± {final.std():.1f}"]
+        row += [f"{best.mean():.1f} ± {best.std():.1f}", f"{np.mean([r['time_min'] for r in runs]):.1f}"]
+        if target is not None:
+            row.append(", ".join(f"{r['first']:.0f}" for r in runs))
+        table.append(row)
+    print(markdown_table(header, table), end="")
 
 
 if __name__ == "__main__":
