@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# The learning table of the README: QC_SANE, PopSAN and SAC, 2 seeds each, one run per core.
-# Usage: bash experiments/learning_table.sh [inverted_pendulum|reacher] [OUT]
+# The learning tables of docs/results.md: QC_SANE, PopSAN and SAC, 2 seeds each, one run per core.
+# Usage: [VARIANTS="qc-sane popsan sac"] [PRECISION=fp32|bf16] bash experiments/learning_table.sh [inverted_pendulum|reacher] [OUT]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 which=${1:-inverted_pendulum}
@@ -16,12 +16,12 @@ case "$which" in
   *) echo "unknown table $which" >&2; exit 2 ;;
 esac
 jobs=()
-for variant in qc-sane popsan sac; do
+for variant in ${VARIANTS:-qc-sane popsan sac}; do
   for seed in 0 1; do
     jobs+=("$variant $seed")
   done
 done
 printf '%s\n' "${jobs[@]}" | xargs -P 2 -L 1 bash -c '
   .venv/bin/qcsane train --env '"$env"' --variant "$0" --seed "$1" --out '"$out"'/'"$env"'/"$0"-seed"$1" \
-    --overwrite --no-progress '"${budget[*]}"' > '"$out"'/'"$env"'-"$0"-seed"$1".log 2>&1'
+    --overwrite --no-progress --precision '"${PRECISION:-fp32}"' '"${budget[*]}"' > '"$out"'/'"$env"'-"$0"-seed"$1".log 2>&1'
 .venv/bin/python experiments/summarize.py "$out/$env"

@@ -172,6 +172,12 @@ def test_bench_json_has_the_documented_keys(capsys) -> None:
         "1",
         "--inner",
         "1",
+        "--backends",
+        "stacked",
+        "compiled",
+        "--precision",
+        "fp32",
+        "bf16",
         "--json",
     ]
     assert main(argv) == 0
@@ -179,7 +185,8 @@ def test_bench_json_has_the_documented_keys(capsys) -> None:
     for key in (
         "fast_ms_per_update",
         "reference_ms_per_update",
-        "backends_ms_per_update",
+        "variants_ms_per_update",
+        "precision",
         "speedup",
         "gflop_per_update",
         "achieved_gflops",
@@ -190,8 +197,10 @@ def test_bench_json_has_the_documented_keys(capsys) -> None:
         "torch",
     ):
         assert key in result, key
-    assert result["speedup"] > 0 and result["gflop_per_update"] > 0
-    assert set(result["backends_ms_per_update"]) == {"stacked", "compiled", "reference"}
+    assert result["gflop_per_update"] > 0 and result["precision"] == ["fp32", "bf16"]
+    variants = {"stacked/fp32", "stacked/bf16", "compiled/fp32", "compiled/bf16"}
+    assert set(result["variants_ms_per_update"]) == set(result["speedup"]) == variants
+    assert all(v > 0 for v in result["speedup"].values())
 
 
 @pytest.mark.slow

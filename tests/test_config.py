@@ -69,7 +69,7 @@ def test_json_round_trip() -> None:
 
 
 def test_runtime_is_validated_and_not_part_of_the_config() -> None:
-    assert Runtime().backend == "compiled" and Runtime("cpu", "stacked").compiled is False
+    assert Runtime().backend == "compiled-update" and Runtime().precision == "fp32"
     for kwargs, match in [
         (dict(device="tpu"), "device"),
         (dict(backend="jit"), "backend"),

@@ -10,6 +10,7 @@ from qcsane import Config, Model
 from qcsane.envs import SpaceSpec
 from qcsane.fast import kernels, spiking
 from qcsane.fast.dense import dense_layer
+from qcsane.fast.mode import Mode
 from qcsane.fast.spiking import encoder_step_weights
 from qcsane.neurons import NEURONS, receptive_fields
 from qcsane.nn.actors import SpikingActor
@@ -34,13 +35,15 @@ def test_dense_layer_matches_autograd(activation, compiled) -> None:
     reference = {"selu": F.selu, "relu": F.relu}[activation](torch.baddbmm(b.unsqueeze(1), x, w.transpose(1, 2)))
     upstream = torch.randn_like(reference)
     expected = torch.autograd.grad(reference, (x, w, b), upstream)
-    out = dense_layer(x, w, b, activation, compiled)
+    out = dense_layer(x, w, b, activation, Mode(compiled=compiled))
     got = torch.autograd.grad(out, (x, w, b), upstream)
     torch.testing.assert_close(out, reference, rtol=1e-12, atol=1e-12)
     for name, g, e in zip(("x", "weight", "bias"), got, expected):
         torch.testing.assert_close(g, e, rtol=1e-11, atol=1e-12, msg=name)
     with torch.no_grad():
-        torch.testing.assert_close(dense_layer(x, w, b, activation, compiled), reference, rtol=1e-12, atol=1e-12)
+        torch.testing.assert_close(
+            dense_layer(x, w, b, activation, Mode(compiled=compiled)), reference, rtol=1e-12, atol=1e-12
+        )
 
 
 def test_dense_layer_refuses_an_unknown_activation() -> None:
@@ -77,7 +80,7 @@ def reference_agents(actor: SpikingActor) -> list[PopSANAgent]:
 def test_layerwise_mean_path_gradients_match_the_stepwise_reference(compiled) -> None:
     """Every parameter's gradient, 3 agents, firing-heavy weights (float64, so no spike flips)."""
     torch.manual_seed(3)
-    fast = SpikingActor(3, 5, 2, hidden_sizes=(16, 12), compiled=compiled).double()
+    fast = SpikingActor(3, 5, 2, hidden_sizes=(16, 12), mode=Mode(compiled=compiled)).double()
     with torch.no_grad():
         for p in fast.snn.parameters():
             p.mul_(3.0)
@@ -113,7 +116,7 @@ def test_fixed_shapes_scope_compiles_passes_without_gradient(monkeypatch) -> Non
         return real(self, False, *args)
 
     monkeypatch.setattr(kernels.Kernel, "__call__", spy)
-    actor = SpikingActor(1, 3, 1, hidden_sizes=(8,), compiled=True)
+    actor = SpikingActor(1, 3, 1, hidden_sizes=(8,), mode=Mode(compiled=True))
     obs = torch.randn(1, 2, 3)
     with torch.no_grad():
         actor(obs)

@@ -32,3 +32,21 @@ def test_numpy_policy_sees_optimiser_steps(walker_spec, batch, cpu) -> None:
         agent.update(batch(walker_spec, 16))
     assert not np.allclose(agent.act_fast(obs, True), before)
     np.testing.assert_allclose(agent.act_fast(obs, True), agent.act_normalized(obs, True), rtol=1e-5, atol=1e-6)
+
+
+def test_acting_off_a_cpu_device_uses_a_mirror_refreshed_after_each_round(walker_spec, batch, cpu) -> None:
+    model = Model(walker_spec, Config(hidden_sizes=(32, 32), batch_size=16, replay_size=64), cpu)
+    model.device = torch.device("cuda")  # as if the weights lived on a GPU: act_fast then acts from a CPU copy
+    obs = np.full((1, walker_spec.obs_dim), 0.3, dtype=np.float32)
+    live = model.actor.numpy_policy(0)
+    first = model.act_fast(obs, True)
+    assert model._mirror is not None and model._mirror is not model.actor
+    np.testing.assert_array_equal(first, live.act(obs))
+    model.device = torch.device("cpu")  # the update itself runs where the weights are
+    for _ in range(5):
+        model.update(batch(walker_spec, 16))
+    model.device = torch.device("cuda")
+    assert model._mirror_stale
+    after = model.act_fast(obs, True)  # the first action after a round refreshes the copy
+    assert not model._mirror_stale and not np.allclose(after, first)
+    np.testing.assert_array_equal(after, live.act(obs))

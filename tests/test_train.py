@@ -38,7 +38,13 @@ def test_every_preset_trains_and_writes_a_run_directory(tmp_path, tiny_agent, pr
         assert 0.0 <= float(rows[-1]["firing_rate_layer0"]) <= 1.0
     info = json.loads((run / "config.json").read_text())
     assert info["config"]["n_agents"] == n and info["env"]["env_id"] == "InvertedPendulum-v5" and info["qcsane_version"]
-    assert info["runtime"] == {"device": "cpu", "backend": "stacked", "threads": None}
+    assert info["runtime"] == {
+        "device": "cpu",
+        "backend": "stacked",
+        "precision": "fp32",
+        "threads": None,
+        "acting": "numpy",
+    }
     # the selected agent is the arg-max of the logged test returns
     returns = [float(rows[-1][f"eval_return_agent{i}"]) for i in range(n)]
     assert int(rows[-1]["selected_agent"]) == int(np.argmax(returns))

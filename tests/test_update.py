@@ -118,7 +118,7 @@ def test_compiled_spiking_kernels_compute_the_same_update(walker_spec, batch) ->
     """The torch.compile'd kernels (LIF, encoder, bias + SELU) are the eager ones, fused (float64)."""
     plain = make_model(walker_spec, Config.preset("qc-sane", seed=8, **SMALL)).to(torch.float64)
     compiled = make_model(walker_spec, Config.preset("qc-sane", seed=8, **SMALL), COMPILED).to(torch.float64)
-    assert compiled.actor.compiled and compiled.critic.net.compiled and not plain.actor.compiled
+    assert compiled.actor.mode.compiled and compiled.critic.net.mode.compiled and not plain.actor.mode.compiled
     for step in range(2):
         data = batch(walker_spec, 16, seed=step)
         noise = plain.draw_noise(16)

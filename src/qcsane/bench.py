@@ -7,6 +7,7 @@ warm-up, the update variants timed in alternating blocks. The baseline is
 
 from __future__ import annotations
 
+import functools
 import statistics
 import time
 from collections.abc import Callable
@@ -19,7 +20,7 @@ from qcsane.config import Config
 from qcsane.envs import SpaceSpec
 from qcsane.model import Model
 from qcsane.reference import ReferenceQCSANE
-from qcsane.runtime import Runtime
+from qcsane.runtime import BACKENDS, Runtime
 
 
 def update_flops(config: Config, obs_dim: int, act_dim: int, batch: int) -> dict[str, float]:
@@ -123,6 +124,20 @@ def acting_latency(agent: Model, repeats: int = 2000) -> float:
     return statistics.median(samples) * 1e3
 
 
+def cpu_name() -> str:
+    """The CPU's model name and whether it has bf16 matrix units (AMX) or AVX-512 BF16."""
+    try:
+        info = open("/proc/cpuinfo").read()
+    except OSError:
+        import platform
+
+        return platform.processor() or "unknown CPU"
+    name = next((line.split(":", 1)[1].strip() for line in info.splitlines() if line.startswith("model name")), "?")
+    flags = next((line.split(":", 1)[1].split() for line in info.splitlines() if line.startswith("flags")), [])
+    units = [f for f in ("amx_bf16", "avx512_bf16") if f in flags]
+    return f"{name} ({', '.join(units) or 'no bf16 units'})"
+
+
 def run_bench(
     n_agents: int = 3,
     quantiles: int = 3,
@@ -132,70 +147,84 @@ def run_bench(
     device: str = "cpu",
     repeats: int = 5,
     inner: int = 10,
-    skip_reference: bool = False,
+    backends: tuple[str, ...] = BACKENDS,
+    precisions: tuple[str, ...] = ("fp32",),
+    reference: bool = True,
     threads: int | None = None,
-    compile: bool = True,
 ) -> dict[str, Any]:
-    """Measure everything and return the JSON-able result."""
+    """Time every backend x precision and the reference in one interleaved run; JSON-able result.
+
+    Variants are named ``backend/precision``; ``speedup`` is the reference's time over each
+    variant's. ``fast_path`` is the default backend in the first precision asked for (if timed).
+    """
     if threads:
         torch.set_num_threads(threads)
     levels = tuple(np.linspace(0.1, 0.9, quantiles)) if quantiles > 1 else (0.5,)
     config = Config(n_agents=n_agents, quantiles=levels, batch_size=batch, replay_size=max(batch, 1))
     spec = SpaceSpec("bench", obs_dim, act_dim, (-1.0,) * act_dim, (1.0,) * act_dim)
-    agent = Model(spec, config, Runtime(device=device, backend="stacked"))
-    dev = agent.device
     data = random_batch(spec, batch)
-    timed: dict[str, tuple[Callable[[], Any], int]] = {"stacked": (lambda: agent.update(data), inner)}
-    result: dict[str, Any] = {}
-    if compile:
-        compiled = Model(spec, config, Runtime(device=device, backend="compiled"))
-        start = time.perf_counter()
-        compiled.update(data)
-        result["compile_s"] = time.perf_counter() - start
-        timed["compiled"] = (lambda: compiled.update(data), inner)
-    if not skip_reference:
-        reference = ReferenceQCSANE(agent)
+    timed: dict[str, tuple[Callable[[], Any], int]] = {}
+    compile_s: dict[str, float] = {}
+    models: dict[str, Model] = {}
+    for backend in backends:
+        for precision in precisions:
+            name = f"{backend}/{precision}"
+            model = models[name] = Model(spec, config, Runtime(device=device, backend=backend, precision=precision))
+            start = time.perf_counter()
+            model.update(data)  # compiles, where the backend compiles
+            compile_s[name] = time.perf_counter() - start
+            timed[name] = (functools.partial(model.update, data), inner)
+    agent = next(iter(models.values()))
+    dev = agent.device
+    if reference:
+        ref = ReferenceQCSANE(Model(spec, config, Runtime(device=device, backend="stacked")))
         tensors = agent.batch_to_tensors(data)
-        timed["reference"] = (lambda: reference.update(tensors, agent.draw_noise(batch)), max(1, inner // 2))
+        timed["reference"] = (lambda: ref.update(tensors, agent.draw_noise(batch)), max(1, inner // 2))
     seconds = time_interleaved(timed, dev, repeats)
-    result["backends_ms_per_update"] = {name: s * 1e3 for name, s in seconds.items()}
-    default = "compiled" if compile else "stacked"
-    fast_s = seconds[default]
-    result["fast_ms_per_update"] = fast_s * 1e3
-    result["fast_path"] = default
-    if not skip_reference:
-        result.update(reference_ms_per_update=seconds["reference"] * 1e3, speedup=seconds["reference"] / fast_s)
-    else:
-        result.update(reference_ms_per_update=None, speedup=None)
+    default = f"{Runtime().backend}/{precisions[0]}"
+    fast = default if default in seconds else f"{backends[0]}/{precisions[0]}"
     flops = update_flops(config, obs_dim, act_dim, batch)
-    result.update(
-        gflop_per_update=flops["total"] / 1e9,
-        achieved_gflops=flops["total"] / 1e9 / fast_s,
-        peak_gflops=matmul_peak(dev),
-        updates_per_s=1.0 / fast_s,
-        acting_latency_ms=acting_latency(agent) if dev.type == "cpu" else None,
-        device=str(dev) if dev.type == "cpu" else torch.cuda.get_device_name(dev),
-        threads=torch.get_num_threads(),
-        torch=torch.__version__,
-        config={"n_agents": n_agents, "quantiles": quantiles, "obs_dim": obs_dim, "act_dim": act_dim, "batch": batch},
-    )
+    result: dict[str, Any] = {
+        "variants_ms_per_update": {name: sec * 1e3 for name, sec in seconds.items() if name != "reference"},
+        "first_call_s": compile_s,
+        "reference_ms_per_update": seconds["reference"] * 1e3 if reference else None,
+        "speedup": {name: seconds["reference"] / sec for name, sec in seconds.items() if name != "reference"}
+        if reference
+        else None,
+        "fast_path": fast,
+        "fast_ms_per_update": seconds[fast] * 1e3,
+        "precision": list(precisions),
+        "gflop_per_update": flops["total"] / 1e9,
+        "achieved_gflops": flops["total"] / 1e9 / seconds[fast],
+        "peak_gflops": matmul_peak(dev),
+        "updates_per_s": 1.0 / seconds[fast],
+        "acting_latency_ms": acting_latency(agent) if dev.type == "cpu" else None,
+        "device": cpu_name() if dev.type == "cpu" else torch.cuda.get_device_name(dev),
+        "threads": torch.get_num_threads(),
+        "torch": torch.__version__,
+        "config": {
+            "n_agents": n_agents,
+            "quantiles": quantiles,
+            "obs_dim": obs_dim,
+            "act_dim": act_dim,
+            "batch": batch,
+        },
+    }
     return result
 
 
 def format_table(r: dict[str, Any]) -> str:
     fmt = lambda v, spec: "n/a" if v is None else format(v, spec)  # noqa: E731
-    ms = r["backends_ms_per_update"]
-    rows = [
-        ("device / threads / torch", f"{r['device']} / {r['threads']} / {r['torch']}"),
-        ("update, backend stacked (ms)", fmt(ms.get("stacked"), ".2f")),
-        ("update, backend compiled (ms)", fmt(ms.get("compiled"), ".2f")),
-        ("one-off compile (s)", fmt(r.get("compile_s"), ".1f")),
+    rows = [("device / threads / torch", f"{r['device']} / {r['threads']} / {r['torch']}")]
+    for name, ms in r["variants_ms_per_update"].items():
+        speedup = f", {r['speedup'][name]:.2f}x the reference" if r["speedup"] else ""
+        rows.append((f"update, {name} (ms)", f"{ms:.2f}{speedup} (first call {r['first_call_s'][name]:.1f} s)"))
+    rows += [
         ("update, reference (ms)", fmt(r["reference_ms_per_update"], ".2f")),
-        (f"speedup ({r['fast_path']} vs reference)", fmt(r["speedup"], ".2f") + ("x" if r["speedup"] else "")),
-        ("updates / s (fast)", fmt(r["updates_per_s"], ".1f")),
+        (f"updates / s ({r['fast_path']})", fmt(r["updates_per_s"], ".1f")),
         ("GFLOP per update", fmt(r["gflop_per_update"], ".3f")),
-        ("achieved GFLOP/s", fmt(r["achieved_gflops"], ".1f")),
-        ("matmul peak GFLOP/s", fmt(r["peak_gflops"], ".1f")),
+        (f"achieved GFLOP/s ({r['fast_path']})", fmt(r["achieved_gflops"], ".1f")),
+        ("matmul peak GFLOP/s (fp32)", fmt(r["peak_gflops"], ".1f")),
         ("acting latency (ms, 1 thread)", fmt(r["acting_latency_ms"], ".3f")),
     ]
     width = max(len(k) for k, _ in rows)

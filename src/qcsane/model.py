@@ -7,7 +7,10 @@ which adds ``learn``).
 
 from __future__ import annotations
 
+import copy
 import io
+import warnings
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -20,6 +23,7 @@ from qcsane.buffer import RunningNormalizer
 from qcsane.config import Config
 from qcsane.envs import EnvLike, SpaceSpec, spec_of
 from qcsane.errors import ModelError
+from qcsane.fast.mode import Mode
 from qcsane.files import atomic_write_bytes
 from qcsane.nn.actors import Actor, MLPActor, SpikingActor
 from qcsane.nn.critics import CriticEnsemble
@@ -29,7 +33,32 @@ MODEL_FORMAT = 1
 M = TypeVar("M", bound="Model")
 
 
-def build_actor(config: Config, spec: SpaceSpec, compiled: bool) -> Actor:
+def whole_update(step: Callable[..., dict[str, Tensor]], cuda_graphs: bool = False) -> Callable[..., dict[str, Tensor]]:
+    """``step`` under torch.compile as a whole (critics, agents, optimisers, Polyak: one program).
+
+    Compiled on the first call (30-60 s on a CPU) and once more for each agent that becomes
+    the selected one (its target pass differs); where compilation fails, the first failure
+    is reported once as a warning and ``step`` runs eagerly from then on. ``cuda_graphs``:
+    torch.compile's mode "reduce-overhead", which replays the compiled update as CUDA graphs.
+    """
+    compiled = torch.compile(step, mode="reduce-overhead" if cuda_graphs else None)
+    failed = False
+
+    def run(b: dict[str, Tensor], noise: dict[str, Tensor]) -> dict[str, Tensor]:
+        nonlocal failed
+        if failed:
+            return step(b, noise)
+        try:
+            return compiled(b, noise)
+        except Exception as exc:  # noqa: BLE001 - any compiler failure; a real bug re-raises eagerly below
+            warnings.warn(f"torch.compile of the whole update failed, running it eagerly: {exc!r:.300}", stacklevel=2)
+            failed = True
+            return step(b, noise)
+
+    return run
+
+
+def build_actor(config: Config, spec: SpaceSpec, mode: Mode) -> Actor:
     """The actor ensemble the config asks for."""
     act_limit = spec.act_limit
     limit: Any = float(act_limit[0]) if np.all(act_limit == act_limit[0]) else torch.as_tensor(act_limit)
@@ -46,11 +75,9 @@ def build_actor(config: Config, spec: SpaceSpec, compiled: bool) -> Actor:
             config.mean_range,
             config.encoder_std,
             config.activation,
-            compiled=compiled,
+            mode=mode,
         )
-    return MLPActor(
-        config.n_agents, spec.obs_dim, spec.act_dim, limit, config.hidden_sizes, config.activation, compiled
-    )
+    return MLPActor(config.n_agents, spec.obs_dim, spec.act_dim, limit, config.hidden_sizes, config.activation, mode)
 
 
 class Model:
@@ -67,10 +94,13 @@ class Model:
         self.env_id = self.spec.env_id
         self.runtime.apply_threads()
         self.device = self.runtime.torch_device()
+        self.runtime.apply_precision()
         torch.manual_seed(self.config.seed)
-        c, s, compiled = self.config, self.spec, self.runtime.compiled
-        self.actor = build_actor(c, s, compiled).to(self.device)
-        critic_args = (c.n_critics, s.obs_dim, s.act_dim, c.hidden_sizes, c.n_heads, c.activation, compiled)
+        c, s = self.config, self.spec
+        # compiled kernels for the compiled backend; compiled-update traces the eager ones whole
+        mode = Mode(compiled=self.runtime.backend == "compiled", bf16=self.runtime.precision == "bf16")
+        self.actor = build_actor(c, s, mode).to(self.device)
+        critic_args = (c.n_critics, s.obs_dim, s.act_dim, c.hidden_sizes, c.n_heads, c.activation, mode)
         self.critic = CriticEnsemble(*critic_args).to(self.device)
         self.critic_target = CriticEnsemble(*critic_args).to(self.device)
         self.critic_target.load_state_dict(self.critic.state_dict())
@@ -79,7 +109,12 @@ class Model:
         self.normalizer = RunningNormalizer(s.obs_dim, c.norm_update_every, c.obs_clip)
         self.selected = 0
         self._policies: dict[int, Any] = {}
+        self._mirror: Actor | None = None  # CPU copy of the actor for acting off a CPU device
+        self._mirror_stale = False
         self._build_optimizers()
+        self._step = self.update_step
+        if self.runtime.backend == "compiled-update":
+            self._step = whole_update(self.update_step, cuda_graphs=self.device.type == "cuda")
 
     def _build_optimizers(self) -> None:
         c = self.config
@@ -104,6 +139,7 @@ class Model:
         self.kappa = torch.tensor(self.config.quantiles, device=self.device, dtype=dtype)  # not float32-rounded
         self._build_optimizers()
         self._policies.clear()
+        self._mirror = None
         return self
 
     @property
@@ -128,12 +164,18 @@ class Model:
 
         ``batch`` holds normalised obs/next_obs, act, rew, done (numpy or tensors);
         ``noise`` (from :meth:`draw_noise`) makes the step a pure function of its inputs.
-        Returns detached scalars; nothing here synchronises with the device.
+        Returns detached scalars; nothing here synchronises with the device. The noise is
+        drawn here, outside any compiled region, so every backend uses torch's RNG stream.
         """
-        c = self.config
         b = self.batch_to_tensors(batch)
+        noise = noise if noise is not None else self.draw_noise(b["obs"].shape[0])
+        self._mirror_stale = self._mirror is not None
+        return self._step(b, noise)
+
+    def update_step(self, b: dict[str, Tensor], noise: dict[str, Tensor]) -> dict[str, Tensor]:
+        """The update on tensors: what the ``compiled-update`` backend hands to torch.compile whole."""
+        c = self.config
         obs, act, next_obs = b["obs"], b["act"], b["next_obs"]
-        noise = noise if noise is not None else self.draw_noise(obs.shape[0])
 
         # Critics: y = r + gamma (1 - d) (min_j mean_k Qbar_j^k(s', a') - alpha log pi(a'|s'))
         with torch.no_grad(), self.actor.fixed_shapes():
@@ -196,20 +238,41 @@ class Model:
         return action.cpu().numpy()
 
     def act_fast(self, obs: np.ndarray, deterministic: bool) -> np.ndarray:
-        """The selected agent's actions for normalised obs [B, obs]: NumPy on CPU, torch elsewhere.
+        """The selected agent's actions for normalised obs [B, obs], for one observation at a time.
 
-        Same function as :meth:`act_normalized` (same noise stream too); used by predict and
-        by the training loop, where one observation at a time is the case.
+        Same function as :meth:`act_normalized` (on a CPU the same noise stream too); used by
+        predict and by the training loop. With ``runtime.acting == 'numpy'`` (default) NumPy
+        runs the agent: on a CPU on views of the live weights, elsewhere on a CPU copy
+        refreshed after each round of updates (one device-to-host copy per round instead of
+        a launch-bound batch-one forward per step).
         """
-        if self.device.type != "cpu":
+        if self.runtime.acting == "torch":
             return self.act_normalized(obs, deterministic)
         policy = self._policies.get(self.selected)
         if policy is None:
-            policy = self._policies[self.selected] = self.actor.numpy_policy(self.selected)
+            policy = self._policies[self.selected] = self._acting_actor().numpy_policy(self.selected)
+        if self._mirror_stale:
+            self._refresh_mirror()
         dtype = np.float64 if self.dtype == torch.float64 else np.float32
         x = np.asarray(obs, dtype=dtype)
         eps = None if deterministic else torch.randn(x.shape[0], self.spec.act_dim, dtype=self.dtype).numpy()
         return policy.act(x, eps)
+
+    def _acting_actor(self) -> Actor:
+        """The live actor on a CPU; elsewhere its CPU mirror (made on first use)."""
+        if self.device.type == "cpu":
+            return self.actor
+        if self._mirror is None:
+            self._mirror = copy.deepcopy(self.actor).to("cpu").requires_grad_(False)
+            self._mirror_stale = False
+        return self._mirror
+
+    @torch.no_grad()
+    def _refresh_mirror(self) -> None:
+        if self._mirror is not None:
+            for mine, live in zip(self._mirror.parameters(), self.actor.parameters()):
+                mine.copy_(live)
+        self._mirror_stale = False
 
     def predict(
         self,
@@ -255,6 +318,7 @@ class Model:
         self.critic_opt.load_state_dict(state["critic_opt"])
         self.normalizer.load_state_dict(state["normalizer"])
         self.selected = int(state["selected"])
+        self._mirror_stale = self._mirror is not None
 
     def save(self, path: str | Path) -> Path:
         """Write the model to ``path`` atomically (a crash leaves the previous file intact)."""

@@ -1,4 +1,4 @@
-"""How the math is executed: device, backend and threads. Not hyper-parameters.
+"""How the math is executed: device, backend, precision and threads. Not hyper-parameters.
 
 A model's identity is its :class:`~qcsane.config.Config`; the same model runs on any
 device and backend with the same function. ``config.json`` records the runtime of a run
@@ -10,9 +10,18 @@ equal to it):
 * ``stacked``: every ensemble (the n agents, the m critics) is one set of stacked
   weights, one batched product per layer; the spiking network is evaluated layer by
   layer with a hand-written backward; elementwise kernels run eagerly.
-* ``compiled`` (default): ``stacked`` with the elementwise kernels fused by
+* ``compiled``: ``stacked`` with the elementwise kernels fused by
   ``torch.compile`` (a one-off compile of 5-15 s; eager, with one warning, where no
   compiler works).
+* ``compiled-update`` (default, the fastest: docs/speed.md): the whole update (critics,
+  agents, optimiser steps, Polyak) handed to ``torch.compile`` as one program, LeanRL-style,
+  over the ``stacked`` code (a one-off compile of 10-60 s, and again for each agent that
+  becomes the selected one; on CUDA replayed as CUDA graphs).
+
+Precisions: ``fp32`` (default, the paper's); ``bf16``, mixed precision on the matrix
+units (float32 master weights, optimiser state, neuron state, losses and targets; bfloat16
+operands of the matrix products, see :mod:`qcsane.fast.mode`); ``tf32`` (CUDA only:
+float32 products on the tensor cores with TF32 rounding of the operands).
 
 The published structure itself (one module per agent, time step by time step) is
 :mod:`qcsane.reference`: the specification and the benchmark baseline, not a training
@@ -30,7 +39,9 @@ import torch
 from qcsane.errors import ConfigError
 
 DEVICES = ("auto", "cpu", "cuda")
-BACKENDS = ("stacked", "compiled")
+BACKENDS = ("stacked", "compiled", "compiled-update")
+PRECISIONS = ("fp32", "bf16", "tf32")
+ACTING = ("numpy", "torch")
 
 
 @dataclass(frozen=True)
@@ -39,34 +50,51 @@ class Runtime:
 
     device: str = "auto"
     """'auto' (CUDA when available), 'cpu', 'cuda' or 'cuda:N'."""
-    backend: str = "compiled"
-    """'stacked' (eager kernels) or 'compiled' (torch.compile'd kernels); the same function."""
+    backend: str = "compiled-update"
+    """'stacked' (eager kernels), 'compiled' (compiled kernels) or 'compiled-update' (the update compiled whole)."""
+    precision: str = "fp32"
+    """'fp32', 'bf16' (mixed precision: bfloat16 operands of the matrix products) or 'tf32' (CUDA)."""
     threads: int | None = None
     """torch CPU threads (None: torch's default)."""
+    acting: str = "numpy"
+    """One action at a time (training, predict): 'numpy' (on a CPU copy of the weights) or 'torch' (on the device)."""
 
     def __post_init__(self) -> None:
         if self.device.split(":")[0] not in DEVICES:
             raise ConfigError(f"device must be one of {', '.join(DEVICES)} (or cuda:N); got {self.device!r}")
         if self.backend not in BACKENDS:
             raise ConfigError(f"backend must be one of {', '.join(BACKENDS)}; got {self.backend!r}")
+        if self.precision not in PRECISIONS:
+            raise ConfigError(f"precision must be one of {', '.join(PRECISIONS)}; got {self.precision!r}")
+        if self.acting not in ACTING:
+            raise ConfigError(f"acting must be one of {', '.join(ACTING)}; got {self.acting!r}")
         if self.threads is not None and (isinstance(self.threads, bool) or self.threads < 1):
             raise ConfigError(f"threads must be a positive integer, got {self.threads!r}")
 
-    @property
-    def compiled(self) -> bool:
-        """Whether the networks call the torch.compile'd kernels."""
-        return self.backend == "compiled"
-
     def torch_device(self) -> torch.device:
-        """'auto' -> CUDA when available, else CPU; 'cuda' without a GPU is an error."""
+        """'auto' -> CUDA when available, else CPU; 'cuda' without a GPU is an error; tf32 needs CUDA."""
         if self.device == "auto":
-            return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-        if self.device.startswith("cuda") and not torch.cuda.is_available():
+            device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
+        elif self.device.startswith("cuda") and not torch.cuda.is_available():
             raise ConfigError(f"device {self.device!r} requested but torch.cuda.is_available() is False")
-        return torch.device(self.device)
+        else:
+            device = torch.device(self.device)
+        if self.precision == "tf32" and device.type != "cuda":
+            raise ConfigError("precision tf32 needs a CUDA device (on a CPU use fp32 or bf16)")
+        return device
+
+    def apply_precision(self) -> None:
+        """tf32 is a process-wide switch of torch's CUDA float32 products."""
+        if self.precision == "tf32":
+            torch.backends.cuda.matmul.allow_tf32 = True
+            torch.backends.cudnn.allow_tf32 = True
 
     def apply_threads(self) -> None:
         """Set torch's CPU thread count if one was chosen."""
+        if self.precision not in PRECISIONS:
+            raise ConfigError(f"precision must be one of {', '.join(PRECISIONS)}; got {self.precision!r}")
+        if self.acting not in ACTING:
+            raise ConfigError(f"acting must be one of {', '.join(ACTING)}; got {self.acting!r}")
         if self.threads is not None:
             torch.set_num_threads(self.threads)
 
@@ -80,6 +108,8 @@ class Runtime:
     @classmethod
     def from_legacy(cls, values: dict[str, Any]) -> Runtime:
         """The runtime a mapping of Config fields asked for in older versions (device, fast, compile)."""
-        device = values.get("device", "auto")
+        device = str(values.get("device", "auto"))
+        if "fast" not in values and "compile" not in values:
+            return cls(device=device)
         compiled = bool(values.get("fast", True)) and bool(values.get("compile", True))
-        return cls(device=str(device), backend="compiled" if compiled else "stacked")
+        return cls(device=device, backend="compiled" if compiled else "stacked")  # what such a run ran

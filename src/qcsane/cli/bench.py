@@ -6,7 +6,7 @@ import argparse
 import json
 
 from qcsane.cli.common import CLIError
-from qcsane.runtime import DEVICES
+from qcsane.runtime import BACKENDS, DEVICES, PRECISIONS
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -14,7 +14,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "bench",
         help="time the update (each backend and the reference), FLOPs, matmul peak and acting latency",
         description="Times, in one process and interleaved, one update of the default configuration at "
-        "Walker2d sizes on each backend and on the reference (published structure); prints medians.",
+        "Walker2d sizes on each backend and precision asked for and on the reference (published "
+        "structure); prints medians.",
     )
     p.add_argument("--n-agents", type=int, default=3, help="agents n (default 3)")
     p.add_argument("--quantiles", type=int, default=3, help="quantile heads c (default 3)")
@@ -25,8 +26,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--repeats", type=int, default=5, help="timed blocks per variant (default 5)")
     p.add_argument("--inner", type=int, default=10, help="updates per timed block (default 10)")
     p.add_argument("--threads", type=int, help="torch threads (default: torch's)")
+    p.add_argument("--backends", nargs="+", choices=BACKENDS, default=list(BACKENDS), help="backends to time (all)")
+    p.add_argument("--precision", nargs="+", choices=PRECISIONS, default=["fp32"], help="precisions to time (fp32)")
     p.add_argument("--skip-reference", action="store_true", help="do not time the reference")
-    p.add_argument("--no-compile", action="store_true", help="do not time the compiled backend")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_bench)
 
@@ -48,9 +50,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
         args.device,
         args.repeats,
         args.inner,
-        args.skip_reference,
+        tuple(dict.fromkeys(args.backends)),
+        tuple(dict.fromkeys(args.precision)),
+        not args.skip_reference,
         args.threads,
-        not args.no_compile,
     )
     print(json.dumps(result) if args.json else format_table(result))
     return 0

@@ -10,7 +10,7 @@ from typing import Any
 
 from qcsane.config import CHOICES, PRESETS, Config, field_docs
 from qcsane.errors import QcsaneError
-from qcsane.runtime import BACKENDS, DEVICES, Runtime
+from qcsane.runtime import ACTING, BACKENDS, DEVICES, PRECISIONS, Runtime
 
 
 class CLIError(QcsaneError):
@@ -46,11 +46,22 @@ def config_flags_given(args: argparse.Namespace) -> list[str]:
 
 
 def add_runtime_flags(parser: argparse.ArgumentParser, threads: bool = True) -> None:
-    """--device, --backend (and --threads): how the math runs, not what it computes."""
+    """--device, --backend, --precision (and --threads): how the math runs, not what it computes."""
     group = parser.add_argument_group("runtime (not part of the model)")
     group.add_argument("--device", choices=DEVICES, help="where to run (default auto: CUDA when available)")
     group.add_argument(
-        "--backend", choices=BACKENDS, help="stacked: eager kernels; compiled (default): torch.compile'd kernels"
+        "--backend",
+        choices=BACKENDS,
+        help="stacked: eager kernels; compiled: torch.compile'd kernels; "
+        "compiled-update (default): the whole update torch.compile'd",
+    )
+    group.add_argument(
+        "--precision",
+        choices=PRECISIONS,
+        help="fp32 (default, the paper's); bf16: mixed precision on the matrix units; tf32: CUDA only",
+    )
+    group.add_argument(
+        "--acting", choices=ACTING, help="one action at a time: numpy (default, on a CPU copy) or torch (on the device)"
     )
     if threads:
         group.add_argument("--threads", type=int, help="torch CPU threads (default torch's; 1 for one run per core)")
@@ -61,7 +72,9 @@ def runtime_from_args(args: argparse.Namespace, base: Runtime | None = None) -> 
     threads = getattr(args, "threads", None)
     if threads is not None and threads < 1:
         raise CLIError("--threads must be at least 1")
-    return (base or Runtime()).replace(device=args.device, backend=args.backend, threads=threads)
+    return (base or Runtime()).replace(
+        device=args.device, backend=args.backend, precision=args.precision, threads=threads, acting=args.acting
+    )
 
 
 def load_config_file(path: str) -> dict[str, Any]:

@@ -53,7 +53,7 @@ def _resume_settings(args: argparse.Namespace) -> tuple[Config, Runtime, str, Pa
     if ignored:
         raise CLIError(
             f"--resume continues the run with its recorded settings; remove {', '.join(ignored)} "
-            "(only --total-steps, --device, --backend, --threads and display flags apply)"
+            "(only --total-steps, the runtime flags --device, --backend, --precision, --threads and display flags)"
         )
     run = Path(args.resume)
     if args.out and Path(args.out) != run:

@@ -13,6 +13,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from qcsane.fast.kernels import Kernel, kernel
+from qcsane.fast.mode import EAGER, Mode
 from qcsane.functional import SELU_ALPHA, SELU_SCALE
 
 
@@ -52,26 +53,28 @@ BIAS_ACTIVATION: dict[str, tuple[Kernel, Kernel]] = {
 
 class _DenseLayer(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, x, weight, bias, activation: str, compiled: bool):  # type: ignore[override]
+    def forward(ctx, x, weight, bias, activation: str, mode: Mode):  # type: ignore[override]
         forward_kernel, ctx.backward_kernel = BIAS_ACTIVATION[activation]
-        out = forward_kernel(compiled, torch.bmm(x, weight.transpose(1, 2)), bias)
+        out = forward_kernel(mode.compiled, mode.bmm(x, weight.transpose(1, 2)), bias)
         ctx.save_for_backward(x, weight, out)
-        ctx.compiled = compiled
+        ctx.mode = mode
         return out
 
     @staticmethod
     def backward(ctx, grad: Tensor):  # type: ignore[override]
         x, weight, out = ctx.saved_tensors
-        d_pre, d_bias = ctx.backward_kernel(ctx.compiled, grad, out)
-        d_x = torch.bmm(d_pre, weight) if ctx.needs_input_grad[0] else None
-        d_weight = torch.bmm(d_pre.transpose(1, 2), x) if ctx.needs_input_grad[1] else None
+        mode: Mode = ctx.mode
+        d_pre, d_bias = ctx.backward_kernel(mode.compiled, grad, out)
+        # a bf16 product's result back in the parameters' precision
+        d_x = mode.bmm(d_pre, weight).to(x.dtype) if ctx.needs_input_grad[0] else None
+        d_weight = mode.bmm(d_pre.transpose(1, 2), x).to(weight.dtype) if ctx.needs_input_grad[1] else None
         return d_x, d_weight, d_bias if ctx.needs_input_grad[2] else None, None, None
 
 
-def dense_layer(x: Tensor, weight: Tensor, bias: Tensor, activation: str, compiled: bool = False) -> Tensor:
+def dense_layer(x: Tensor, weight: Tensor, bias: Tensor, activation: str, mode: Mode = EAGER) -> Tensor:
     """act(x W^T + b): x [members, M, in], weight [members, out, in], bias [members, out]."""
     if activation not in BIAS_ACTIVATION:
         raise ValueError(f"unknown activation {activation!r} ({' or '.join(BIAS_ACTIVATION)})")
     if torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad or bias.requires_grad):
-        return _DenseLayer.apply(x, weight, bias, activation, compiled)
-    return BIAS_ACTIVATION[activation][0](compiled, torch.bmm(x, weight.transpose(1, 2)), bias)
+        return _DenseLayer.apply(x, weight, bias, activation, mode)
+    return BIAS_ACTIVATION[activation][0](mode.compiled, mode.bmm(x, weight.transpose(1, 2)), bias)

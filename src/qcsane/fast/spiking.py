@@ -17,21 +17,25 @@ import torch
 from torch import Tensor
 
 from qcsane.fast.kernels import kernel
+from qcsane.fast.mode import EAGER, Mode
 from qcsane.neurons import NEURONS, NeuronConstants, encoder_step, lif_step, receptive_fields
 
 
 # ---------------------------------------------------------------------------- layerwise kernels
 # Eager or torch.compile'd (see qcsane.fast.kernels).
 @kernel
-def encoder_forward(obs: Tensor, mean: Tensor, std: Tensor, spike_ts: int, c: NeuronConstants) -> Tensor:
-    """Encoder spike trains [n, T, B, obs_dim * pop] for observations [n, B, obs_dim]."""
+def encoder_forward(
+    obs: Tensor, mean: Tensor, std: Tensor, spike_ts: int, c: NeuronConstants, dtype: torch.dtype | None = None
+) -> Tensor:
+    """Encoder spike trains [n, T, B, obs_dim * pop] for observations [n, B, obs_dim] (in ``dtype``: exact)."""
     act = receptive_fields(obs, mean, std)
     volt = torch.zeros_like(act)
     spikes = []
     for _ in range(spike_ts):
         volt, spike = encoder_step(volt, act, c)
         spikes.append(spike)
-    return torch.stack(spikes, 1)
+    out = torch.stack(spikes, 1)
+    return out if dtype is None else out.to(dtype)
 
 
 def encoder_step_weights(spike_ts: int, threshold: float) -> list[float]:
@@ -58,10 +62,12 @@ def encoder_backward(d_act: Tensor, obs: Tensor, mean: Tensor, std: Tensor) -> t
 
 
 @kernel
-def lif_forward(syn: Tensor, bias: Tensor, c: NeuronConstants) -> tuple[Tensor, Tensor]:
-    """Spikes and membrane voltages [n, T, B, N] of LIF neurons given W x_t [n, T, B, N] and b [n, N]."""
+def lif_forward(
+    syn: Tensor, bias: Tensor, c: NeuronConstants, dtype: torch.dtype | None = None
+) -> tuple[Tensor, Tensor]:
+    """Spikes (in ``dtype``: exact) and membrane voltages [n, T, B, N] of LIF neurons given W x_t and b [n, N]."""
     bias = bias.unsqueeze(1)
-    cur = torch.zeros_like(syn[:, 0])
+    cur = torch.zeros_like(syn[:, 0], dtype=bias.dtype)  # neuron state in the parameters' precision
     volt = torch.zeros_like(cur)
     spike = torch.zeros_like(cur)
     volts, spikes = [], []
@@ -69,18 +75,21 @@ def lif_forward(syn: Tensor, bias: Tensor, c: NeuronConstants) -> tuple[Tensor, 
         cur, volt, spike = lif_step(cur, volt, spike, syn[:, t] + bias, c)
         volts.append(volt)
         spikes.append(spike)
-    return torch.stack(spikes, 1), torch.stack(volts, 1)
+    out = torch.stack(spikes, 1)
+    return out if dtype is None else out.to(dtype), torch.stack(volts, 1)
 
 
 @kernel
-def lif_spikes(syn: Tensor, bias: Tensor, c: NeuronConstants) -> Tensor:
+def lif_spikes(syn: Tensor, bias: Tensor, c: NeuronConstants, dtype: torch.dtype | None = None) -> Tensor:
     """The spikes of :func:`lif_forward` alone (compiled, the voltages are never written)."""
-    return lif_forward.fn(syn, bias, c)[0]
+    return lif_forward.fn(syn, bias, c, dtype)[0]
 
 
 @kernel
-def lif_backward(grad: Tensor, volts: Tensor, c: NeuronConstants, step_weights: list[float] | None) -> list[Tensor]:
-    """Gradients of the synaptic input [n, T, B, N] and of the bias [n, N] given that of the spikes.
+def lif_backward(
+    grad: Tensor, volts: Tensor, c: NeuronConstants, step_weights: list[float] | None, dtype: torch.dtype | None = None
+) -> list[Tensor]:
+    """Gradients of the synaptic input [n, T, B, N] (in ``dtype``) and of the bias [n, N] given that of the spikes.
 
     v_{t+1} = b v_t (1 - s_t) + c_{t+1}: the reset term carries gradient to s_t as in the
     published code. With g_t the rectangular surrogate at v_t (and s_t = H(v_t - th)):
@@ -88,6 +97,7 @@ def lif_backward(grad: Tensor, volts: Tensor, c: NeuronConstants, step_weights: 
     With ``step_weights`` w_t, also sum_t w_t dI_t [n, B, N] (the first layer's, see
     :func:`encoder_step_weights`).
     """
+    grad = grad.to(volts.dtype)  # a bf16 product's result is upcast here, fused
     surrogate = ((volts - c.threshold).abs() < c.surrogate_window).to(grad.dtype)
     spikes = volts.gt(c.threshold).to(grad.dtype)
     coeff = c.voltage_decay * (1.0 - spikes - surrogate * volts)
@@ -102,7 +112,7 @@ def lif_backward(grad: Tensor, volts: Tensor, c: NeuronConstants, step_weights: 
         out.append(dc)
     out.reverse()
     d_syn = torch.stack(out, 1)
-    result = [d_syn, d_syn.sum((1, 2))]
+    result = [d_syn if dtype is None else d_syn.to(dtype), d_syn.sum((1, 2))]
     if step_weights is not None:
         weighted = out[0] * step_weights[0]
         for t in range(1, T):
@@ -119,24 +129,31 @@ def _layerwise(
     layers: list[tuple[Tensor, Tensor]],
     spike_ts: int,
     c: NeuronConstants,
-    compiled: bool,
+    mode: Mode,
     keep: bool,
 ) -> tuple[Tensor, Tensor, list[Tensor]]:
     """Output rates, each layer's mean firing rate, and (``keep``) what the backward needs."""
-    x = encoder_forward(compiled, obs, mean, std, spike_ts, c)
+    x = encoder_forward(mode.compiled, obs, mean, std, spike_ts, c, mode.operand_dtype)
     saved = [x] if keep else []
     rates = []
     for weight, bias in layers:
         # the input of every step at once: one batched product over all T * B rows
         n, T, B, K = x.shape
-        syn = torch.bmm(x.reshape(n, T * B, K), weight.transpose(1, 2)).view(n, T, B, -1)
+        syn = mode.bmm(x.reshape(n, T * B, K), weight.transpose(1, 2)).view(n, T, B, -1)
         if keep:
-            x, volts = lif_forward(compiled, syn, bias, c)
+            x, volts = lif_forward(mode.compiled, syn, bias, c, mode.operand_dtype)
             saved += [volts, x]  # the spikes are the next layer's input
         else:
-            x = lif_spikes(compiled, syn, bias, c)
-        rates.append(x.mean())
-    return x.mean(1), torch.stack(rates), saved[:-1]  # the output spikes are not needed again
+            x = lif_spikes(mode.compiled, syn, bias, c, mode.operand_dtype)
+        rates.append(_mean32(x))
+    return _mean32(x, 1), torch.stack(rates), saved[:-1]  # the output spikes are not needed again
+
+
+def _mean32(x: Tensor, *dims: int) -> Tensor:
+    """Mean in float32: spikes may be bf16 (exact), their means would not be."""
+    if x.dtype == torch.float32 or x.dtype == torch.float64:
+        return x.mean(dims) if dims else x.mean()
+    return x.mean(dims, dtype=torch.float32) if dims else x.mean(dtype=torch.float32)
 
 
 class _LayerwiseMeanPath(torch.autograd.Function):
@@ -147,17 +164,17 @@ class _LayerwiseMeanPath(torch.autograd.Function):
     """
 
     @staticmethod
-    def forward(ctx, obs, mean, std, spike_ts: int, c: NeuronConstants, compiled: bool, *params):  # type: ignore[override]
+    def forward(ctx, obs, mean, std, spike_ts: int, c: NeuronConstants, mode: Mode, *params):  # type: ignore[override]
         layers = list(zip(params[0::2], params[1::2]))
-        out, rates, saved = _layerwise(obs, mean, std, layers, spike_ts, c, compiled, keep=True)
+        out, rates, saved = _layerwise(obs, mean, std, layers, spike_ts, c, mode, keep=True)
         ctx.save_for_backward(obs, mean, std, *params, *saved)
-        ctx.setup = (len(layers), c, compiled)
+        ctx.setup = (len(layers), c, mode)
         ctx.mark_non_differentiable(rates)
         return out, rates
 
     @staticmethod
     def backward(ctx, grad_out: Tensor, _grad_rates: Tensor):  # type: ignore[override]
-        n_layers, c, compiled = ctx.setup
+        n_layers, c, mode = ctx.setup
         obs, mean, std, *rest = ctx.saved_tensors
         params, saved = rest[: 2 * n_layers], rest[2 * n_layers :]
         T = saved[0].shape[1]
@@ -168,14 +185,16 @@ class _LayerwiseMeanPath(torch.autograd.Function):
             weight, x, volts = params[2 * i], saved[2 * i], saved[2 * i + 1]
             n, T, B, K = x.shape
             weights = encoder_step_weights(T, c.encoder_threshold) if i == 0 else None
-            d_syn, d_bias, *weighted = lif_backward(compiled, grad.contiguous(), volts, c, weights)
+            d_syn, d_bias, *weighted = lif_backward(
+                mode.compiled, grad.contiguous(), volts, c, weights, mode.operand_dtype
+            )
             rows = d_syn.view(n, T * B, -1)
-            grads = [torch.bmm(rows.transpose(1, 2), x.reshape(n, T * B, K)), d_bias, *grads]
+            grads = [mode.bmm(rows.transpose(1, 2), x.reshape(n, T * B, K)).to(weight.dtype), d_bias, *grads]
             if i > 0:
-                grad = torch.bmm(rows, weight).view(n, T, B, K)
+                grad = mode.bmm(rows, weight).view(n, T, B, K)
         # the encoder only needs sum_t w_t dx_t = (sum_t w_t dI_t) W: one product over B rows, not T * B
-        d_act = torch.bmm(weighted[0], params[0])
-        d_mean, d_std = encoder_backward(compiled, d_act, obs, mean, std)
+        d_act = mode.bmm(weighted[0], params[0])
+        d_mean, d_std = encoder_backward(mode.compiled, d_act, obs, mean, std)
         return None, d_mean, d_std, None, None, None, *grads
 
 
@@ -186,16 +205,16 @@ def layerwise_mean_path(
     layers: list[tuple[Tensor, Tensor]],
     spike_ts: int,
     c: NeuronConstants = NEURONS,
-    compiled: bool = False,
+    mode: Mode = EAGER,
 ) -> tuple[Tensor, Tensor]:
     """PopSAN's encoder and spiking MLP evaluated layer by layer.
 
     obs [n, B, obs_dim]; mean, std [n, obs_dim, pop]; layers [(weight [n, out, in], bias [n, out])].
     Returns the output population's firing rates [n, B, out] and each layer's mean firing
-    rate [len(layers)] (no gradient). ``compiled`` fuses the recurrences with torch.compile.
+    rate [len(layers)] (no gradient). ``mode`` says how kernels and products execute.
     """
     params = [t for layer in layers for t in layer]
     if torch.is_grad_enabled() and any(t.requires_grad for t in (mean, std, *params)):
-        return _LayerwiseMeanPath.apply(obs, mean, std, spike_ts, c, compiled, *params)
-    out, rates, _ = _layerwise(obs, mean, std, layers, spike_ts, c, compiled, keep=False)
+        return _LayerwiseMeanPath.apply(obs, mean, std, spike_ts, c, mode, *params)
+    out, rates, _ = _layerwise(obs, mean, std, layers, spike_ts, c, mode, keep=False)
     return out, rates

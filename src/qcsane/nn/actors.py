@@ -14,6 +14,7 @@ from typing import cast
 import torch
 from torch import Tensor, nn
 
+from qcsane.fast.mode import EAGER, Mode
 from qcsane.fast.numpy_policy import MLPArrays, NumpyPolicy, SpikingArrays
 from qcsane.fast.spiking import encoder_forward, layerwise_mean_path
 from qcsane.functional import squashed_gaussian
@@ -25,8 +26,8 @@ class Actor(Stacked):
     """Common interface of the actor ensembles: the mean path, the log-std path and sampling."""
 
     act_limit: float | Tensor
-    compiled: bool = False
-    """Use the torch.compile'd kernels in passes with gradient (and inside :meth:`fixed_shapes`)."""
+    mode: Mode = EAGER
+    """How the actor executes; its compiled kernels serve passes with gradient (and :meth:`fixed_shapes`)."""
     _compile_no_grad: bool = False
     activation: str
 
@@ -47,14 +48,17 @@ class Actor(Stacked):
         Outside, they run eagerly: acting and test episodes come in many batch shapes, each
         of which would cost another compilation.
         """
-        previous, self._compile_no_grad = self._compile_no_grad, self.compiled
+        previous, self._compile_no_grad = self._compile_no_grad, self.mode.compiled
         try:
             yield
         finally:
             self._compile_no_grad = previous
 
-    def _use_compiled(self) -> bool:
-        return self.compiled and (torch.is_grad_enabled() or self._compile_no_grad)
+    def _mode(self) -> Mode:
+        """This pass's mode: compiled kernels only where shapes are fixed (with gradient, or in fixed_shapes)."""
+        if torch.is_grad_enabled() or self._compile_no_grad:
+            return self.mode
+        return self.mode.eager()
 
     def forward(
         self,
@@ -127,13 +131,13 @@ class SpikingActor(Actor):
         encoder_std: float = math.sqrt(0.15),
         activation: str = "selu",
         neurons: NeuronConstants = NEURONS,
-        compiled: bool = False,
+        mode: Mode = EAGER,
     ) -> None:
         super().__init__()
         self.members, self.obs_dim, self.act_dim = members, obs_dim, act_dim
         self.set_act_limit(act_limit)
         self.decoder_pop_dim, self.spike_ts, self.neurons = decoder_pop_dim, spike_ts, neurons
-        self.activation, self.compiled = activation, compiled
+        self.activation, self.mode = activation, mode
         means = torch.linspace(mean_range[0], mean_range[1], encoder_pop_dim) if encoder_pop_dim > 1 else None
         if means is None:
             means = torch.tensor([float(mean_range[0])])
@@ -165,9 +169,7 @@ class SpikingActor(Actor):
         """Firing rates [members, B, act_dim * pop] of the output population."""
         layers = [(pick(layer.weight, member), pick(layer.bias, member)) for layer in self.snn_layers]
         mean, std = self._receptive_fields(member)
-        out, layer_rates = layerwise_mean_path(
-            obs, mean, std, layers, self.spike_ts, self.neurons, self._use_compiled()
-        )
+        out, layer_rates = layerwise_mean_path(obs, mean, std, layers, self.spike_ts, self.neurons, self._mode())
         self.last_firing_rates = list(layer_rates.unbind(0))
         return out
 
@@ -177,7 +179,7 @@ class SpikingActor(Actor):
         pop = rates.view(n, B, self.act_dim, self.decoder_pop_dim)
         weight, bias = pick(self.decoder_weight, member), pick(self.decoder_bias, member)
         mu = (pop * weight.unsqueeze(1)).sum(-1) + bias.unsqueeze(1)
-        return mu, self.log_std_net(obs, member, self._use_compiled())
+        return mu, self.log_std_net(obs, member, self._mode())
 
     def mean_path_parameters(self) -> list[nn.Parameter]:
         return [self.encoder_mean, self.encoder_std, *self.snn.parameters(), self.decoder_weight, self.decoder_bias]
@@ -222,10 +224,10 @@ class MLPActor(Actor):
         act_limit: float | Tensor = 1.0,
         hidden_sizes: Sequence[int] = (256, 256),
         activation: str = "relu",
-        compiled: bool = False,
+        mode: Mode = EAGER,
     ) -> None:
         super().__init__()
-        self.members, self.compiled, self.activation = members, compiled, activation
+        self.members, self.mode, self.activation = members, mode, activation
         self.set_act_limit(act_limit)
         self.trunk = StackedMLP(members, [obs_dim, *hidden_sizes], activation, final_activation=True)
         self.mu_head = StackedLinear(members, hidden_sizes[-1], act_dim)
@@ -233,8 +235,9 @@ class MLPActor(Actor):
         self.last_firing_rates: list[Tensor] = []
 
     def mean_and_log_std(self, obs: Tensor, member: int | None = None) -> tuple[Tensor, Tensor]:
-        h = self.trunk(obs, member, self._use_compiled())
-        return self.mu_head(h, member), self.log_std_head(h, member)
+        mode = self._mode()
+        h = self.trunk(obs, member, mode)
+        return self.mu_head(h, member, mode), self.log_std_head(h, member, mode)
 
     def mean_path_parameters(self) -> list[nn.Parameter]:
         return [*self.trunk.parameters(), *self.mu_head.parameters()]

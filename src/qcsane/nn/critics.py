@@ -7,6 +7,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
+from qcsane.fast.mode import EAGER, Mode
 from qcsane.nn.stacked import Layout, Stacked, StackedMLP
 
 
@@ -21,12 +22,12 @@ class CriticEnsemble(Stacked):
         hidden_sizes: Sequence[int],
         n_heads: int,
         activation: str,
-        compiled: bool = False,
+        mode: Mode = EAGER,
     ) -> None:
         super().__init__()
         self.members = members
         # compiled in every pass: critics are evaluated by the update only, at its fixed shapes
-        self.net = StackedMLP(members, [obs_dim + act_dim, *hidden_sizes, n_heads], activation, compiled=compiled)
+        self.net = StackedMLP(members, [obs_dim + act_dim, *hidden_sizes, n_heads], activation, mode=mode)
 
     def layout(self) -> Layout:
         return {name.removeprefix("q."): v for name, v in self.net.layout("q").items()}

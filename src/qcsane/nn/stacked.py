@@ -20,6 +20,7 @@ import torch
 from torch import Tensor, nn
 
 from qcsane.fast.dense import dense_layer
+from qcsane.fast.mode import EAGER, Mode
 
 Layout = dict[str, tuple[Tensor, tuple[int, ...]]]
 """Published parameter name -> (stacked tensor, shape of one member in the published layout)."""
@@ -28,11 +29,6 @@ Layout = dict[str, tuple[Tensor, tuple[int, ...]]]
 def pick(param: Tensor, member: int | None) -> Tensor:
     """The whole stack, or one member kept as a stack of one (a view: optimiser steps show through)."""
     return param if member is None else param[member : member + 1]
-
-
-def affine(x: Tensor, weight: Tensor, bias: Tensor) -> Tensor:
-    """x W^T + b for every member: x [members, M, in], weight [members, out, in], bias [members, out]."""
-    return torch.baddbmm(bias.unsqueeze(1), x, weight.transpose(1, 2))
 
 
 class Stacked(nn.Module):
@@ -77,9 +73,9 @@ class StackedLinear(nn.Module):
         self.weight = nn.Parameter(torch.empty(members, out_features, in_features).uniform_(-bound, bound))
         self.bias = nn.Parameter(torch.empty(members, out_features).uniform_(-bound, bound))
 
-    def forward(self, x: Tensor, member: int | None = None) -> Tensor:
+    def forward(self, x: Tensor, member: int | None = None, mode: Mode = EAGER) -> Tensor:
         """x [members, M, in] -> [members, M, out]; with ``member``, that member alone (x [1, M, in])."""
-        return affine(x, pick(self.weight, member), pick(self.bias, member))
+        return mode.affine(x, pick(self.weight, member), pick(self.bias, member))
 
     def layout(self, prefix: str) -> Layout:
         return {
@@ -91,8 +87,8 @@ class StackedLinear(nn.Module):
 class StackedMLP(nn.Module):
     """An ensemble of MLPs; hidden layers use ``activation``, the output is linear.
 
-    ``compiled`` fuses each hidden layer's bias and activation (forward and backward) with
-    torch.compile; the function is the same.
+    ``mode`` says how it executes (:class:`~qcsane.fast.mode.Mode`): e.g. each hidden
+    layer's bias and activation fused by torch.compile; the function is the same.
     """
 
     def __init__(
@@ -101,13 +97,13 @@ class StackedMLP(nn.Module):
         sizes: Sequence[int],
         activation: str,
         final_activation: bool = False,
-        compiled: bool = False,
+        mode: Mode = EAGER,
     ) -> None:
         super().__init__()
         self.layers = nn.ModuleList(StackedLinear(members, i, o) for i, o in zip(sizes[:-1], sizes[1:]))
         self.activation = activation
         self.final_activation = final_activation
-        self.compiled = compiled
+        self.mode = mode
 
     @property
     def linear_layers(self) -> list[StackedLinear]:
@@ -120,18 +116,16 @@ class StackedMLP(nn.Module):
             out.update(layer.layout(f"{prefix}.layer{i}"))
         return out
 
-    def forward(
-        self, x: Tensor, member: int | None = None, compiled: bool | None = None, frozen: bool = False
-    ) -> Tensor:
-        """``frozen``: treat the weights as constants (gradients flow to x only)."""
-        fused = self.compiled if compiled is None else compiled
+    def forward(self, x: Tensor, member: int | None = None, mode: Mode | None = None, frozen: bool = False) -> Tensor:
+        """``frozen``: treat the weights as constants (gradients flow to x only); ``mode``: instead of own."""
+        mode = self.mode if mode is None else mode
         last = len(self.layers) - 1
         for i, layer in enumerate(self.linear_layers):
             weight, bias = pick(layer.weight, member), pick(layer.bias, member)
             if frozen:
                 weight, bias = weight.detach(), bias.detach()
             if i < last or self.final_activation:
-                x = dense_layer(x, weight, bias, self.activation, fused)
+                x = dense_layer(x, weight, bias, self.activation, mode)
             else:
-                x = affine(x, weight, bias)
+                x = mode.affine(x, weight, bias)
         return x
