@@ -52,13 +52,17 @@ class NumpyPolicy:
 
     # Activations are kept feature-major ([features, ...] contiguous) so every product is
     # W @ X with both operands contiguous: OpenBLAS is 3-5x slower on X @ W.T at these sizes.
-    def _spiking_mu(self, p: SpikingArrays, obs: np.ndarray) -> np.ndarray:
+    def spike_trains(self, obs: np.ndarray) -> list[np.ndarray]:
+        """Spikes [neurons, T, B] of every population, encoder first, output population last."""
+        p = self.params
+        assert isinstance(p, SpikingArrays), "spike trains exist for the spiking actor only"
         c, T, B = p.neurons, p.spike_ts, obs.shape[0]
         act = np.ascontiguousarray(receptive_fields(obs, p.encoder_mean, p.encoder_std).T)  # [N, B]
         volt = np.zeros_like(act)
         x = np.empty((act.shape[0], T, B), dtype=act.dtype)
         for t in range(T):
             volt, x[:, t] = encoder_step(volt, act, c)
+        trains = [x]
         for w, b in p.snn:
             syn = (w @ x.reshape(x.shape[0], T * B) + b[:, None]).reshape(-1, T, B)
             cur = np.zeros_like(syn[:, 0])
@@ -68,7 +72,11 @@ class NumpyPolicy:
             for t in range(T):
                 cur, volt, spike = lif_step(cur, volt, spike, syn[:, t], c)
                 x[:, t] = spike
-        rates = x.mean(1).T.reshape(B, *p.decoder_weight.shape)
+            trains.append(x)
+        return trains
+
+    def _spiking_mu(self, p: SpikingArrays, obs: np.ndarray) -> np.ndarray:
+        rates = self.spike_trains(obs)[-1].mean(1).T.reshape(obs.shape[0], *p.decoder_weight.shape)
         return (rates * p.decoder_weight).sum(-1) + p.decoder_bias
 
     def _mlp(self, layers: Sequence[Layer], x: np.ndarray, final_activation: bool) -> np.ndarray:

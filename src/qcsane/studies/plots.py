@@ -67,3 +67,47 @@ def heatmaps(
     out = atomic_write(Path(path), write)
     plt.close(fig)
     return out
+
+
+def firing_rate_bars(layers: list[dict], title: str, path: str | Path) -> Path:
+    """Firing rate (spikes per neuron per time step) of every population, with SOPs vs dense MACs beside."""
+    from qcsane.files import atomic_write
+
+    plt = _pyplot()
+    names = [r["name"] for r in layers]
+    fig, (left, right) = plt.subplots(1, 2, figsize=(9, 3.4), constrained_layout=True)
+    left.bar(names, [r["firing_rate"] for r in layers], color="tab:blue")
+    left.set_ylabel("firing rate (spikes / neuron / step)")
+    left.set_title("firing rate per population", fontsize=10)
+    x = np.arange(len(names))
+    right.bar(x - 0.2, [r["sops_per_action"] for r in layers], 0.4, label="SOPs (spiking)")
+    right.bar(x + 0.2, [r["dense_macs_per_action"] for r in layers], 0.4, label="MACs (dense)")
+    right.set_xticks(x, names)
+    right.set_ylabel("operations per action")
+    right.set_yscale("log")
+    right.set_title("outgoing synaptic operations per action", fontsize=10)
+    right.legend(fontsize=8)
+    fig.suptitle(title, fontsize=11)
+    out = atomic_write(Path(path), lambda fh: fig.savefig(fh, format="png", dpi=130))
+    plt.close(fig)
+    return out
+
+
+def spike_raster(trains: list, names: list[str], title: str, path: str | Path, max_neurons: int = 64) -> Path:
+    """Spikes over consecutive actions x time steps for every population (at most max_neurons rows each)."""
+    from qcsane.files import atomic_write
+
+    plt = _pyplot()
+    fig, axes = plt.subplots(len(trains), 1, figsize=(9, 1.3 * len(trains) + 1), sharex=True, constrained_layout=True)
+    for ax, spikes, name in zip(np.atleast_1d(axes), trains, names):
+        n, T, B = spikes.shape
+        grid = spikes[:max_neurons].transpose(0, 2, 1).reshape(min(n, max_neurons), B * T)  # [neurons, time]
+        rows, cols = np.nonzero(grid)
+        ax.scatter(cols, rows, s=1.5, marker="|", color="black")
+        ax.set_ylabel(f"{name}\nneuron", fontsize=8)
+        ax.set_ylim(-1, grid.shape[0])
+    np.atleast_1d(axes)[-1].set_xlabel("time step (spike_ts steps per action, actions in order)")
+    fig.suptitle(title, fontsize=11)
+    out = atomic_write(Path(path), lambda fh: fig.savefig(fh, format="png", dpi=130))
+    plt.close(fig)
+    return out

@@ -1,0 +1,147 @@
+"""Spike statistics of a trained spiking actor on real episodes, operation counts and an energy estimate.
+
+On neuromorphic hardware a spike costs one accumulate per outgoing synapse (a synaptic
+operation, SOP) and a silent neuron costs nothing; a dense network costs one
+multiply-accumulate (MAC) per weight per evaluation. Per population of the spiking actor
+(the encoder's regular-spike neurons, every hidden LIF layer, the output population) this
+counts, per action (one action = ``spike_ts`` time steps):
+
+* ``firing_rate``: spikes per neuron per time step;
+* ``sops_per_action``: spikes times fan-out (the output population's fan-out is the
+  decoder's one weight per neuron);
+* ``dense_macs_per_action``: the MACs of the same synapses in a dense network evaluated
+  once per action (fan-in times fan-out).
+
+The Gaussian receptive fields that feed the encoder are not spiking: they count as
+``host_macs_per_action`` (one MAC per receptive field) on both sides. The log-std network is
+not evaluated for deterministic actions and is not counted. Energy: SOPs x ``e_ac`` +
+host MACs x ``e_mac`` (spiking), dense MACs x ``e_mac`` + host MACs x ``e_mac`` (dense);
+defaults 0.9 pJ per accumulate and 4.6 pJ per multiply-accumulate (32-bit float, 45 nm,
+Horowitz 2014).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from qcsane.envs import EnvLike, EnvSource, env_source
+from qcsane.errors import StudyError
+from qcsane.model import Model
+from qcsane.seeds import SeedStream, derive_seed
+
+
+@dataclass(frozen=True)
+class EnergyConstants:
+    """Energy per operation, in picojoules."""
+
+    e_ac: float = 0.9
+    """One 32-bit floating-point accumulate (a synaptic operation), 45 nm (Horowitz 2014)."""
+    e_mac: float = 4.6
+    """One 32-bit floating-point multiply-accumulate, 45 nm (Horowitz 2014)."""
+
+
+def population_names(n_hidden: int) -> list[str]:
+    return ["encoder", *(f"hidden{i}" for i in range(n_hidden)), "output"]
+
+
+def count_operations(trains: list[np.ndarray], fan_outs: list[int]) -> list[dict[str, Any]]:
+    """Per population: neurons, firing rate, SOPs and dense MACs per action, from spikes [N, T, B]."""
+    names = population_names(len(trains) - 2)
+    rows = []
+    for name, spikes, fan_out in zip(names, trains, fan_outs):
+        neurons, T, B = spikes.shape
+        per_action = float(spikes.sum()) / B
+        rows.append(
+            {
+                "name": name,
+                "neurons": int(neurons),
+                "firing_rate": per_action / (neurons * T),
+                "spikes_per_action": per_action,
+                "sops_per_action": per_action * fan_out,
+                "dense_macs_per_action": float(neurons * fan_out),
+            }
+        )
+    return rows
+
+
+def totals(layers: list[dict[str, Any]], host_macs: float, constants: EnergyConstants) -> dict[str, float]:
+    sops = sum(r["sops_per_action"] for r in layers)
+    macs = sum(r["dense_macs_per_action"] for r in layers)
+    return {
+        "sops_per_action": sops,
+        "dense_macs_per_action": macs,
+        "host_macs_per_action": host_macs,
+        "energy_spiking_pj": sops * constants.e_ac + host_macs * constants.e_mac,
+        "energy_dense_pj": (macs + host_macs) * constants.e_mac,
+    }
+
+
+def record_observations(
+    model: Model, env: EnvLike | EnvSource, agent: int, episodes: int, seed: int
+) -> tuple[np.ndarray, list[float]]:
+    """Normalised observations the agent sees on deterministic episodes (and each episode's return)."""
+    source = env_source(env)
+    test_env = source.test_env(model.config.max_ep_len)
+    policy = model.actor.numpy_policy(agent)
+    seen, returns = [], []
+    try:
+        for j in range(episodes):
+            obs, _ = test_env.reset(seed=derive_seed(seed, SeedStream.EVALUATE, j))
+            total, done = 0.0, False
+            while not done:
+                z = model.normalizer.normalize(np.asarray(obs)[None])
+                seen.append(z[0])
+                action = policy.act(z.astype(np.float32))[0]
+                obs, reward, terminated, truncated, _ = test_env.step(action)
+                total, done = total + float(reward), bool(terminated or truncated)
+            returns.append(total)
+    finally:
+        test_env.close()
+    return np.asarray(seen, dtype=np.float32), returns
+
+
+def energy_report(
+    model: Model,
+    env: EnvLike | EnvSource | None = None,
+    agents: list[int] | None = None,
+    episodes: int = 5,
+    seed: int = 0,
+    constants: EnergyConstants = EnergyConstants(),
+) -> dict[str, Any]:
+    """Spike statistics, operation counts and energy per action of each agent on real episodes."""
+    if model.config.actor != "spiking":
+        raise StudyError("energy statistics need a spiking actor (this model's actor is an MLP)")
+    if episodes < 1:
+        raise StudyError("--episodes must be at least 1")
+    agents = [model.selected] if agents is None else agents
+    c, s = model.config, model.spec
+    sizes = [*c.hidden_sizes, s.act_dim * c.decoder_pop_dim]
+    fan_outs = [*sizes, 1]  # each population feeds the next; the output population feeds the decoder
+    host_macs = float(s.obs_dim * c.encoder_pop_dim)
+    per_agent = []
+    for agent in agents:
+        obs, returns = record_observations(model, env if env is not None else model.env_id, agent, episodes, seed)
+        trains = model.actor.numpy_policy(agent).spike_trains(obs)
+        layers = count_operations(trains, fan_outs)
+        per_agent.append(
+            {
+                "agent": agent,
+                "layers": layers,
+                "totals": totals(layers, host_macs, constants),
+                "episodes": {"count": episodes, "returns": returns, "actions": int(obs.shape[0])},
+            }
+        )
+    first = per_agent[0]
+    return {
+        "env_id": model.env_id,
+        "selected": model.selected,
+        "spike_ts": c.spike_ts,
+        "layers": first["layers"],
+        "totals": first["totals"],
+        "episodes": first["episodes"],
+        "agents": per_agent,
+        "constants": asdict(constants),
+    }
