@@ -80,9 +80,9 @@ def totals(layers: list[dict[str, Any]], host_macs: float, constants: EnergyCons
 
 
 def record_observations(
-    model: Model, env: EnvLike | EnvSource, agent: int, episodes: int, seed: int
+    model: Model, env: EnvLike | EnvSource, agent: int, episodes: int, seed: int, raw: bool = False
 ) -> tuple[np.ndarray, list[float]]:
-    """Normalised observations the agent sees on deterministic episodes (and each episode's return)."""
+    """Observations the agent sees on deterministic episodes (normalised, or ``raw``) and each episode's return."""
     source = env_source(env)
     test_env = source.test_env(model.config.max_ep_len)
     policy = model.actor.numpy_policy(agent)
@@ -93,14 +93,14 @@ def record_observations(
             total, done = 0.0, False
             while not done:
                 z = model.normalizer.normalize(np.asarray(obs)[None])
-                seen.append(z[0])
+                seen.append(np.asarray(obs, dtype=np.float64) if raw else z[0])
                 action = policy.act(z.astype(np.float32))[0]
                 obs, reward, terminated, truncated, _ = test_env.step(action)
                 total, done = total + float(reward), bool(terminated or truncated)
             returns.append(total)
     finally:
         test_env.close()
-    return np.asarray(seen, dtype=np.float32), returns
+    return np.asarray(seen, dtype=np.float64 if raw else np.float32), returns
 
 
 def energy_report(

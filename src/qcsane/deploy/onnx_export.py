@@ -1,0 +1,172 @@
+"""ONNX export of the deterministic acting path: raw observation -> action, so a robot needs only onnxruntime.
+
+The graph holds one agent (default: the selected one): the observation normaliser and its
+clipping (in float64, as :meth:`qcsane.model.Model.predict` computes them), then the
+network in float32 with the ``spike_ts`` steps unrolled: the receptive fields, the
+regular-spike encoder and the LIF layers step by step (the definitions of
+:mod:`qcsane.neurons`), the population decoder and ``act_limit * tanh``. Input ``obs``
+[batch, obs_dim] float32, output ``action`` [batch, act_dim] float32.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import statistics
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from qcsane.errors import StudyError
+from qcsane.fast.numpy_policy import SpikingArrays
+from qcsane.model import Model
+from qcsane.neurons import encoder_step, lif_step, receptive_fields
+
+OPSET = 18
+
+
+def _t(a: Any, dtype: torch.dtype = torch.float32) -> Tensor:
+    return torch.as_tensor(np.array(a), dtype=dtype)
+
+
+class ActingGraph(nn.Module):
+    """One agent's deterministic action for raw observations, written as plain tensor operations."""
+
+    norm_mean: Tensor
+    norm_std: Tensor
+    act_limit: Tensor
+    rf_mean: Tensor
+    rf_std: Tensor
+    dec_w: Tensor
+    dec_b: Tensor
+
+    def __init__(self, model: Model, member: int) -> None:
+        super().__init__()
+        norm = model.normalizer
+        self.register_buffer("norm_mean", _t(norm.mean, torch.float64))
+        self.register_buffer("norm_std", _t(np.sqrt(norm.var + norm.eps), torch.float64))
+        self.clip = float(norm.clip)
+        policy = model.actor.numpy_policy(member)
+        self.activation = model.config.activation
+        limit = policy.act_limit
+        self.register_buffer("act_limit", _t(limit))
+        p = policy.params
+        self.spiking = isinstance(p, SpikingArrays)
+        if isinstance(p, SpikingArrays):
+            self.neurons, self.spike_ts = p.neurons, p.spike_ts
+            self.register_buffer("rf_mean", _t(p.encoder_mean))
+            self.register_buffer("rf_std", _t(p.encoder_std))
+            self.weights = nn.ParameterList([nn.Parameter(_t(w), requires_grad=False) for w, _ in p.snn])
+            self.biases = nn.ParameterList([nn.Parameter(_t(b), requires_grad=False) for _, b in p.snn])
+            self.register_buffer("dec_w", _t(p.decoder_weight))
+            self.register_buffer("dec_b", _t(p.decoder_bias))
+        else:
+            layers = [*p.trunk, p.mu_head]
+            self.weights = nn.ParameterList([nn.Parameter(_t(w), requires_grad=False) for w, _ in layers])
+            self.biases = nn.ParameterList([nn.Parameter(_t(b), requires_grad=False) for _, b in layers])
+
+    def forward(self, obs: Tensor) -> Tensor:
+        z = ((obs.to(torch.float64) - self.norm_mean) / self.norm_std).clamp(-self.clip, self.clip).to(torch.float32)
+        return self.act_limit * torch.tanh(self._spiking_mu(z) if self.spiking else self._mlp_mu(z))
+
+    def _spiking_mu(self, z: Tensor) -> Tensor:
+        c = self.neurons
+        act = receptive_fields(z, self.rf_mean, self.rf_std)
+        volt, x = torch.zeros_like(act), []
+        for _ in range(self.spike_ts):
+            volt, spike = encoder_step(volt, act, c)
+            x.append(spike)
+        for w, b in zip(self.weights, self.biases):
+            cur = torch.zeros(z.shape[0], w.shape[0], dtype=z.dtype)
+            volt, spike, out = torch.zeros_like(cur), torch.zeros_like(cur), []
+            for t in range(self.spike_ts):
+                cur, volt, spike = lif_step(cur, volt, spike, x[t] @ w.T + b, c)
+                out.append(spike)
+            x = out
+        rates = torch.stack(x).mean(0).reshape(z.shape[0], *self.dec_w.shape)
+        return (rates * self.dec_w).sum(-1) + self.dec_b
+
+    def _mlp_mu(self, z: Tensor) -> Tensor:
+        act = F.selu if self.activation == "selu" else F.relu
+        h = z
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            h = h @ w.T + b
+            if i < len(self.weights) - 1:
+                h = act(h)
+        return h
+
+
+def export_onnx(model: Model, path: str | Path, member: int | None = None) -> Path:
+    """Write the acting graph of agent ``member`` (default: the selected one) to ``path``."""
+    member = model.selected if member is None else member
+    if not 0 <= member < model.config.n_agents:
+        raise StudyError(f"--agent must be in 0..{model.config.n_agents - 1}, got {member}")
+    graph = ActingGraph(model, member).eval()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    dummy = torch.zeros(2, model.spec.obs_dim)
+    with contextlib.redirect_stdout(io.StringIO()):  # the exporter reports its passes on stdout
+        torch.onnx.export(
+            graph,
+            (dummy,),
+            str(tmp),
+            input_names=["obs"],
+            output_names=["action"],
+            dynamic_shapes=({0: torch.export.Dim("batch", min=1)},),
+            opset_version=OPSET,
+            dynamo=True,
+        )
+    tmp.replace(path)
+    return path
+
+
+def verify_onnx(model: Model, path: str | Path, observations: np.ndarray, member: int | None = None) -> dict[str, Any]:
+    """onnxruntime's actions against predict's on recorded raw observations, and one-action latencies (1 thread)."""
+    from qcsane.deploy import require
+
+    ort = require("onnxruntime")
+
+    member = model.selected if member is None else member
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = options.inter_op_num_threads = 1
+    session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    obs = np.asarray(observations, dtype=np.float32)
+    got = session.run(["action"], {"obs": obs})[0]
+    previous, model.selected = model.selected, member
+    try:
+        want = model.predict(obs.astype(np.float64), deterministic=True)[0]
+        one = obs[:1]
+        onnx_ms = _median_ms(lambda: session.run(["action"], {"obs": one}))
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            predict_ms = _median_ms(lambda: model.predict(one[0], deterministic=True))
+        finally:
+            torch.set_num_threads(threads)
+    finally:
+        model.selected = previous
+    return {
+        "consumer": f"onnxruntime {ort.__version__}",
+        "observations": int(obs.shape[0]),
+        "max_abs_action_error": float(np.abs(got - want).max()),
+        "actions_within_1e-5": float((np.abs(got - want).max(-1) <= 1e-5).mean()),
+        "onnx_latency_ms": onnx_ms,
+        "predict_latency_ms": predict_ms,
+    }
+
+
+def _median_ms(fn: Any, repeats: int = 500) -> float:
+    for _ in range(50):
+        fn()
+    samples = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        samples.append(time.perf_counter() - start)
+    return statistics.median(samples) * 1e3
