@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import io
+import logging
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -41,6 +42,8 @@ def whole_update(step: Callable[..., dict[str, Tensor]], cuda_graphs: bool = Fal
     is reported once as a warning and ``step`` runs eagerly from then on. ``cuda_graphs``:
     torch.compile's mode "reduce-overhead", which replays the compiled update as CUDA graphs.
     """
+    # Adam's step carries profiler annotations that dynamo ignores (harmlessly) and says so once per run
+    logging.getLogger("torch._dynamo.variables.ctx_manager").setLevel(logging.ERROR)
     compiled = torch.compile(step, mode="reduce-overhead" if cuda_graphs else None)
     failed = False
 

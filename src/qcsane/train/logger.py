@@ -62,8 +62,10 @@ class RunLogger:
         if self._progress is not None and step % 100 == 0:
             self._progress.update(self._task, completed=step)
         elif self._plain is not None and step % self._plain["every"] == 0:
-            p = self._plain
-            rate = (step - p["s0"]) / max(time.perf_counter() - p["t0"], 1e-9)
+            p, now = self._plain, time.perf_counter()
+            # the rate of the last interval: random start steps are far faster than steps with updates
+            rate = (step - p["s0"]) / max(now - p["t0"], 1e-9)
+            p["t0"], p["s0"] = now, step
             left = (p["total"] - step) / max(rate, 1e-9)
             print(
                 f"train: step {step}/{p['total']} ({100 * step / p['total']:.0f}%), {rate:.1f} steps/s, "
