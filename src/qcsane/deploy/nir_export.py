@@ -95,6 +95,7 @@ def verify_nir(model: Model, path: str | Path, observations: np.ndarray, member:
     """
     import contextlib
     import io
+    from importlib import metadata
 
     import nir
     import snntorch
@@ -122,9 +123,7 @@ def verify_nir(model: Model, path: str | Path, observations: np.ndarray, member:
     actions = policy.decode(consumer_spikes, obs.shape[0])
     want = policy.act(obs)
     return {
-        "consumer": f"snnTorch {snntorch.__version__} (snntorch.import_nir), nir {nir.version}"
-        if hasattr(nir, "version")
-        else f"snnTorch {snntorch.__version__} (snntorch.import_nir)",
+        "consumer": f"snnTorch {snntorch.__version__} (snntorch.import_nir), nir {metadata.version('nir')}",
         "observations": int(obs.shape[0]),
         "output_spike_agreement": float((consumer_spikes == model_spikes).mean()),
         "actions_identical": float((np.abs(actions - want).max(-1) == 0).mean()),

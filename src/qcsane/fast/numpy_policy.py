@@ -76,15 +76,19 @@ class NumpyPolicy:
         return trains
 
     def _spiking_mu(self, p: SpikingArrays, obs: np.ndarray) -> np.ndarray:
-        rates = self.spike_trains(obs)[-1].mean(1).T.reshape(obs.shape[0], *p.decoder_weight.shape)
+        return self._decoder_mu(p, self.spike_trains(obs)[-1], obs.shape[0])
+
+    @staticmethod
+    def _decoder_mu(p: SpikingArrays, output_spikes: np.ndarray, batch: int) -> np.ndarray:
+        """The population decoder: each action a weighted sum of its neurons' firing rates, plus bias."""
+        rates = output_spikes.mean(1).T.reshape(batch, *p.decoder_weight.shape)
         return (rates * p.decoder_weight).sum(-1) + p.decoder_bias
 
     def decode(self, output_spikes: np.ndarray, batch: int) -> np.ndarray:
         """Deterministic actions from the output population's spikes [N_out, T, B] (e.g. another simulator's)."""
         p = self.params
         assert isinstance(p, SpikingArrays)
-        rates = output_spikes.mean(1).T.reshape(batch, *p.decoder_weight.shape)
-        return self.act_limit * np.tanh((rates * p.decoder_weight).sum(-1) + p.decoder_bias)
+        return self.act_limit * np.tanh(self._decoder_mu(p, output_spikes, batch))
 
     def _mlp(self, layers: Sequence[Layer], x: np.ndarray, final_activation: bool) -> np.ndarray:
         """x [B, in] -> feature-major output [out, B]."""
