@@ -48,6 +48,15 @@ def evaluation_episodes(n_agents: int, num_episodes: int, seed: int) -> list[Epi
     return [Episode(i, s) for i in range(n_agents) for s in seeds]
 
 
+def evaluate_agents(
+    agent: Model, env: EnvLike | EnvSource, num_episodes: int, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
+    """``qcsane evaluate``: returns and lengths of every agent, shaped [n_agents, num_episodes]."""
+    n = agent.config.n_agents
+    returns, lengths = run_episodes(agent, env, evaluation_episodes(n, num_episodes, seed), agent.config.max_ep_len)
+    return returns.reshape(n, num_episodes), lengths.reshape(n, num_episodes)
+
+
 def run_episodes(
     agent: Model,
     env: EnvLike | EnvSource,

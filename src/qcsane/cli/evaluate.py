@@ -26,7 +26,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
-    from qcsane.evaluation import evaluation_episodes, run_episodes
+    from qcsane.evaluation import evaluate_agents, evaluation_episodes
     from qcsane.model import Model
 
     if args.episodes < 1:
@@ -34,19 +34,17 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     agent = Model.load(args.model, env=args.env, runtime=runtime_from_args(args))
     env_id = args.env or agent.env_id
     n = agent.config.n_agents
-    episodes = evaluation_episodes(n, args.episodes, args.seed)
-    returns, lengths = run_episodes(agent, env_id, episodes, agent.config.max_ep_len)
-    returns = returns.reshape(n, args.episodes)
+    returns, lengths = evaluate_agents(agent, env_id, args.episodes, args.seed)
     for i in range(n):
         mark = " (selected)" if i == agent.selected else ""
         print(
             f"agent {i}{mark}: return {returns[i].mean():.2f} +- {returns[i].std():.2f} "
-            f"over {args.episodes} episodes, mean length {lengths.reshape(n, -1)[i].mean():.0f}"
+            f"over {args.episodes} episodes, mean length {lengths[i].mean():.0f}"
         )
     if args.video:
         from qcsane.studies.video import record_video
 
-        ret = record_video(agent, env_id, args.video, seed=episodes[0].seed)
+        ret = record_video(agent, env_id, args.video, seed=evaluation_episodes(1, 1, args.seed)[0].seed)
         print(f"video of the selected agent (return {ret:.2f}) written to {args.video}")
     if args.json:
         summary = {"env": env_id, "selected": agent.selected, "returns": returns.tolist()}

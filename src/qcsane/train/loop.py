@@ -33,6 +33,7 @@ from qcsane.files import atomic_write_json
 from qcsane.model import Model
 from qcsane.seeds import SeedStream, derive_seed
 from qcsane.train import checkpoint
+from qcsane.train.lock import LOCK_NAME, RunLock
 from qcsane.train.logger import RunLogger
 
 
@@ -41,6 +42,8 @@ class Trainer:
 
     ``env`` (an id, instance, factory or :class:`~qcsane.envs.EnvSource`; default: the
     model's environment id) gives the training environment and the test episodes'.
+    ``keep`` names files of the run directory that belong to the caller (a sweep's
+    ``trial.json``): they do not make the directory a run, and overwrite keeps them.
     """
 
     def __init__(
@@ -52,16 +55,30 @@ class Trainer:
         resume: bool = False,
         overwrite: bool = False,
         tensorboard: bool = True,
+        keep: tuple[str, ...] = (),
     ) -> None:
         self.agent, self.config = agent, agent.config
-        c = self.config
         self.run_dir = Path(run_dir) if run_dir is not None else None
-        if self.run_dir is not None and self.run_dir.exists() and any(self.run_dir.iterdir()) and not resume:
+        # held from here until run() ends (or close()): no second writer, not even --overwrite
+        self.lock = RunLock(self.run_dir) if self.run_dir is not None else None
+        keep = (LOCK_NAME, *keep)
+        if self.run_dir is not None and _has_files(self.run_dir, keep) and not resume:
             if not overwrite:
                 raise TrainingError(f"run directory {self.run_dir} exists; pass resume or overwrite")
             if not (self.run_dir / "config.json").exists():
                 raise TrainingError(f"{self.run_dir} is not empty and not a run directory; refusing to delete it")
-            shutil.rmtree(self.run_dir)
+        if self.lock is not None:
+            self.lock.acquire()
+            if overwrite and not resume:
+                _clear(self.run_dir, keep)
+        try:
+            self._setup(env, progress, resume, tensorboard)
+        except BaseException:
+            self.close()
+            raise
+
+    def _setup(self, env: EnvLike | EnvSource | None, progress: bool, resume: bool, tensorboard: bool) -> None:
+        c, agent = self.config, self.agent
         self.source = env_source(env if env is not None else agent.env_id)
         self.env = self.source.train_env(c.max_ep_len)
         self.test_envs = [self.source.test_env(c.max_ep_len) for _ in range(c.n_agents * c.num_test_episodes)]
@@ -103,6 +120,8 @@ class Trainer:
         in_main = _in_main_thread()
         if in_main:
             signal.signal(signal.SIGINT, self._request_stop)
+        if self.lock is not None:
+            self.lock.acquire()  # again, if run() is called a second time
         start, start_t = time.perf_counter(), self.t
         run_start, base_elapsed = start, self.elapsed
         self.logger.start(total, self.t)
@@ -149,6 +168,12 @@ class Trainer:
             if in_main:
                 signal.signal(signal.SIGINT, previous)
             self.logger.close()
+            self.close()
+
+    def close(self) -> None:
+        """Release the run directory (run() does this when it returns)."""
+        if self.lock is not None:
+            self.lock.release()
 
     def _request_stop(self, signum, frame) -> None:
         # Finish the current step (and update round) first: the checkpoint is then consistent.
@@ -204,6 +229,21 @@ class Trainer:
             checkpoint.save(self)
         self.logger.epoch(row)
         return row
+
+
+def _has_files(folder: Path, keep: tuple[str, ...]) -> bool:
+    return folder.exists() and any(p.name not in keep for p in folder.iterdir())
+
+
+def _clear(folder: Path, keep: tuple[str, ...]) -> None:
+    """Delete a run directory's contents but ``keep`` (the lock this process holds, the caller's files)."""
+    for p in folder.iterdir():
+        if p.name in keep:
+            continue
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p)
+        else:
+            p.unlink()
 
 
 def _in_main_thread() -> bool:

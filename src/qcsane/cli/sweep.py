@@ -1,0 +1,90 @@
+"""``qcsane sweep SPEC`` (run the trials not yet done) and ``qcsane sweep status SPEC``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from typing import Any
+
+from qcsane.cli.common import CLIError
+
+NOT_FINISHED = 3
+"""Exit status of a sweep that ended with trials failed, pending or running elsewhere."""
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "sweep",
+        help="run a YAML sweep of trials (train + studies) here or on a Ray cluster; 'sweep status SPEC'",
+        description="Run every trial of SPEC that is not done: finished trials are skipped, interrupted ones "
+        "resume from their checkpoint, failed ones are retried (spec key retries) and then reported. "
+        "'qcsane sweep status SPEC' counts done / running / failed / pending trials. Exit status 0: every "
+        f"trial done; {NOT_FINISHED}: some are not.",
+    )
+    p.add_argument("words", nargs="+", metavar="[status] SPEC", help="the spec file, after 'status' for counts")
+    p.add_argument("--backend", choices=["local", "ray"], default="local", help="where trials run (default local)")
+    p.add_argument("--ray-address", help="join this Ray cluster (default: start Ray on 127.0.0.1)")
+    p.add_argument("--workers", type=int, help="trials at a time (default: cores / resources.cpus)")
+    p.add_argument("--dry-run", action="store_true", help="print the trials (settings, directory, status) only")
+    p.add_argument("--smoke", action="store_true", help="use the spec's smoke form (tiny budgets)")
+    p.add_argument("--json", action="store_true", help="print the final status as one JSON object")
+    p.set_defaults(func=cmd_sweep)
+
+
+def _words(args: argparse.Namespace) -> tuple[bool, str]:
+    words = args.words
+    if words[0] == "status":
+        if len(words) != 2:
+            raise CLIError("usage: qcsane sweep status SPEC")
+        return True, words[1]
+    if len(words) != 1:
+        raise CLIError(f"one spec file expected, got {' '.join(words)}")
+    return False, words[0]
+
+
+def status_object(spec: Any) -> dict[str, Any]:
+    from qcsane.sweep.trial import STATUSES, trial_status
+
+    trials = []
+    for t in spec.trials():
+        status, detail = trial_status(spec, t)
+        trials.append({"dir": t.dir, "status": status, "error": detail if status == "failed" else None})
+    counts = {s: sum(1 for t in trials if t["status"] == s) for s in STATUSES}
+    return {**counts, "trials": trials}
+
+
+def _print_counts(obj: dict[str, Any], out: str) -> None:
+    print(
+        f"{obj['done']} done, {obj['running']} running, {obj['failed']} failed, {obj['pending']} pending "
+        f"({len(obj['trials'])} trials in {out})"
+    )
+    for t in obj["trials"]:
+        if t["status"] == "failed":
+            print(f"  failed: {t['dir']}: {t['error']}")
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from qcsane.sweep import load_spec, run_sweep
+    from qcsane.sweep.trial import trial_status
+
+    status_only, path = _words(args)
+    spec = load_spec(path, smoke=args.smoke)
+    if status_only or args.dry_run:
+        if args.dry_run and not status_only:
+            for t in spec.trials():
+                settings = " ".join(f"{k}={v}" for k, v in t.settings.items())
+                print(f"{trial_status(spec, t)[0]:8s} {t.dir}  [{settings}; {t.total_steps} steps]")
+        obj = status_object(spec)
+        print(json.dumps(obj)) if args.json else _print_counts(obj, str(spec.out))
+        return 0
+
+    def report(o: Any) -> None:
+        if not args.json:
+            extra = f" (attempts {o.attempts})" if o.attempts > 1 else ""
+            why = f": {o.error}" if o.error and o.status != "done" else ""
+            print(f"{o.status:8s} {o.trial.dir}{extra}{why}", flush=True)
+
+    outcomes = run_sweep(spec, args.backend, args.workers, args.ray_address, report)
+    obj = status_object(spec)
+    print(json.dumps(obj)) if args.json else _print_counts(obj, str(spec.out))
+    return 0 if all(o.status == "done" for o in outcomes) else NOT_FINISHED
