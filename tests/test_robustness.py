@@ -112,6 +112,42 @@ def test_sensor_noise_wrapper() -> None:
         rb.SensorNoise(gym.make(ENV), dim=0, sigma=-0.1)
 
 
+def test_sensor_noise_is_rebuilt_from_the_env_spec() -> None:
+    env = rb.SensorNoise(gym.make(ENV), dim=2, sigma=0.3, seed=5)
+    again = gym.make(env.spec)
+    assert isinstance(again, rb.SensorNoise) and (again.noise.dim, again.noise.sigma) == (2, 0.3)
+    a, b = env.reset(seed=11)[0], again.reset(seed=11)[0]
+    assert a.tolist() == b.tolist() and a[2] != gym.make(ENV).reset(seed=11)[0][2]
+
+
+def test_robustness_grid_is_incremental(runs, tmp_path, monkeypatch) -> None:
+    """An interrupted grid keeps its finished chunks; the rerun runs only the rest, same results."""
+    params = rb.grid_params(sigmas=(0.5, 0.2), seeds=2, episodes=3, dims="0,1")
+    whole = rb.run_robustness(runs["q3"], params, out=tmp_path / "whole", workers=1, show_progress=False)
+    real_run_episodes = rb.run_episodes
+    calls: list[int] = []
+    cut = [True]
+
+    def interrupted(agent, env, episodes, max_ep_len, envs=None):
+        calls.append(len(episodes))
+        if cut[0] and len(calls) == 2:
+            cut[0] = False
+            raise KeyboardInterrupt
+        return real_run_episodes(agent, env, episodes, max_ep_len, envs)
+
+    monkeypatch.setattr(rb, "CHUNK_EPISODES", 10)
+    monkeypatch.setattr(rb, "run_episodes", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        rb.run_robustness(runs["q3"], params, out=tmp_path / "cut", workers=1, show_progress=False)
+    partial = (tmp_path / "cut" / rb.PARTIAL).read_text().splitlines()
+    assert len(partial) == 1 + calls[0] and not (tmp_path / "cut" / "robustness.json").exists()
+    calls.clear()
+    again = rb.run_robustness(runs["q3"], params, out=tmp_path / "cut", workers=1, show_progress=False)
+    assert sum(calls) == whole["meta"]["episodes"] - (len(partial) - 1)  # only the missing episodes
+    assert again["summary"] == whole["summary"] and not (tmp_path / "cut" / rb.PARTIAL).exists()
+    assert read_csv(tmp_path / "cut" / "robustness.csv") == read_csv(tmp_path / "whole" / "robustness.csv")
+
+
 def test_sensitivity_and_compare(runs, tmp_path, capsys) -> None:
     grid = ["--seeds", "1", "--episodes", "1", "--sigmas", "0.5", "--dims", "0,1", "--workers", "1"]
     assert main(["sensitivity", str(runs["q3"]), str(runs["q2"]), "--out", str(tmp_path / "s"), *grid]) == 0

@@ -7,7 +7,7 @@ import sys
 import traceback
 
 from qcsane import __version__
-from qcsane.cli import bench, deploy, evaluate, export, studies, sweep, train
+from qcsane.cli import bench, deploy, evaluate, export, report, studies, sweep, train
 from qcsane.errors import QcsaneError
 
 DESCRIPTION = (
@@ -22,7 +22,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"qcsane {__version__}")
     parser.add_argument("--debug", action="store_true", help="show the traceback of every error")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for module in (train, evaluate, bench, studies, sweep, deploy, export):
+    for module in (train, evaluate, bench, studies, sweep, report, deploy, export):
         module.register(sub)
     return parser
 
@@ -31,6 +31,7 @@ def main(argv: list[str] | None = None) -> int:
     """Run one subcommand. Bad input: one line on stderr, exit 2. A bug: its traceback, exit 1."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # what commands.log records
     try:
         return int(args.func(args) or 0)
     except QcsaneError as exc:

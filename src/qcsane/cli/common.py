@@ -114,3 +114,17 @@ def config_from_args(args: argparse.Namespace) -> tuple[Config, Runtime]:
         steps = values.get("steps_per_epoch", Config.steps_per_epoch)
         values["epochs"] = max(1, -(-args.total_steps // steps))
     return Config.from_dict(values), runtime_from_args(args, Runtime.from_legacy(legacy))
+
+
+def record_command(folder: str | Path, args: argparse.Namespace) -> None:
+    """Append this command line to ``folder/commands.log`` (what ``qcsane report`` lists)."""
+    import shlex
+    import time
+
+    from qcsane.studies.report import COMMANDS
+
+    path = Path(folder)
+    path.mkdir(parents=True, exist_ok=True)
+    line = f"{time.strftime('%Y-%m-%d %H:%M:%S')}  qcsane {shlex.join(getattr(args, 'argv', []))}\n"
+    with open(path / COMMANDS, "a") as fh:
+        fh.write(line)

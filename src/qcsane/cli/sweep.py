@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 from typing import Any
 
-from qcsane.cli.common import CLIError
+from qcsane.cli.common import CLIError, record_command
 
 NOT_FINISHED = 3
 """Exit status of a sweep that ended with trials failed, pending or running elsewhere."""
@@ -53,6 +54,14 @@ def status_object(spec: Any) -> dict[str, Any]:
     return {**counts, "trials": trials}
 
 
+def _shown(path: Any) -> str:
+    """A path as the user would type it: relative to the working directory when inside it."""
+    try:
+        return str(path.relative_to(Path.cwd()))
+    except ValueError:
+        return str(path)
+
+
 def _print_counts(obj: dict[str, Any], out: str) -> None:
     print(
         f"{obj['done']} done, {obj['running']} running, {obj['failed']} failed, {obj['pending']} pending "
@@ -75,7 +84,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                 settings = " ".join(f"{k}={v}" for k, v in t.settings.items())
                 print(f"{trial_status(spec, t)[0]:8s} {t.dir}  [{settings}; {t.total_steps} steps]")
         obj = status_object(spec)
-        print(json.dumps(obj)) if args.json else _print_counts(obj, str(spec.out))
+        print(json.dumps(obj)) if args.json else _print_counts(obj, _shown(spec.out))
         return 0
 
     def report(o: Any) -> None:
@@ -84,7 +93,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             why = f": {o.error}" if o.error and o.status != "done" else ""
             print(f"{o.status:8s} {o.trial.dir}{extra}{why}", flush=True)
 
+    record_command(spec.out, args)
     outcomes = run_sweep(spec, args.backend, args.workers, args.ray_address, report)
     obj = status_object(spec)
-    print(json.dumps(obj)) if args.json else _print_counts(obj, str(spec.out))
+    print(json.dumps(obj)) if args.json else _print_counts(obj, _shown(spec.out))
     return 0 if all(o.status == "done" for o in outcomes) else NOT_FINISHED

@@ -111,3 +111,30 @@ def spike_raster(trains: list, names: list[str], title: str, path: str | Path, m
     out = atomic_write(Path(path), lambda fh: fig.savefig(fh, format="png", dpi=130))
     plt.close(fig)
     return out
+
+
+def curve_panels(rows: list[dict], path: str | Path, ylabel: str, title: str = "") -> Path:
+    """One panel per environment, one line per variant (mean over seeds) with its 95% bootstrap band."""
+    from qcsane.files import atomic_write
+
+    plt = _pyplot()
+    envs = list(dict.fromkeys(r["env"] for r in rows))
+    fig, axes = plt.subplots(1, len(envs), figsize=(5.2 * len(envs), 3.8), squeeze=False, constrained_layout=True)
+    for ax, env in zip(axes[0], envs):
+        for variant in dict.fromkeys(r["variant"] for r in rows if r["env"] == env):
+            pts = [r for r in rows if r["env"] == env and r["variant"] == variant]
+            steps = np.array([r["step"] for r in pts])
+            mean = np.array([r["mean"] for r in pts])
+            (line,) = ax.plot(steps, mean, label=f"{variant} (n={pts[0]['seeds']})")
+            low, high = np.array([r["ci_low"] for r in pts]), np.array([r["ci_high"] for r in pts])
+            if np.isfinite(low).all():
+                ax.fill_between(steps, low, high, color=line.get_color(), alpha=0.2, linewidth=0)
+        ax.set_title(env, fontsize=10)
+        ax.set_xlabel("environment steps")
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(title or "mean over seeds; band: 95% bootstrap interval of the mean", fontsize=10)
+    out = atomic_write(Path(path), lambda fh: fig.savefig(fh, format="png", dpi=130))
+    plt.close(fig)
+    return out

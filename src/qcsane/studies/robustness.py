@@ -2,11 +2,15 @@
 
 Every cell (dimension, sigma) is evaluated over seeds x episodes of deterministic
 episodes; all of them, and the clean baseline, run as one batch of environments with one
-policy forward per step, split over worker processes (one per core).
+policy forward per step, split over worker processes (one per core). The grid is
+incremental: finished chunks of episodes are appended to ``robustness_partial.jsonl`` as
+they finish, so an interrupted grid (Ctrl-C, a crash, a sweep's retry) reruns only the
+missing episodes; the partial file is removed once the grid's files are written.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import multiprocessing as mp
 import os
@@ -45,15 +49,18 @@ class GaussianSensorNoise:
         return out
 
 
-class SensorNoise(gym.ObservationWrapper):
+class SensorNoise(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
     """Gymnasium wrapper: Gaussian noise of std ``sigma`` on observation dimension ``dim``.
 
     The noise stream is its own generator, seeded by ``seed`` (and re-seeded by
     ``reset(seed=...)`` when one is given), so it does not disturb the environment's.
+    Its arguments are recorded in the env's spec, so ``gym.make(env.spec)`` rebuilds the
+    noisy environment (Gymnasium's wrapper convention).
     """
 
     def __init__(self, env: gym.Env, dim: int, sigma: float, seed: int | None = None) -> None:
-        super().__init__(env)
+        gym.utils.RecordConstructorArgs.__init__(self, dim=dim, sigma=sigma, seed=seed)
+        gym.ObservationWrapper.__init__(self, env)
         shape = env.observation_space.shape
         if shape is None or len(shape) != 1 or not 0 <= dim < shape[0]:
             raise StudyError(f"dim must be in [0, {shape[0] if shape else 0}), got {dim}")
@@ -139,27 +146,43 @@ def run_grid(
     chunks_per_worker: int = 4,
     progress: Callable[[int], None] | None = None,
     device: str = "cpu",
+    on_chunk: Callable[[int, int, np.ndarray, np.ndarray], None] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Returns and lengths of ``episodes`` for the model at ``model_path``, over worker processes."""
+    """Returns and lengths of ``episodes`` for the model at ``model_path``, over worker processes.
+
+    The episodes run in chunks (batched within each); ``on_chunk(a, b, returns, lengths)``
+    sees each finished chunk ``episodes[a:b]`` as soon as it is done, so a caller can keep
+    finished work when the grid is interrupted.
+    """
     agent = Model.load(model_path, device=device)
     env_id, max_ep_len = agent.env_id, agent.config.max_ep_len
     workers = max(1, min(workers or os.cpu_count() or 1, len(episodes)))
-    if workers == 1:
-        out = run_episodes(agent, env_id, episodes, max_ep_len)
-        if progress:
-            progress(len(episodes))
-        return out
-    n_chunks = min(len(episodes), workers * chunks_per_worker)
+    n_chunks = min(len(episodes), max(workers * chunks_per_worker, -(-len(episodes) // CHUNK_EPISODES)))
     bounds = np.linspace(0, len(episodes), n_chunks + 1).astype(int)
-    jobs = [(env_id, episodes[a:b], max_ep_len) for a, b in zip(bounds[:-1], bounds[1:])]
+    spans = list(zip(bounds[:-1].tolist(), bounds[1:].tolist()))
+    jobs = [(env_id, episodes[a:b], max_ep_len) for a, b in spans]
     returns, lengths = np.zeros(len(episodes)), np.zeros(len(episodes), dtype=np.int64)
+    if workers == 1:
+        results: Any = (run_episodes(agent, env_id, eps, max_ep_len) for _, eps, _ in jobs)
+        _collect(spans, results, returns, lengths, progress, on_chunk)
+        return returns, lengths
     ctx = mp.get_context("spawn")  # no torch state shared with a forked parent
     with ctx.Pool(workers, initializer=_worker_init, initargs=(str(model_path), device)) as pool:
-        for (a, b), (r, ln) in zip(zip(bounds[:-1], bounds[1:]), pool.imap(_worker_run, jobs)):
-            returns[a:b], lengths[a:b] = r, ln
-            if progress:
-                progress(b - a)
+        _collect(spans, pool.imap(_worker_run, jobs), returns, lengths, progress, on_chunk)
     return returns, lengths
+
+
+CHUNK_EPISODES = 100
+"""At most this many episodes per chunk: the unit of work kept when a grid is interrupted."""
+
+
+def _collect(spans, results, returns, lengths, progress, on_chunk) -> None:
+    for (a, b), (r, ln) in zip(spans, results):
+        returns[a:b], lengths[a:b] = r, ln
+        if on_chunk:
+            on_chunk(a, b, r, ln)
+        if progress:
+            progress(b - a)
 
 
 def summarize(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -243,7 +266,7 @@ def run_robustness(
     members = list(range(agent.config.n_agents)) if params["agent"] == "all" else [agent.selected]
     episodes = [cell_episode(c, m, params["noise_space"]) for m in members for c in cells]
     start = time.perf_counter()
-    returns, lengths = _with_progress(model_path, episodes, workers, show_progress)
+    returns, lengths = _incremental(out / PARTIAL, model_path, params, episodes, workers, show_progress)
     seconds = time.perf_counter() - start
     rows = [
         {
@@ -284,19 +307,69 @@ def run_robustness(
         "selected": agent.selected,
     }
     atomic_write_json(out / "robustness.json", meta)
+    (out / PARTIAL).unlink(missing_ok=True)
     return {"summary": summary, "meta": meta, "out": out}
 
 
-def _with_progress(model_path: Path, episodes: list[Episode], workers: int | None, show_progress: bool):
+PARTIAL = "robustness_partial.jsonl"
+"""Finished episodes of an unfinished grid: a header line (settings, model hash), then one line per episode."""
+
+
+def _incremental(
+    partial: Path,
+    model_path: Path,
+    params: dict[str, Any],
+    episodes: list[Episode],
+    workers: int | None,
+    show_progress: bool,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Run the episodes that ``partial`` does not hold yet, appending each finished chunk to it."""
+    header = {"params": params, "model_sha256": hashlib.sha256(model_path.read_bytes()).hexdigest()}
+    done: dict[int, tuple[float, int]] = {}
+    if partial.exists():
+        lines = partial.read_text().splitlines()
+        if lines and _json_or_none(lines[0]) == header:
+            for line in lines[1:]:
+                row = _json_or_none(line)  # a line cut short by a crash is simply run again
+                if isinstance(row, dict) and {"i", "return", "length"} <= set(row):
+                    done[int(row["i"])] = (float(row["return"]), int(row["length"]))
+    todo = [i for i in range(len(episodes)) if i not in done]
+    partial.parent.mkdir(parents=True, exist_ok=True)
+    with open(partial, "w" if not done else "a") as fh:
+        if not done:
+            fh.write(json.dumps(header) + "\n")
+
+        def keep(a: int, b: int, r: np.ndarray, ln: np.ndarray) -> None:
+            for i, ret, length in zip(todo[a:b], r, ln):
+                fh.write(json.dumps({"i": i, "return": float(ret), "length": int(length)}) + "\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+
+        if todo:
+            r, ln = _with_progress(model_path, [episodes[i] for i in todo], workers, show_progress, keep)
+            done.update({i: (float(a), int(b)) for i, a, b in zip(todo, r, ln)})
+    returns = np.array([done[i][0] for i in range(len(episodes))])
+    lengths = np.array([done[i][1] for i in range(len(episodes))], dtype=np.int64)
+    return returns, lengths
+
+
+def _json_or_none(line: str) -> Any:
+    try:
+        return json.loads(line)
+    except ValueError:
+        return None
+
+
+def _with_progress(model_path: Path, episodes: list[Episode], workers: int | None, show_progress: bool, on_chunk):
     if not show_progress:
-        return run_grid(model_path, episodes, workers)
+        return run_grid(model_path, episodes, workers, on_chunk=on_chunk)
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn, TimeRemainingColumn
 
     with Progress(
         "[bold]robustness", BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn()
     ) as bar:
         task = bar.add_task("episodes", total=len(episodes))
-        return run_grid(model_path, episodes, workers, progress=lambda k: bar.advance(task, k))
+        return run_grid(model_path, episodes, workers, progress=lambda k: bar.advance(task, k), on_chunk=on_chunk)
 
 
 def cached_or_run(run: str | Path, params: dict[str, Any], workers: int | None) -> list[dict[str, Any]]:

@@ -121,6 +121,11 @@ def _ray_trainable(spec: Spec, trials: dict[str, Trial]) -> Callable[[dict[str, 
 
 def run_ray(spec: Spec, trials: list[Trial], workers: int | None, address: str | None) -> list[Outcome]:
     """Run ``trials`` as one Ray Tune grid; joins the cluster at ``address`` or starts Ray on 127.0.0.1."""
+    if not address:
+        # A Ray instance of our own serves this machine only: every server on loopback (Ray maps
+        # 127.0.0.1 to the node's address unless told this is no cluster), no usage statistics.
+        os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+        os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     try:
         import ray
         from ray import tune
@@ -131,7 +136,6 @@ def run_ray(spec: Spec, trials: list[Trial], workers: int | None, address: str |
         if address:
             ray.init(address=address, log_to_driver=False)
         else:
-            os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
             ray.init(
                 _node_ip_address="127.0.0.1",
                 include_dashboard=False,

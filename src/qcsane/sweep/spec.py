@@ -6,8 +6,13 @@ Top-level keys: ``out`` (the sweep's directory, relative to the spec file or abs
 list of values; the trials are the cross product), ``runtime`` (Runtime fields: backend,
 precision, device, acting), ``resources`` (per trial: ``cpus``, ``gpus``), ``studies``
 (``evaluate`` and ``robustness`` with their command's flags as a mapping), ``retries``
-(default 1) and ``smoke`` (the same keys again, overriding these: the spec's tiny form,
-selected with ``--smoke``).
+(default 1), ``smoke`` (the same keys again, overriding these: the spec's tiny form,
+selected with ``--smoke``) and ``extends`` (another spec file whose keys this one
+overrides, e.g. Fig. 5's robustness study over Fig. 4's trials).
+
+Overriding (``extends``, ``smoke``): mappings are merged one level deep (``grid.seed``
+replaces one field, ``grid.quantiles: null`` removes an inherited one), except ``studies``,
+which is replaced whole; other keys are replaced.
 """
 
 from __future__ import annotations
@@ -25,7 +30,7 @@ from qcsane.config import PRESETS, Config
 from qcsane.errors import ConfigError
 from qcsane.runtime import Runtime
 
-TOP_KEYS = ("out", "base", "grid", "runtime", "resources", "studies", "retries", "smoke")
+TOP_KEYS = ("extends", "out", "base", "grid", "runtime", "resources", "studies", "retries", "smoke")
 NAMED = ("env", "variant", "seed")  # the grid fields that make the fixed part of a trial's path
 RUNTIME_KEYS = ("device", "backend", "precision", "acting")
 RESOURCE_KEYS = ("cpus", "gpus")
@@ -145,14 +150,16 @@ def _mapping(value: Any, key: str) -> dict[str, Any]:
     return dict(value)
 
 
-def _merge(data: dict[str, Any], smoke: dict[str, Any]) -> dict[str, Any]:
-    """The spec with its smoke form's keys laid over it (mappings merged one level deep)."""
+def _merge(data: dict[str, Any], over: dict[str, Any], where: str) -> dict[str, Any]:
+    """``data`` with the keys of ``over`` laid over it (mappings merged one level deep, but studies)."""
     out = copy.deepcopy(data)
-    for key, value in smoke.items():
-        if key not in TOP_KEYS or key == "smoke":
-            raise SpecError(f"smoke.{key}: unknown key; allowed: {', '.join(k for k in TOP_KEYS if k != 'smoke')}")
+    for key, value in over.items():
+        if key not in TOP_KEYS or key in ("smoke", "extends"):
+            allowed = ", ".join(k for k in TOP_KEYS if k not in ("smoke", "extends"))
+            raise SpecError(f"{where}{key}: unknown key; allowed: {allowed}")
         if isinstance(value, dict) and isinstance(out.get(key), dict) and key != "studies":
-            out[key] = {**out[key], **value}
+            merged = {**out[key], **value}
+            out[key] = {k: v for k, v in merged.items() if v is not None}  # null removes an inherited key
         else:
             out[key] = value
     return out
@@ -169,11 +176,12 @@ def parse_spec(data: Any, path: str | Path = "sweep.yaml", smoke: bool = False) 
     if smoke:
         if "smoke" not in data:
             raise SpecError(f"smoke: {path} has no smoke form")
-        data = _merge(data, _mapping(data["smoke"], "smoke"))
+        data = _merge(data, _mapping(data["smoke"], "smoke"), "smoke.")
     if "out" not in data or not isinstance(data["out"], str) or not data["out"]:
         raise SpecError("out: required, the sweep's directory (relative to the spec file or absolute)")
     out = Path(data["out"])
-    out = out if out.is_absolute() else Path(os.path.normpath(path.parent / out))
+    # absolute: trials may run elsewhere (Ray Tune runs each in a working directory of its own)
+    out = Path(os.path.abspath(out if out.is_absolute() else path.parent / out))
     base = _mapping(data.get("base"), "base")
     grid = _mapping(data.get("grid"), "grid")
     known = {f.name for f in fields(Config)} | {"env", "variant", "total_steps"}
@@ -249,11 +257,31 @@ def _check_envs(spec: Spec) -> None:
 
 def load_spec(path: str | Path, smoke: bool = False) -> Spec:
     """Read and validate the YAML spec at ``path`` (its smoke form with ``smoke``)."""
-    p = Path(path)
+    return parse_spec(_read(Path(path), ()), path, smoke)
+
+
+def _read(p: Path, seen: tuple[Path, ...]) -> Any:
+    """The spec's mapping with its ``extends`` chain resolved (``out`` made relative to ``p``)."""
     if not p.exists():
-        raise SpecError(f"sweep spec {p} does not exist")
+        raise SpecError(f"sweep spec {p} does not exist" + (f" (extended by {seen[-1]})" if seen else ""))
+    if p.resolve() in seen:
+        raise SpecError(f"extends: {p} extends itself")
     try:
         data = yaml.safe_load(p.read_text())
     except yaml.YAMLError as exc:
         raise SpecError(f"cannot parse {p}: {exc}") from None
-    return parse_spec(data, p, smoke)
+    if not isinstance(data, dict) or "extends" not in data:
+        return data
+    parent_path = p.parent / str(data.pop("extends"))
+    parent = _read(parent_path, (*seen, p.resolve()))
+    if not isinstance(parent, dict):
+        raise SpecError(f"extends: {parent_path} is not a sweep spec mapping")
+    parent_smoke = _mapping(parent.pop("smoke", None), "smoke")
+    for mapping in (parent, parent_smoke):  # the parent's paths are relative to the parent's file
+        if isinstance(mapping.get("out"), str):
+            mapping["out"] = os.path.relpath(os.path.normpath(parent_path.parent / mapping["out"]), p.parent)
+    smoke = _merge(parent_smoke, _mapping(data.pop("smoke", None), "smoke"), "smoke.")
+    merged = _merge(parent, data, "")
+    if smoke:
+        merged["smoke"] = smoke
+    return merged

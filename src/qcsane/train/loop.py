@@ -70,7 +70,7 @@ class Trainer:
         if self.lock is not None:
             self.lock.acquire()
             if overwrite and not resume:
-                _clear(self.run_dir, keep)
+                _clear(self.lock.run_dir, keep)
         try:
             self._setup(env, progress, resume, tensorboard)
         except BaseException:

@@ -1,0 +1,67 @@
+"""``qcsane report SWEEP_DIR`` and ``qcsane plot curves | agents``: aggregate a sweep, draw its figures."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from qcsane.cli.common import CLIError, record_command
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("report", help="a Markdown report of a sweep: returns, curves, robustness, sensitivity")
+    p.add_argument("sweep", help="sweep directory (the spec's out), or any folder of run directories")
+    p.add_argument("--out", help="folder for report.md and its figures (default: the sweep directory)")
+    p.set_defaults(func=cmd_report)
+
+    plot = sub.add_parser("plot", help="figures: learning curves of a sweep, or a run's states by acting agent")
+    kinds = plot.add_subparsers(dest="kind", required=True, metavar="KIND")
+    c = kinds.add_parser("curves", help="one panel per environment, one line per variant (mean and 95%% band)")
+    c.add_argument("sweep", help="sweep directory")
+    c.add_argument("--metric", default="eval_return_selected", help="metrics.csv column (default %(default)s)")
+    c.add_argument("--out", required=True, help="PNG to write; curves.csv is written beside it")
+    c.set_defaults(func=cmd_curves)
+    a = kinds.add_parser("agents", help="t-SNE (or PCA) of a run's visited states, coloured by the acting agent")
+    a.add_argument("run", help="run directory")
+    a.add_argument("--method", choices=["tsne", "pca"], default="tsne", help="embedding (default tsne)")
+    a.add_argument("--points", type=int, default=3000, help="states drawn at random from the buffer (default 3000)")
+    a.add_argument("--out", help="PNG to write (default RUN/agents_<method>.png)")
+    a.set_defaults(func=cmd_agents)
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from qcsane.studies.report import build_report
+
+    path = build_report(args.sweep, args.out)
+    record_command(args.sweep, args)
+    print(f"wrote {path} (with returns.csv, curves.csv, curves.png and the robustness figures beside it)")
+    return 0
+
+
+def cmd_curves(args: argparse.Namespace) -> int:
+    from qcsane.files import write_csv
+    from qcsane.studies.aggregate import curves, find_runs
+    from qcsane.studies.plots import curve_panels
+
+    if not args.out.endswith(".png"):
+        raise CLIError(f"--out must name a .png file, got {args.out}")
+    rows = curves(find_runs(args.sweep), args.metric)
+    out = Path(args.out)
+    label = "test return of the selected agent" if args.metric == "eval_return_selected" else args.metric
+    curve_panels(rows, out, label)
+    write_csv(out.with_name("curves.csv"), rows)
+    record_command(args.sweep, args)
+    print(f"wrote {out} and {out.with_name('curves.csv')}")
+    return 0
+
+
+def cmd_agents(args: argparse.Namespace) -> int:
+    from qcsane.studies.agents import plot_agents
+
+    if args.points < 10:
+        raise CLIError("--points must be at least 10")
+    out = args.out or str(Path(args.run) / f"agents_{args.method}.png")
+    result = plot_agents(args.run, out, args.method, args.points)
+    counts = ", ".join(f"{k}: {v}" for k, v in result["counts"].items())
+    print(f"wrote {result['path']} ({counts})")
+    return 0

@@ -1,0 +1,222 @@
+"""``qcsane report SWEEP_DIR``: one Markdown file with a sweep's results, figures beside it.
+
+Sections: test returns per environment and variant (final and best over seeds, the IQM
+where there are enough seeds, the evaluate study), the learning curves, the robustness
+grids (mean over seeds of each variant's selected-agent heatmap, on one scale per
+environment), the sensitivity tables (Tables II and III) where the sweep varies
+``quantiles`` or ``n_agents``, and the commands that produced the directory.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from qcsane import __version__
+from qcsane.files import atomic_write_bytes, read_csv, write_csv
+from qcsane.studies.aggregate import MIN_CI_RUNS, MIN_IQM_RUNS, Run, curves, find_runs, grouped, summary
+from qcsane.studies.plots import curve_panels, heatmaps
+from qcsane.studies.robustness import CLEAN, heatmap_matrix
+from qcsane.studies.tables import markdown_table
+
+COMMANDS = "commands.log"
+"""Each sweep directory's record of the qcsane commands run on it (appended by the CLI)."""
+METRIC = "eval_return_selected"
+
+
+def _pm(s: dict[str, float]) -> str:
+    return f"{s['mean']:.1f} ± {s['std']:.1f}"
+
+
+def _with_interval(s: dict[str, float], key: str) -> str:
+    low, high = s[f"{'iqm' if key == 'iqm' else 'ci'}_low"], s[f"{'iqm' if key == 'iqm' else 'ci'}_high"]
+    if math.isnan(low):
+        return f"n/a (n < {MIN_IQM_RUNS if key == 'iqm' else MIN_CI_RUNS})"
+    return f"{s[key]:.1f} [{low:.1f}, {high:.1f}]"
+
+
+def _evaluated(members: list[Run]) -> str:
+    files = [m.path / "evaluate.json" for m in members]
+    if not all(f.exists() for f in files):
+        return "—"
+    results = [json.loads(f.read_text()) for f in files]
+    per_seed = [r["mean"][r["selected"]] for r in results]
+    return f"{np.mean(per_seed):.1f} ± {np.std(per_seed):.1f} ({results[0]['params']['episodes']} ep/seed)"
+
+
+def returns_table(runs: list[Run]) -> tuple[str, list[dict[str, Any]]]:
+    """Markdown and CSV rows of the selected agent's final and best test returns per (env, variant)."""
+    rows, csv_rows = [], []
+    for (env, group), members in grouped(runs).items():
+        final = summary([m.rows[-1][METRIC] for m in members])
+        best = summary([max(r[METRIC] for r in m.rows) for m in members])
+        steps = sorted({int(m.rows[-1]["step"]) for m in members})
+        minutes = float(np.mean([m.rows[-1]["time_s"] for m in members])) / 60
+        rows.append(
+            [
+                env,
+                group,
+                len(members),
+                "/".join(map(str, steps)),
+                _pm(final),
+                _with_interval(final, "mean"),
+                _with_interval(final, "iqm"),
+                _pm(best),
+                _evaluated(members),
+                f"{minutes:.1f}",
+            ]
+        )
+        row: dict[str, Any] = {"env": env, "variant": group, "seeds": len(members), "steps": steps[-1]}
+        row.update({f"final_{k}": v for k, v in final.items()})
+        row.update({f"best_{k}": v for k, v in best.items()})
+        csv_rows.append(row)
+    header = [
+        "env",
+        "variant",
+        "seeds",
+        "steps",
+        "final test return (mean ± std)",
+        "final: mean [95% CI]",
+        "final: IQM [95% CI]",
+        "best test return (mean ± std)",
+        "evaluate: best model (mean ± std over seeds)",
+        "minutes/run",
+    ]
+    return markdown_table(header, rows), csv_rows
+
+
+# ---------------------------------------------------------------------- robustness
+def _robustness(run: Run) -> tuple[dict[str, Any], list[dict[str, Any]]] | None:
+    meta_file = run.path / "robustness.json"
+    if not meta_file.exists():
+        return None
+    meta = json.loads(meta_file.read_text())
+    rows = [
+        {k: (float(v) if k in ("sigma", "mean", "std") else int(v)) for k, v in r.items()}
+        for r in read_csv(run.path / "robustness_summary.csv")
+    ]
+    return meta, [r for r in rows if r["agent"] == meta["selected"]]
+
+
+def robustness_section(runs: list[Run], out: Path) -> str:
+    """Per environment: the variants' seed-averaged heatmaps on one scale, and a summary table."""
+    text = ""
+    by_env: dict[str, list[tuple[str, list[Run]]]] = {}
+    for (env, group), members in grouped(runs).items():
+        by_env.setdefault(env, []).append((group, members))
+    for env, groups in by_env.items():
+        panels, rows, sigmas = [], [], None
+        for group, members in groups:
+            found = [r for r in (_robustness(m) for m in members) if r is not None]
+            if len(found) != len(members):
+                continue
+            params = found[0][0]["params"]
+            if any(f[0]["params"] != params for f in found):
+                continue  # seeds studied with different grids: not averaged
+            sigmas = params["sigmas"]
+            dims = heatmap_matrix(found[0][1], sigmas, found[0][0]["selected"])[0]
+            matrices = np.stack([heatmap_matrix(f[1], sigmas, f[0]["selected"])[1] for f in found])
+            clean = np.array([next(r["mean"] for r in f[1] if r["dim"] == CLEAN) for f in found])
+            mean_matrix = matrices.mean(0)
+            panels.append((f"{group} (n={len(found)}), clean {clean.mean():.0f}", dims, mean_matrix))
+            per_dim = mean_matrix.mean(1)
+            noisy = matrices.mean((1, 2))  # per seed: mean over every (dim, sigma) cell
+            worst = [dims[i] for i in np.argsort(per_dim)[:3]]
+            rows.append(
+                [
+                    group,
+                    len(found),
+                    f"{clean.mean():.1f} ± {clean.std():.1f}",
+                    f"{noisy.mean():.1f} ± {noisy.std():.1f}",
+                    f"{100 * np.mean(noisy / clean):.0f}%" if (clean > 0).all() else "— (returns <= 0)",
+                    ", ".join(map(str, worst)),
+                    f"{params['seeds']} x {params['episodes']}",
+                ]
+            )
+        if not panels or sigmas is None:
+            continue
+        name = f"robustness_{_slug(env)}.png"
+        heatmaps(panels, sigmas, out / name)
+        header = [
+            "variant",
+            "seeds",
+            "clean return",
+            "mean return under noise (all cells)",
+            "kept (noisy / clean, mean over seeds)",
+            "most sensitive dims",
+            "episodes per cell",
+        ]
+        text += f"### {env}\n\n" + markdown_table(header, rows)
+        text += f"\nsigmas {', '.join(f'{s:g}' for s in sigmas)}; mean over seeds of the selected agent's mean "
+        text += f"return per cell (std over seeds in the table).\n\n![robustness {env}]({name})\n\n"
+    return text
+
+
+def sensitivity_section(runs: list[Run], out: Path) -> str:
+    """Tables II/III: for each (env, seed), runs that differ only in quantiles or n_agents."""
+    from qcsane.studies.sensitivity import sensitivity
+
+    text = ""
+    for field in ("quantiles", "n_agents"):
+        sets: dict[tuple[str, int, str], list[Run]] = {}
+        for run in runs:
+            if f"{field}=" in run.group and (run.path / "robustness.json").exists():
+                rest = re.sub(rf"{field}=[^/]*/?", "", run.group).strip("/")
+                sets.setdefault((run.env, run.seed, rest), []).append(run)
+        for (env, seed, rest), members in sets.items():
+            if len(members) < 2:
+                continue
+            params = json.loads((members[0].path / "robustness.json").read_text())["params"]
+            folder = out / f"sensitivity_{_slug(env)}_{field}_seed{seed}"
+            folder.mkdir(parents=True, exist_ok=True)
+            sensitivity([m.path for m in members], folder, params, field)
+            table = (folder / "sensitivity.md").read_text()
+            text += f"### {env}, {rest or 'variant'}, seed {seed}: sensitivity to {field}\n\n{table}\n"
+            text += f"Files: `{folder.name}/` (sensitivity.md/.tex/.csv, sensitivity_std_heatmap.png).\n\n"
+    return text
+
+
+def _slug(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9]+", "_", text).strip("_").lower()
+
+
+def build_report(sweep_dir: str | Path, out: str | Path | None = None) -> Path:
+    """Write ``report.md`` (and its figures and CSVs) for the runs under ``sweep_dir``; returns its path."""
+    root = Path(sweep_dir)
+    runs = find_runs(root)
+    folder = Path(out) if out is not None else root
+    folder.mkdir(parents=True, exist_ok=True)
+    table, csv_rows = returns_table(runs)
+    write_csv(folder / "returns.csv", csv_rows)
+    curve_rows = curves(runs, METRIC)
+    write_csv(folder / "curves.csv", curve_rows)
+    curve_panels(curve_rows, folder / "curves.png", "test return of the selected agent")
+    parts = [
+        f"# Report: {root.resolve().name}\n",
+        f"{len(runs)} runs under `{root}`; qcsane {__version__}; written {time.strftime('%Y-%m-%d %H:%M')}.\n",
+        "## Test returns\n",
+        "Selected agent's mean test return at the end of the last epoch (final) and its best over all epochs "
+        f"(best); mean ± std over seeds, the 95% percentile-bootstrap interval of the mean (from {MIN_CI_RUNS} "
+        f"seeds) and the interquartile mean (from {MIN_IQM_RUNS} seeds). "
+        "Evaluate: the best model's deterministic episodes after training.\n",
+        table,
+        "\n## Learning curves\n",
+        "![curves](curves.png)\n\nMean over seeds; band: 95% bootstrap interval of the mean. Data: `curves.csv`.\n",
+    ]
+    robust = robustness_section(runs, folder)
+    if robust:
+        parts += ["## Robustness (Gaussian noise in one state dimension at a time)\n", robust]
+    sens = sensitivity_section(runs, folder)
+    if sens:
+        parts += ["## Sensitivity\n", sens]
+    commands = (root / COMMANDS).read_text().strip() if (root / COMMANDS).exists() else ""
+    parts += ["## Commands\n", "```\n" + (commands or "(none recorded)") + "\n```\n"]
+    path = folder / "report.md"
+    atomic_write_bytes(path, "\n".join(parts).encode())
+    return path

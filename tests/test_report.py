@@ -1,0 +1,106 @@
+"""Aggregation over seeds, the sweep report, the curves and agents figures."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from qcsane import Config
+from qcsane.cli import main
+from qcsane.files import read_csv, write_csv
+from qcsane.studies import aggregate
+from qcsane.studies.agents import RANDOM, visited_states
+from qcsane.studies.report import build_report
+
+PNG = b"\x89PNG"
+FINAL = {"qc-sane": [1.0, 2.0, 3.0, 100.0], "sac": [10.0, 20.0]}
+
+
+def fake_run(folder: Path, variant: str, seed: int, returns: list[float], **config) -> None:
+    folder.mkdir(parents=True)
+    cfg = Config.preset(variant, seed=seed, **config).to_dict()
+    (folder / "config.json").write_text(json.dumps({"config": cfg, "env": {"env_id": "Hopper-v5"}}))
+    rows = [
+        {"step": 100 * (i + 1), "time_s": 60.0 * (i + 1), "eval_return_selected": r, "selected_agent": 0}
+        for i, r in enumerate(returns)
+    ]
+    write_csv(folder / "metrics.csv", rows)
+
+
+@pytest.fixture
+def sweep(tmp_path) -> Path:
+    root = tmp_path / "sweep"
+    for variant, finals in FINAL.items():
+        for seed, final in enumerate(finals):
+            fake_run(root / "Hopper-v5" / variant / f"seed{seed}", variant, seed, [final / 2, final])
+    return root
+
+
+def test_statistics_over_seeds(sweep) -> None:
+    runs = aggregate.find_runs(sweep)
+    assert [(r.group, r.seed) for r in runs][:2] == [("qc-sane", 0), ("qc-sane", 1)] and len(runs) == 6
+    s = aggregate.summary(FINAL["qc-sane"])
+    assert s["mean"] == pytest.approx(26.5) and s["std"] == pytest.approx(np.std(FINAL["qc-sane"]))
+    assert s["iqm"] == pytest.approx(2.5)  # the middle two of four: robust to the outlier
+    assert s["ci_low"] <= s["mean"] <= s["ci_high"] and s["iqm_low"] <= s["iqm"] <= s["iqm_high"]
+    assert np.isnan(aggregate.summary(FINAL["sac"])["iqm"]) and np.isnan(aggregate.summary([1.0, 2.0])["ci_low"])
+    rows = aggregate.curves(runs)
+    last = [r for r in rows if r["variant"] == "qc-sane" and r["step"] == 200][0]
+    assert last["mean"] == pytest.approx(26.5) and last["seeds"] == 4 and last["ci_low"] <= 26.5 <= last["ci_high"]
+    assert np.isnan([r for r in rows if r["variant"] == "sac"][0]["ci_low"])  # two seeds: no interval
+    with pytest.raises(aggregate.StudyError, match="metric 'nope' is not a column"):
+        aggregate.curves(runs, "nope")
+
+
+def test_report_tables_curves_and_sensitivity(sweep) -> None:
+    sigmas = [0.5, 0.2]
+    params = {"sigmas": sigmas, "seeds": 1, "episodes": 1, "dims": "all", "noise_space": "raw"}
+    params |= {"agent": "selected", "model": "best"}
+    for quantiles, base in (([0.1, 0.9], 100.0), ([0.1, 0.5, 0.9], 200.0)):
+        folder = sweep / "Hopper-v5" / "qc-sane" / f"quantiles={'_'.join(map(str, quantiles))}" / "seed0"
+        fake_run(folder, "qc-sane", 0, [base, base], quantiles=quantiles)
+        summary = [{"agent": 0, "dim": -1, "sigma": 0.0, "mean": base, "std": 0.0, "n": 1}]
+        summary += [
+            {"agent": 0, "dim": d, "sigma": s, "mean": base - d - s, "std": 1.0, "n": 1} for d in (0, 1) for s in sigmas
+        ]
+        write_csv(folder / "robustness_summary.csv", summary)
+        (folder / "robustness.json").write_text(json.dumps({"params": params, "selected": 0}))
+    path = build_report(sweep)
+    text = path.read_text()
+    assert "| Hopper-v5 | qc-sane | 4 | 200 | 26.5 ± 42.4 |" in text and "n/a (n < 4)" in text
+    assert "| 2.5 [" in text  # the IQM column of qc-sane
+    assert "sensitivity to quantiles" in text
+    cell = [r for r in read_csv(next(sweep.glob("sensitivity_*")) / "sensitivity.csv") if r["dim"] == "1"][0]
+    assert float(cell["mean"]) == pytest.approx(150.0 - 1 - float(cell["sigma"])) and float(cell["std"]) == 50.0
+    assert "## Robustness" in text and (sweep / "robustness_hopper_v5.png").read_bytes()[:4] == PNG
+    assert (sweep / "curves.png").read_bytes()[:4] == PNG and len(read_csv(sweep / "curves.csv")) == 8
+
+
+def test_report_and_plot_commands(sweep, tmp_path, capsys) -> None:
+    assert main(["plot", "curves", str(sweep), "--out", str(tmp_path / "fig4.png")]) == 0
+    assert (tmp_path / "fig4.png").read_bytes()[:4] == PNG and (tmp_path / "curves.csv").exists()
+    assert main(["report", str(sweep)]) == 0
+    assert "qcsane plot curves" in (sweep / "commands.log").read_text()
+    assert "qcsane plot curves" in (sweep / "report.md").read_text()
+    assert main(["plot", "curves", str(sweep), "--out", str(tmp_path / "x.pdf")]) == 2
+    assert main(["report", str(tmp_path / "empty")]) == 2
+    assert "no sweep directory" in capsys.readouterr().err
+
+
+def test_agents_figure_labels_each_visited_state_with_its_acting_agent(tmp_path, tiny_agent, capsys) -> None:
+    agent = tiny_agent(n_agents=2, steps_per_epoch=100, epochs=3, start_steps=50, update_after=50, replay_size=150)
+    run = tmp_path / "run"
+    agent.learn(run_dir=run, tensorboard=False)
+    states, steps, acting, _ = visited_states(run)
+    assert sorted(steps.tolist()) == list(range(150, 300))  # the buffer wrapped: its last 150 steps
+    selected = [int(r["selected_agent"]) for r in read_csv(run / "metrics.csv")]
+    assert all(a == selected[s // 100 - 1] for s, a in zip(steps, acting))
+    assert main(["plot", "agents", str(run), "--method", "pca", "--out", str(tmp_path / "a.png")]) == 0
+    assert (tmp_path / "a.png").read_bytes()[:4] == PNG and "agent" in capsys.readouterr().out
+    young = tiny_agent(steps_per_epoch=100, epochs=1, start_steps=50, update_after=50)
+    young.learn(run_dir=tmp_path / "young", tensorboard=False)
+    _, steps, acting, _ = visited_states(tmp_path / "young")
+    assert (acting[steps < 50] == RANDOM).all() and (acting[steps >= 50] == 0).all()

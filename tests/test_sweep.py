@@ -1,0 +1,280 @@
+"""Sweeps: spec parsing and refusal, trial names, skip / retry / resume, locks, the paper's specs."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+
+from qcsane.cli import main
+from qcsane.files import read_csv
+from qcsane.sweep import load_spec, parse_spec, run_sweep
+from qcsane.sweep import trial as trial_mod
+from qcsane.sweep.spec import SpecError
+from qcsane.train.lock import RunDirLocked, RunLock
+
+EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
+TINY = dict(
+    env="Pendulum-v1",
+    epochs=2,
+    steps_per_epoch=100,
+    start_steps=50,
+    update_after=50,
+    update_every=25,
+    batch_size=16,
+    hidden_sizes=[8, 8],
+    num_test_episodes=1,
+    max_ep_len=40,
+    replay_size=1000,
+)
+
+
+def tiny_spec(tmp_path: Path, **over: Any) -> dict[str, Any]:
+    spec = {
+        "out": "out",
+        "base": dict(TINY),
+        "runtime": {"backend": "stacked"},
+        "grid": {"variant": ["qc-sane", "sac"], "seed": [0, 1]},
+        "studies": {"evaluate": {"episodes": 1}},
+        "retries": 1,
+    }
+    spec.update(over)
+    path = tmp_path / "sweep.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    return spec
+
+
+# ---------------------------------------------------------------------- parsing
+def test_trial_names_are_deterministic_and_name_every_grid_field(tmp_path) -> None:
+    data = {
+        "out": "runs/x",
+        "base": {"env": "Pendulum-v1", "total_steps": 250, "steps_per_epoch": 100},
+        "grid": {"quantiles": [[0.1, 0.9], [0.1, 0.5, 0.9]], "variant": ["qc-sane"], "seed": [3, 4], "gamma": [0.9]},
+    }
+    spec = parse_spec(data, tmp_path / "s.yaml")
+    dirs = [t.dir for t in spec.trials()]
+    assert dirs == [
+        "Pendulum-v1/qc-sane/quantiles=0.1_0.9/gamma=0.9/seed3",
+        "Pendulum-v1/qc-sane/quantiles=0.1_0.9/gamma=0.9/seed4",
+        "Pendulum-v1/qc-sane/quantiles=0.1_0.5_0.9/gamma=0.9/seed3",
+        "Pendulum-v1/qc-sane/quantiles=0.1_0.5_0.9/gamma=0.9/seed4",
+    ]
+    assert dirs == [t.dir for t in parse_spec(data, tmp_path / "s.yaml").trials()]
+    first = spec.trials()[0]
+    assert first.config["quantiles"] == [0.1, 0.9] and first.config["seed"] == 3 and first.config["gamma"] == 0.9
+    assert first.total_steps == 250 and first.config["epochs"] == 3  # the last epoch is cut short
+    assert spec.out == (tmp_path / "runs/x").resolve() and spec.retries == 1
+
+
+@pytest.mark.parametrize(
+    "change, key",
+    [
+        ({"outt": "x"}, "outt: unknown top-level key"),
+        ({"out": None}, "out: required"),
+        ({"base": {"env": "Pendulum-v1", "gama": 0.9}}, "base.gama: not a Config field"),
+        ({"base": {"env": "Pendulum-v1", "gamma": 2.0}}, "base.gamma"),
+        ({"grid": {"seed": 3}}, "grid.seed: must be a non-empty list"),
+        ({"grid": {"seed": []}}, "grid.seed: must be a non-empty list"),
+        ({"grid": {"n_agents": [2, 0]}}, "grid.n_agents"),
+        ({"base": {}, "grid": {"env": ["NoSuchEnv-v0"]}}, "grid.env: 'NoSuchEnv-v0' is not a registered"),
+        ({"base": {}}, "base.env or grid.env: every trial needs a Gymnasium id"),
+        ({"grid": {"variant": ["qcsane"]}}, "variant: 'qcsane' is not one of"),
+        ({"grid": {"env": ["Pendulum-v1"]}}, "grid.env: also set in base"),
+        ({"resources": {"cpu": 1}}, "resources.cpu: unknown"),
+        ({"resources": {"gpus": -1}}, "resources.gpus: must be a non-negative number"),
+        ({"runtime": {"threads": 2}}, "runtime.threads: unknown"),
+        ({"runtime": {"backend": "fast"}}, "runtime: backend must be one of"),
+        ({"studies": {"robustnes": {}}}, "studies.robustnes: unknown study"),
+        ({"studies": {"robustness": {"sigma": [1]}}}, "studies.robustness.sigma: unknown setting"),
+        ({"studies": {"robustness": {"sigmas": [-1]}}}, "studies.robustness: sigmas must be >= 0"),
+        ({"retries": -1}, "retries: must be a non-negative integer"),
+        ({"smoke": {"grids": {}}}, "smoke.grids: unknown key"),
+    ],
+)
+def test_bad_specs_are_refused_naming_the_key(tmp_path, change, key) -> None:
+    data = {"out": "x", "base": {"env": "Pendulum-v1"}, "grid": {"seed": [0]}, "smoke": {"base": {"epochs": 1}}}
+    data.update(change)
+    with pytest.raises(SpecError) as info:
+        parse_spec(data, tmp_path / "s.yaml", smoke="smoke" in change)
+    assert key in str(info.value)
+
+
+def test_bad_spec_on_the_command_line(tmp_path, capsys) -> None:
+    (tmp_path / "s.yaml").write_text("out: x\nbase: {env: Pendulum-v1}\ngrid: {seeds: [0]}\n")
+    assert main(["sweep", str(tmp_path / "s.yaml"), "--dry-run"]) == 2
+    assert "grid.seeds: not a Config field" in capsys.readouterr().err
+    assert main(["sweep", str(tmp_path / "missing.yaml")]) == 2
+    assert main(["sweep", "status"]) == 2
+
+
+def test_extends_and_smoke_forms(tmp_path) -> None:
+    (tmp_path / "a").mkdir()
+    (tmp_path / "a" / "parent.yaml").write_text(
+        "out: ../runs/p\nbase: {env: Pendulum-v1, gamma: 0.9}\ngrid: {quantiles: [[0.1, 0.9]], seed: [0, 1]}\n"
+        "studies: {evaluate: {episodes: 3}}\nsmoke: {out: ../runs/p-smoke, grid: {seed: [0]}}\n"
+    )
+    (tmp_path / "child.yaml").write_text(
+        "extends: a/parent.yaml\ngrid: {quantiles: null, n_agents: [2, 4]}\nstudies: {robustness: {seeds: 1}}\n"
+    )
+    child = load_spec(tmp_path / "child.yaml")
+    assert child.out == (tmp_path / "runs/p").resolve()  # the parent's out, relative to the parent
+    assert [t.dir for t in child.trials()][:2] == [
+        "Pendulum-v1/qc-sane/n_agents=2/seed0",
+        "Pendulum-v1/qc-sane/n_agents=4/seed0",
+    ]
+    assert child.trials()[0].config["gamma"] == 0.9 and list(child.studies) == ["robustness"]
+    smoke = load_spec(tmp_path / "child.yaml", smoke=True)
+    assert smoke.out == (tmp_path / "runs/p-smoke").resolve() and len(smoke.trials()) == 2
+    (tmp_path / "loop.yaml").write_text("extends: loop.yaml\n")
+    with pytest.raises(SpecError, match="extends itself"):
+        load_spec(tmp_path / "loop.yaml")
+
+
+@pytest.mark.parametrize("name", ["fig4", "fig5", "table2", "table3", "hopper"])
+def test_the_paper_specs_parse_with_the_paper_budgets(name) -> None:
+    spec = load_spec(EXPERIMENTS / f"{name}.yaml")
+    trials = spec.trials()
+    if name in ("fig4", "fig5"):
+        assert len(trials) == 3 * 6 * 5 and {t.env for t in trials} == {"Walker2d-v5", "HalfCheetah-v5", "Reacher-v4"}
+        assert all(t.total_steps == 1_000_000 for t in trials)
+    if name == "fig5":
+        assert spec.out == load_spec(EXPERIMENTS / "fig4.yaml").out and spec.studies["robustness"]["seeds"] == 10
+    if name == "table2":
+        assert [t.config["quantiles"] for t in trials] == [[0.1, 0.9], [0.1, 0.5, 0.9], [0.1, 0.9, 0.2, 0.8]]
+    if name == "table3":
+        assert [t.config["n_agents"] for t in trials] == [2, 3, 4]
+        assert all(t.config["quantiles"] == [0.1, 0.5, 0.9] for t in trials)
+    assert all(t.total_steps <= 500 for t in load_spec(EXPERIMENTS / f"{name}.yaml", smoke=True).trials())
+
+
+# ---------------------------------------------------------------------- locks
+def test_a_live_holder_refuses_a_second_writer_and_a_dead_one_is_taken_over(tmp_path, tiny_agent, capsys) -> None:
+    from qcsane.train import Trainer
+
+    run = tmp_path / "run"
+    agent = tiny_agent(steps_per_epoch=100, epochs=1, start_steps=50, update_after=50)
+    Trainer(agent, run_dir=run, tensorboard=False).run()
+    before = sorted(p.name for p in run.iterdir())
+    holder = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        (run / "run.lock").write_text(json.dumps({"pid": holder.pid, "host": os.uname().nodename, "time": 0}))
+        with pytest.raises(RunDirLocked, match=f"in use by pid {holder.pid}"):
+            Trainer(agent, run_dir=run, overwrite=True, tensorboard=False)
+        assert sorted(p.name for p in run.iterdir()) == before + ["run.lock"]  # nothing deleted
+        code = main(["train", "--resume", str(run), "--no-progress"])
+        assert code == 2 and f"in use by pid {holder.pid}" in capsys.readouterr().err
+    finally:
+        holder.kill()
+        holder.wait()
+    Trainer(agent, run_dir=run, overwrite=True, tensorboard=False).run()  # the dead holder's lock is taken over
+    assert not (run / "run.lock").exists()
+    with RunLock(run), RunLock(run):  # re-entrant within one process
+        assert (run / "run.lock").exists()
+    assert not (run / "run.lock").exists()
+
+
+# ---------------------------------------------------------------------- running
+def _metrics(path: Path) -> list[dict[str, str]]:
+    return [{k: v for k, v in r.items() if k not in ("time_s", "fps")} for r in read_csv(path)]
+
+
+@pytest.mark.slow
+def test_sweep_retries_reports_failures_skips_done_trials_and_resumes(tmp_path, monkeypatch, capsys) -> None:
+    tiny_spec(tmp_path)
+    path = str(tmp_path / "sweep.yaml")
+    monkeypatch.setenv(trial_mod.FAIL_ENV, "sac/seed1")
+    assert main(["sweep", path, "--workers", "2"]) == 3  # not everything finished
+    out = capsys.readouterr().out
+    assert "failed   Pendulum-v1/sac/seed1 (attempts 2): RuntimeError: injected failure" in out
+    assert "3 done, 0 running, 1 failed, 0 pending" in out
+    assert main(["sweep", "status", path, "--json"]) == 0
+    status = json.loads(capsys.readouterr().out)
+    assert (status["done"], status["failed"], status["pending"], status["running"]) == (3, 1, 0, 0)
+    failed = [t for t in status["trials"] if t["status"] == "failed"]
+    assert failed == [{"dir": "Pendulum-v1/sac/seed1", "status": "failed", "error": failed[0]["error"]}]
+    done_dir = tmp_path / "out/Pendulum-v1/qc-sane/seed0"
+    stamps = {p: p.stat().st_mtime_ns for p in done_dir.rglob("*") if p.is_file()}
+    monkeypatch.delenv(trial_mod.FAIL_ENV)
+    assert main(["sweep", path, "--workers", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "4 done, 0 running, 0 failed, 0 pending" in out
+    assert {p: p.stat().st_mtime_ns for p in done_dir.rglob("*") if p.is_file()} == stamps  # skipped, untouched
+    assert json.loads((tmp_path / "out/Pendulum-v1/sac/seed1/trial.json").read_text())["attempts"] == 3
+    assert (tmp_path / "out/Pendulum-v1/sac/seed1/evaluate.json").exists()
+
+
+@pytest.mark.slow
+def test_an_interrupted_trial_resumes_exactly(tmp_path, monkeypatch) -> None:
+    from qcsane.train import Trainer
+
+    tiny_spec(tmp_path, grid={"variant": ["qc-sane"], "seed": [0]}, studies={})
+    spec = load_spec(tmp_path / "sweep.yaml")
+    (trial,) = spec.trials()
+    run = spec.out / trial.dir
+    whole = tmp_path / "whole"
+    whole.mkdir()
+    tiny_spec(whole, grid={"variant": ["qc-sane"], "seed": [0]}, studies={})
+    reference = load_spec(whole / "sweep.yaml")
+    assert run_sweep(reference, workers=1)[0].status == "done"
+
+    original = Trainer.run
+    monkeypatch.setattr(Trainer, "run", lambda self, total=None, callback=None: original(self, total, lambda r: False))
+    with pytest.raises(trial_mod.TrialInterrupted):
+        trial_mod.run_trial(spec, trial)  # stops after its first epoch, checkpoint saved
+    assert trial_mod.trial_status(spec, trial) == ("pending", None) and len(read_csv(run / "metrics.csv")) == 1
+    monkeypatch.setattr(Trainer, "run", original)
+    assert run_sweep(spec, workers=1)[0].status == "done"
+    assert _metrics(run / "metrics.csv") == _metrics(reference.out / trial.dir / "metrics.csv")
+
+
+def test_a_trial_held_by_another_process_is_reported_running(tmp_path) -> None:
+    tiny_spec(tmp_path, grid={"variant": ["sac"], "seed": [0]})
+    spec = load_spec(tmp_path / "sweep.yaml")
+    (trial,) = spec.trials()
+    holder = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        run = spec.out / trial.dir
+        run.mkdir(parents=True)
+        (run / "run.lock").write_text(json.dumps({"pid": holder.pid, "host": os.uname().nodename, "time": 0}))
+        assert trial_mod.trial_status(spec, trial) == ("running", f"pid {holder.pid} on {os.uname().nodename}")
+        (outcome,) = run_sweep(spec, workers=1)
+        assert outcome.status == "running" and not (run / "config.json").exists()  # left alone
+    finally:
+        holder.kill()
+        holder.wait()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["fig4", "fig5", "table2", "table3"])
+def test_smoke_specs_run_end_to_end(name, tmp_path, capsys) -> None:
+    """Each paper spec's smoke form, through the CLI with the local backend, into a temp copy."""
+    for f in EXPERIMENTS.glob("*.yaml"):
+        text = f.read_text().replace("../runs/", str(tmp_path / "runs") + "/")
+        (tmp_path / f.name).write_text(text)
+    assert main(["sweep", str(tmp_path / f"{name}.yaml"), "--smoke", "--json"]) == 0
+    status = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    spec = load_spec(tmp_path / f"{name}.yaml", smoke=True)
+    assert status["done"] == len(spec.trials()) and status["failed"] == 0
+    first = spec.out / spec.trials()[0].dir
+    for study in spec.studies:
+        assert (first / ("robustness_summary.csv" if study == "robustness" else "evaluate.json")).exists()
+
+
+@pytest.mark.slow
+def test_smoke_spec_through_ray(tmp_path, capsys) -> None:
+    pytest.importorskip("ray.tune")
+    text = (EXPERIMENTS / "hopper.yaml").read_text().replace("../runs/", str(tmp_path / "runs") + "/")
+    (tmp_path / "hopper.yaml").write_text(text)
+    code = main(["sweep", str(tmp_path / "hopper.yaml"), "--smoke", "--backend", "ray", "--workers", "2"])
+    out = capsys.readouterr().out
+    assert code == 0 and "3 done, 0 running, 0 failed, 0 pending" in out
+    assert all(
+        (tmp_path / "runs/hopper-smoke" / t / "robustness_summary.csv").exists()
+        for t in ("Hopper-v5/qc-sane/seed0", "Hopper-v5/popsan/seed0", "Hopper-v5/sac/seed0")
+    )
