@@ -55,6 +55,14 @@ def test_statistics_over_seeds(sweep) -> None:
         aggregate.curves(runs, "nope")
 
 
+def test_iqm_is_scipys_trimmed_mean() -> None:
+    stats = pytest.importorskip("scipy.stats")
+    rng = np.random.default_rng(0)
+    for n in range(1, 12):
+        x = rng.normal(size=n)
+        assert aggregate.iqm(x) == pytest.approx(stats.trim_mean(x, 0.25), abs=1e-12)
+
+
 def test_report_tables_curves_and_sensitivity(sweep) -> None:
     sigmas = [0.5, 0.2]
     params = {"sigmas": sigmas, "seeds": 1, "episodes": 1, "dims": "all", "noise_space": "raw"}

@@ -251,19 +251,27 @@ def test_a_trial_held_by_another_process_is_reported_running(tmp_path) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["fig4", "fig5", "table2", "table3"])
-def test_smoke_specs_run_end_to_end(name, tmp_path, capsys) -> None:
-    """Each paper spec's smoke form, through the CLI with the local backend, into a temp copy."""
+@pytest.mark.parametrize("names", [("fig4", "fig5"), ("table2",), ("table3",)])
+def test_smoke_specs_run_end_to_end(names, tmp_path, capsys) -> None:
+    """Each paper spec's smoke form, through the CLI with the local backend, into a temp copy.
+
+    Fig. 5 extends Fig. 4: run after it, it adds the robustness grids without training again.
+    """
     for f in EXPERIMENTS.glob("*.yaml"):
         text = f.read_text().replace("../runs/", str(tmp_path / "runs") + "/")
         (tmp_path / f.name).write_text(text)
-    assert main(["sweep", str(tmp_path / f"{name}.yaml"), "--smoke", "--json"]) == 0
-    status = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    spec = load_spec(tmp_path / f"{name}.yaml", smoke=True)
-    assert status["done"] == len(spec.trials()) and status["failed"] == 0
-    first = spec.out / spec.trials()[0].dir
-    for study in spec.studies:
-        assert (first / ("robustness_summary.csv" if study == "robustness" else "evaluate.json")).exists()
+    stamps: dict[Path, int] = {}
+    for name in names:
+        assert main(["sweep", str(tmp_path / f"{name}.yaml"), "--smoke", "--json"]) == 0
+        status = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+        spec = load_spec(tmp_path / f"{name}.yaml", smoke=True)
+        assert status["done"] == len(spec.trials()) and status["failed"] == 0
+        first = spec.out / spec.trials()[0].dir
+        for study in spec.studies:
+            assert (first / ("robustness_summary.csv" if study == "robustness" else "evaluate.json")).exists()
+        metrics = {p: p.stat().st_mtime_ns for p in spec.out.rglob("metrics.csv")}
+        assert all(metrics[p] == t for p, t in stamps.items())  # trained trials were reused, not retrained
+        stamps = metrics
 
 
 @pytest.mark.slow
