@@ -20,25 +20,25 @@ from qcsane.sweep.spec import SpecError
 from qcsane.train.lock import RunDirLocked, RunLock
 
 EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
-TINY = dict(
-    env="Pendulum-v1",
-    epochs=2,
-    steps_per_epoch=100,
-    start_steps=50,
-    update_after=50,
-    update_every=25,
-    batch_size=16,
-    hidden_sizes=[8, 8],
-    num_test_episodes=1,
-    max_ep_len=40,
-    replay_size=1000,
-)
+# a Pendulum run of 200 steps with tiny networks: the conftest's tiny fields, made smaller
+SMALLER = dict(epochs=2, steps_per_epoch=100, start_steps=50, update_after=50, batch_size=16, hidden_sizes=[8, 8])
 
 
-def tiny_spec(tmp_path: Path, **over: Any) -> dict[str, Any]:
+@pytest.fixture
+def tiny_spec(tiny):
+    """tiny_spec(folder, **top_level_keys): write folder/sweep.yaml, a sweep of seconds-long Pendulum trials."""
+
+    def write(folder: Path, **over: Any) -> dict[str, Any]:
+        return _write_spec(folder, {"env": "Pendulum-v1", **tiny(**SMALLER, num_test_episodes=1, max_ep_len=40)}, over)
+
+    return write
+
+
+def _write_spec(tmp_path: Path, base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    base["hidden_sizes"] = list(base["hidden_sizes"])
     spec = {
         "out": "out",
-        "base": dict(TINY),
+        "base": base,
         "runtime": {"backend": "stacked"},
         "grid": {"variant": ["qc-sane", "sac"], "seed": [0, 1]},
         "studies": {"evaluate": {"episodes": 1}},
@@ -185,7 +185,7 @@ def _metrics(path: Path) -> list[dict[str, str]]:
 
 
 @pytest.mark.slow
-def test_sweep_retries_reports_failures_skips_done_trials_and_resumes(tmp_path, monkeypatch, capsys) -> None:
+def test_sweep_retries_reports_failures_skips_done_trials_and_resumes(tmp_path, tiny_spec, monkeypatch, capsys) -> None:
     tiny_spec(tmp_path)
     path = str(tmp_path / "sweep.yaml")
     monkeypatch.setenv(trial_mod.FAIL_ENV, "sac/seed1")
@@ -210,7 +210,7 @@ def test_sweep_retries_reports_failures_skips_done_trials_and_resumes(tmp_path, 
 
 
 @pytest.mark.slow
-def test_an_interrupted_trial_resumes_exactly(tmp_path, monkeypatch) -> None:
+def test_an_interrupted_trial_resumes_exactly(tmp_path, tiny_spec, monkeypatch) -> None:
     from qcsane.train import Trainer
 
     tiny_spec(tmp_path, grid={"variant": ["qc-sane"], "seed": [0]}, studies={})
@@ -233,7 +233,7 @@ def test_an_interrupted_trial_resumes_exactly(tmp_path, monkeypatch) -> None:
     assert _metrics(run / "metrics.csv") == _metrics(reference.out / trial.dir / "metrics.csv")
 
 
-def test_a_trial_held_by_another_process_is_reported_running(tmp_path) -> None:
+def test_a_trial_held_by_another_process_is_reported_running(tmp_path, tiny_spec) -> None:
     tiny_spec(tmp_path, grid={"variant": ["sac"], "seed": [0]})
     spec = load_spec(tmp_path / "sweep.yaml")
     (trial,) = spec.trials()

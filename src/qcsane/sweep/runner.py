@@ -121,9 +121,10 @@ def _ray_trainable(spec: Spec, trials: dict[str, Trial]) -> Callable[[dict[str, 
 
 def run_ray(spec: Spec, trials: list[Trial], workers: int | None, address: str | None) -> list[Outcome]:
     """Run ``trials`` as one Ray Tune grid; joins the cluster at ``address`` or starts Ray on 127.0.0.1."""
-    if not address:
-        # A Ray instance of our own serves this machine only: every server on loopback (Ray maps
-        # 127.0.0.1 to the node's address unless told this is no cluster), no usage statistics.
+    if not address or address.rsplit(":", 1)[0] in ("127.0.0.1", "localhost", "[::1]"):
+        # A Ray instance of our own (or one on loopback) serves this machine only: every server on
+        # 127.0.0.1 (Ray maps 127.0.0.1 to the node's address unless told this is no cluster),
+        # no usage statistics.
         os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     try:
@@ -134,7 +135,14 @@ def run_ray(spec: Spec, trials: list[Trial], workers: int | None, address: str |
     started = False
     if not ray.is_initialized():
         if address:
-            ray.init(address=address, log_to_driver=False)
+            try:
+                ray.init(address=address, log_to_driver=False)
+            except ConnectionError as exc:
+                raise QcsaneError(
+                    f"cannot join the Ray cluster at {address}: {exc}. A cluster started with `ray start` "
+                    "uses token authentication: set RAY_AUTH_MODE=token here, with the cluster's token in "
+                    "~/.ray/auth_token or RAY_AUTH_TOKEN"
+                ) from exc
         else:
             ray.init(
                 _node_ip_address="127.0.0.1",
