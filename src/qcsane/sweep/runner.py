@@ -40,7 +40,6 @@ def _child(spec: Spec, trial: Trial) -> None:
     import torch
 
     torch.set_num_threads(int(spec.resources["cpus"]))
-    os.environ.setdefault("OMP_NUM_THREADS", str(int(spec.resources["cpus"])))
     try:
         state = run_trial(spec, trial)
     except TrialInterrupted:
@@ -68,7 +67,7 @@ def run_local(
             while queue and len(live) < workers:
                 trial, attempt = queue.pop(0)
                 proc = ctx.Process(target=_child, args=(spec, trial), name=f"qcsane-trial:{trial.dir}")
-                proc.start()
+                _start(proc, int(spec.resources["cpus"]))
                 live[proc] = (trial, attempt)
             time.sleep(0.2)
             for proc in [p for p in live if not p.is_alive()]:
@@ -89,6 +88,22 @@ def run_local(
             outcomes[trial.dir] = Outcome(trial, "pending", attempt, "interrupted; a rerun resumes it")
         raise
     return [outcomes[t.dir] for t in trials]
+
+
+def _start(proc: Any, threads: int) -> None:
+    """Start a worker whose OpenMP/BLAS pools (read at its imports) have ``threads`` threads."""
+    names = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+    saved = {k: os.environ.get(k) for k in names}
+    for k in names:
+        os.environ.setdefault(k, str(threads))
+    try:
+        proc.start()
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def _outcome(spec: Spec, trial: Trial, attempt: int, code: int | None) -> Outcome:
