@@ -233,6 +233,34 @@ def test_an_interrupted_trial_resumes_exactly(tmp_path, tiny_spec, monkeypatch) 
     assert _metrics(run / "metrics.csv") == _metrics(reference.out / trial.dir / "metrics.csv")
 
 
+@pytest.mark.slow
+def test_ctrl_c_stops_a_sweep_with_checkpoints_and_a_rerun_finishes_it(tmp_path, tiny_spec) -> None:
+    import signal
+    import time
+
+    tiny_spec(tmp_path, grid={"variant": ["qc-sane"], "seed": [0]}, studies={})
+    spec = load_spec(tmp_path / "sweep.yaml")
+    spec_file = tmp_path / "sweep.yaml"
+    data = yaml.safe_load(spec_file.read_text())
+    data["base"].update(epochs=40)  # long enough to be interrupted mid-run
+    spec_file.write_text(yaml.safe_dump(data))
+    cmd = [sys.executable, "-m", "qcsane", "sweep", str(spec_file), "--workers", "1"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    run = spec.out / spec.trials()[0].dir
+    deadline = time.time() + 120
+    while not (run / "checkpoint.json").exists() and time.time() < deadline:
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 130, out
+    state = json.loads((run / "trial.json").read_text())
+    assert state["status"] == "pending" and not (run / "run.lock").exists()
+    stopped_at = json.loads((run / "checkpoint.json").read_text())["step"]
+    assert 0 < stopped_at < 4000
+    assert main(["sweep", str(spec_file)]) == 0  # resumed from the checkpoint, then finished
+    assert len(read_csv(run / "metrics.csv")) == 40
+
+
 def test_a_trial_held_by_another_process_is_reported_running(tmp_path, tiny_spec) -> None:
     tiny_spec(tmp_path, grid={"variant": ["sac"], "seed": [0]})
     spec = load_spec(tmp_path / "sweep.yaml")

@@ -116,15 +116,19 @@ def config_from_args(args: argparse.Namespace) -> tuple[Config, Runtime]:
     return Config.from_dict(values), runtime_from_args(args, Runtime.from_legacy(legacy))
 
 
-def record_command(folder: str | Path, args: argparse.Namespace) -> None:
-    """Append this command line to ``folder/commands.log`` (what ``qcsane report`` lists)."""
+def command_line(args: argparse.Namespace) -> str:
+    """This invocation as one line: time and the qcsane command."""
     import shlex
     import time
 
+    return f"{time.strftime('%Y-%m-%d %H:%M:%S')}  qcsane {shlex.join(getattr(args, 'argv', []))}"
+
+
+def record_command(folder: str | Path, args: argparse.Namespace) -> None:
+    """Append this command line to ``folder/commands.log`` (what ``qcsane report`` lists)."""
     from qcsane.studies.report import COMMANDS
 
     path = Path(folder)
     path.mkdir(parents=True, exist_ok=True)
-    line = f"{time.strftime('%Y-%m-%d %H:%M:%S')}  qcsane {shlex.join(getattr(args, 'argv', []))}\n"
     with open(path / COMMANDS, "a") as fh:
-        fh.write(line)
+        fh.write(command_line(args) + "\n")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from qcsane.cli.common import CLIError, record_command
+from qcsane.cli.common import CLIError, command_line, record_command
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -32,7 +32,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def cmd_report(args: argparse.Namespace) -> int:
     from qcsane.studies.report import build_report
 
-    path = build_report(args.sweep, args.out)
+    path = build_report(args.sweep, args.out, command_line(args))
     record_command(args.sweep, args)
     print(f"wrote {path} (with returns.csv, curves.csv, curves.png and the robustness figures beside it)")
     return 0

@@ -186,8 +186,11 @@ def _slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9]+", "_", text).strip("_").lower()
 
 
-def build_report(sweep_dir: str | Path, out: str | Path | None = None) -> Path:
-    """Write ``report.md`` (and its figures and CSVs) for the runs under ``sweep_dir``; returns its path."""
+def build_report(sweep_dir: str | Path, out: str | Path | None = None, command: str | None = None) -> Path:
+    """Write ``report.md`` (and its figures and CSVs) for the runs under ``sweep_dir``; returns its path.
+
+    ``command`` (this report's own command line) is listed after the sweep's ``commands.log``.
+    """
     root = Path(sweep_dir)
     runs = find_runs(root)
     folder = Path(out) if out is not None else root
@@ -216,6 +219,8 @@ def build_report(sweep_dir: str | Path, out: str | Path | None = None) -> Path:
     if sens:
         parts += ["## Sensitivity\n", sens]
     commands = (root / COMMANDS).read_text().strip() if (root / COMMANDS).exists() else ""
+    if command:
+        commands = f"{commands}\n{command}".strip()
     parts += ["## Commands\n", "```\n" + (commands or "(none recorded)") + "\n```\n"]
     path = folder / "report.md"
     atomic_write_bytes(path, "\n".join(parts).encode())

@@ -37,6 +37,9 @@ class Outcome:
 
 def _child(spec: Spec, trial: Trial) -> None:
     """One attempt in a fresh process: exit 0 done, 3 failed, 4 interrupted, 5 held elsewhere."""
+    # Its own process group: a Ctrl-C at the terminal reaches the sweep alone, which passes one
+    # SIGINT on (a second one would abort the trainer mid-step instead of checkpointing).
+    os.setpgrp()
     import torch
 
     torch.set_num_threads(int(spec.resources["cpus"]))
@@ -80,7 +83,7 @@ def run_local(
                 outcomes[trial.dir] = outcome
                 report(outcome)
     except KeyboardInterrupt:
-        for proc in live:  # children in our process group got the signal too; a second one is harmless
+        for proc in live:  # each worker checkpoints and exits after its current step
             if proc.pid is not None and proc.is_alive():
                 os.kill(proc.pid, signal.SIGINT)
         for proc, (trial, attempt) in live.items():
