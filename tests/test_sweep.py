@@ -261,6 +261,32 @@ def test_ctrl_c_stops_a_sweep_with_checkpoints_and_a_rerun_finishes_it(tmp_path,
     assert len(read_csv(run / "metrics.csv")) == 40
 
 
+@pytest.mark.slow
+def test_a_larger_budget_continues_done_trials_exactly(tmp_path, tiny_spec) -> None:
+    for folder, epochs in ((tmp_path / "grow", 2), (tmp_path / "fresh", 3)):
+        folder.mkdir()
+        tiny_spec(folder, grid={"variant": ["qc-sane"], "seed": [0]})
+        data = yaml.safe_load((folder / "sweep.yaml").read_text())
+        data["base"]["epochs"] = epochs
+        (folder / "sweep.yaml").write_text(yaml.safe_dump(data))
+        assert main(["sweep", str(folder / "sweep.yaml"), "--workers", "1"]) == 0
+    grow = load_spec(tmp_path / "grow" / "sweep.yaml")
+    run = grow.out / grow.trials()[0].dir
+    evaluated = (run / "evaluate.json").stat().st_mtime_ns
+    data = yaml.safe_load((tmp_path / "grow" / "sweep.yaml").read_text())
+    data["base"]["epochs"] = 3
+    (tmp_path / "grow" / "sweep.yaml").write_text(yaml.safe_dump(data))
+    assert main(["sweep", str(tmp_path / "grow" / "sweep.yaml"), "--workers", "1"]) == 0
+    fresh = load_spec(tmp_path / "fresh" / "sweep.yaml")
+    assert _metrics(run / "metrics.csv") == _metrics(fresh.out / fresh.trials()[0].dir / "metrics.csv")
+    assert (run / "evaluate.json").stat().st_mtime_ns != evaluated  # the study of the older model is redone
+    assert json.loads((run / "config.json").read_text())["config"]["epochs"] == 3
+    data["base"].update(gamma=0.9, epochs=4)  # any other change is refused, naming the field
+    (tmp_path / "grow" / "sweep.yaml").write_text(yaml.safe_dump(data))
+    assert main(["sweep", str(tmp_path / "grow" / "sweep.yaml"), "--workers", "1"]) == 3
+    assert "differs in epochs, gamma" in json.loads((run / "trial.json").read_text())["error"]
+
+
 def test_a_trial_held_by_another_process_is_reported_running(tmp_path, tiny_spec) -> None:
     tiny_spec(tmp_path, grid={"variant": ["sac"], "seed": [0]})
     spec = load_spec(tmp_path / "sweep.yaml")

@@ -16,6 +16,8 @@ NOT_FINISHED = 3
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "sweep",
+        usage="qcsane sweep [status] SPEC [--backend local|ray] [--ray-address ADDR] [--workers K] "
+        "[--dry-run] [--smoke] [--json]",
         help="run a YAML sweep of trials (train + studies) here or on a Ray cluster; 'sweep status SPEC'",
         description="Run every trial of SPEC that is not done: finished trials are skipped, interrupted ones "
         "resume from their checkpoint, failed ones are retried (spec key retries) and then reported. "

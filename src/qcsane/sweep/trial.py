@@ -85,7 +85,7 @@ def run_trial(spec: Spec, trial: Trial, show_progress: bool = False) -> dict[str
                 raise RuntimeError(f"injected failure ({FAIL_ENV}={os.environ[FAIL_ENV]})")
             if state.get("trained") != trial.total_steps:
                 _train(spec, trial, run_dir, show_progress)
-                state["trained"] = trial.total_steps
+                state.update(trained=trial.total_steps, studies={})  # studies of an older model are void
                 _write_state(run_dir, state)
             studies = state.setdefault("studies", {})
             for name, params in spec.studies.items():
@@ -118,11 +118,10 @@ def _train(spec: Spec, trial: Trial, run_dir: Path, show_progress: bool) -> None
     info_file = run_dir / "config.json"
     resume = (run_dir / "checkpoint.json").exists()
     if resume:
-        recorded = json.loads(info_file.read_text()).get("config") if info_file.exists() else None
+        info = json.loads(info_file.read_text()) if info_file.exists() else {}
+        recorded = info.get("config") or {}
         if recorded != trial.config:
-            raise TrainingError(
-                f"{run_dir} holds a run with other settings than this trial's; move it away or change the spec"
-            )
+            _extend(run_dir, trial, info)
     agent = QCSANE(trial.env, Config.from_dict(trial.config), spec.runtime)
     # no checkpoint yet means no epoch finished: nothing to keep, start afresh
     trainer = Trainer(
@@ -137,6 +136,26 @@ def _train(spec: Spec, trial: Trial, run_dir: Path, show_progress: bool) -> None
     trainer.run(trial.total_steps)
     if trainer.t < trial.total_steps:
         raise TrialInterrupted(f"{trial.dir} interrupted at step {trainer.t}; its checkpoint is saved")
+
+
+def _extend(run_dir: Path, trial: Trial, info: dict[str, Any]) -> None:
+    """A larger budget for a trained trial (only ``epochs`` differs): it continues from its checkpoint.
+
+    Exact (the rows equal those of a run with the larger budget from the start) when the
+    old budget ended at an epoch boundary, which is required.
+    """
+    recorded = info.get("config") or {}
+    differing = sorted(k for k in set(recorded) | set(trial.config) if recorded.get(k) != trial.config.get(k))
+    step = int(json.loads((run_dir / "checkpoint.json").read_text())["step"])
+    spe = int(trial.config["steps_per_epoch"])
+    if differing != ["epochs"] or step > trial.total_steps or step % spe:
+        why = (
+            f"differs in {', '.join(differing)}"
+            if differing != ["epochs"]
+            else f"stopped at step {step}, which a budget of {trial.total_steps} steps cannot continue exactly"
+        )
+        raise TrainingError(f"{run_dir} holds a run that {why}; move it away or change the spec")
+    atomic_write_json(run_dir / "config.json", {**info, "config": trial.config})
 
 
 def _evaluate(run_dir: Path, params: dict[str, Any]) -> None:
