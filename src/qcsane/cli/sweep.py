@@ -45,17 +45,6 @@ def _words(args: argparse.Namespace) -> tuple[bool, str]:
     return False, words[0]
 
 
-def status_object(spec: Any) -> dict[str, Any]:
-    from qcsane.sweep.trial import STATUSES, trial_status
-
-    trials = []
-    for t in spec.trials():
-        status, detail = trial_status(spec, t)
-        trials.append({"dir": t.dir, "status": status, "error": detail if status == "failed" else None})
-    counts = {s: sum(1 for t in trials if t["status"] == s) for s in STATUSES}
-    return {**counts, "trials": trials}
-
-
 def _shown(path: Any) -> str:
     """A path as the user would type it: relative to the working directory when inside it."""
     try:
@@ -76,7 +65,7 @@ def _print_counts(obj: dict[str, Any], out: str) -> None:
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     from qcsane.sweep import load_spec, run_sweep
-    from qcsane.sweep.trial import trial_status
+    from qcsane.sweep.trial import sweep_status, trial_status
 
     status_only, path = _words(args)
     spec = load_spec(path, smoke=args.smoke)
@@ -85,7 +74,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             for t in spec.trials():
                 settings = " ".join(f"{k}={v}" for k, v in t.settings.items())
                 print(f"{trial_status(spec, t)[0]:8s} {t.dir}  [{settings}; {t.total_steps} steps]")
-        obj = status_object(spec)
+        obj = sweep_status(spec)
         print(json.dumps(obj)) if args.json else _print_counts(obj, _shown(spec.out))
         return 0
 
@@ -97,6 +86,6 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
     record_command(spec.out, args)
     outcomes = run_sweep(spec, args.backend, args.workers, args.ray_address, report)
-    obj = status_object(spec)
+    obj = sweep_status(spec)
     print(json.dumps(obj)) if args.json else _print_counts(obj, _shown(spec.out))
     return 0 if all(o.status == "done" for o in outcomes) else NOT_FINISHED

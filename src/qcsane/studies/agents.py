@@ -29,11 +29,12 @@ def visited_states(run: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray,
     pointer = run / "checkpoint.json"
     if not pointer.exists():
         raise StudyError(f"{run} has no checkpoint (has it finished an epoch?)")
-    folder = run / json.loads(pointer.read_text())["folder"]
+    where = json.loads(pointer.read_text())
+    folder = run / where["folder"]
     config = json.loads((run / "config.json").read_text())["config"]
     with np.load(folder / "buffer.npz") as data:
         obs, ptr, capacity = data["obs"], int(data["ptr"]), int(data["capacity"])
-    total = int(json.loads(pointer.read_text())["step"])
+    total = int(where["step"])
     if len(obs) < capacity:
         steps = np.arange(len(obs))
     else:  # wrapped: the oldest transition sits at ptr

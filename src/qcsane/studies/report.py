@@ -19,10 +19,10 @@ from typing import Any
 import numpy as np
 
 from qcsane import __version__
-from qcsane.files import atomic_write_bytes, read_csv, write_csv
+from qcsane.files import atomic_write_bytes, write_csv
 from qcsane.studies.aggregate import MIN_CI_RUNS, MIN_IQM_RUNS, Run, curves, find_runs, grouped, summary
 from qcsane.studies.plots import curve_panels, heatmaps
-from qcsane.studies.robustness import CLEAN, heatmap_matrix
+from qcsane.studies.robustness import CLEAN, heatmap_matrix, read_summary
 from qcsane.studies.tables import markdown_table
 
 COMMANDS = "commands.log"
@@ -35,7 +35,8 @@ def _pm(s: dict[str, float]) -> str:
 
 
 def _with_interval(s: dict[str, float], key: str) -> str:
-    low, high = s[f"{'iqm' if key == 'iqm' else 'ci'}_low"], s[f"{'iqm' if key == 'iqm' else 'ci'}_high"]
+    prefix = "iqm" if key == "iqm" else "ci"
+    low, high = s[f"{prefix}_low"], s[f"{prefix}_high"]
     if math.isnan(low):
         return f"n/a (n < {MIN_IQM_RUNS if key == 'iqm' else MIN_CI_RUNS})"
     return f"{s[key]:.1f} [{low:.1f}, {high:.1f}]"
@@ -97,11 +98,7 @@ def _robustness(run: Run) -> tuple[dict[str, Any], list[dict[str, Any]]] | None:
     if not meta_file.exists():
         return None
     meta = json.loads(meta_file.read_text())
-    rows = [
-        {k: (float(v) if k in ("sigma", "mean", "std") else int(v)) for k, v in r.items()}
-        for r in read_csv(run.path / "robustness_summary.csv")
-    ]
-    return meta, [r for r in rows if r["agent"] == meta["selected"]]
+    return meta, [r for r in read_summary(run.path) if r["agent"] == meta["selected"]]
 
 
 def robustness_section(runs: list[Run], out: Path) -> str:

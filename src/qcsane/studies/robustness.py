@@ -372,13 +372,18 @@ def _with_progress(model_path: Path, episodes: list[Episode], workers: int | Non
         return run_grid(model_path, episodes, workers, progress=lambda k: bar.advance(task, k), on_chunk=on_chunk)
 
 
+def read_summary(folder: str | Path) -> list[dict[str, Any]]:
+    """``robustness_summary.csv`` of a folder, typed as :func:`summarize` returns it."""
+    return [
+        {k: (float(v) if k in ("sigma", "mean", "std") else int(v)) for k, v in r.items()}
+        for r in read_csv(Path(folder) / "robustness_summary.csv")
+    ]
+
+
 def cached_or_run(run: str | Path, params: dict[str, Any], workers: int | None) -> list[dict[str, Any]]:
     """The run's robustness summary, reused when it was made with the same grid."""
     folder = Path(run)
     meta_file = folder / "robustness.json"
     if meta_file.exists() and json.loads(meta_file.read_text()).get("params") == params:
-        return [
-            {k: (float(v) if k in ("sigma", "mean", "std") else int(v)) for k, v in r.items()}
-            for r in read_csv(folder / "robustness_summary.csv")
-        ]
+        return read_summary(folder)
     return run_robustness(run, params, workers=workers)["summary"]

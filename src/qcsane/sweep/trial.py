@@ -59,6 +59,15 @@ def trial_status(spec: Spec, trial: Trial) -> tuple[str, str | None]:
     return "pending", None
 
 
+def sweep_status(spec: Spec) -> dict[str, Any]:
+    """``{"done": N, "running": N, "failed": N, "pending": N, "trials": [{"dir", "status", "error"}]}``."""
+    trials = []
+    for t in spec.trials():
+        status, detail = trial_status(spec, t)
+        trials.append({"dir": t.dir, "status": status, "error": detail if status == "failed" else None})
+    return {**{s: sum(1 for t in trials if t["status"] == s) for s in STATUSES}, "trials": trials}
+
+
 def _is_done(spec: Spec, trial: Trial, state: dict[str, Any]) -> bool:
     if state.get("trained") != trial.total_steps or state.get("config") != trial.config:
         return False
@@ -180,8 +189,7 @@ def _evaluate(run_dir: Path, params: dict[str, Any]) -> None:
 def _robustness(run_dir: Path, params: dict[str, Any]) -> None:
     from qcsane.studies.robustness import grid_params, run_robustness
 
-    grid = grid_params(**{k: params[k] for k in params})
-    run_robustness(run_dir, grid, workers=1, show_progress=False)
+    run_robustness(run_dir, grid_params(**params), workers=1, show_progress=False)
 
 
 STUDIES = {"evaluate": _evaluate, "robustness": _robustness}
