@@ -57,9 +57,10 @@ def test_tf32_needs_cuda() -> None:
 
 
 @pytest.mark.slow
-def test_whole_update_compile_computes_the_same_update(walker_spec, batch) -> None:
+@pytest.mark.parametrize("alpha_auto", [False, True])
+def test_whole_update_compile_computes_the_same_update(walker_spec, batch, alpha_auto) -> None:
     """compiled-update runs the stacked code under torch.compile: the same update (float64), two agents selected."""
-    config = Config(hidden_sizes=(32, 32), batch_size=16, replay_size=64, seed=8)
+    config = Config(hidden_sizes=(32, 32), batch_size=16, replay_size=64, seed=8, alpha_auto=alpha_auto)
     plain = Model(walker_spec, config, Runtime("cpu", "stacked")).to(torch.float64)
     whole = Model(walker_spec, config, Runtime("cpu", "compiled-update")).to(torch.float64)
     for step in range(3):
@@ -70,3 +71,4 @@ def test_whole_update_compile_computes_the_same_update(walker_spec, batch) -> No
     for net in ("actor", "critic", "critic_target"):
         for (name, p), q in zip(getattr(plain, net).named_parameters(), getattr(whole, net).parameters()):
             torch.testing.assert_close(p, q, rtol=1e-7, atol=1e-9, msg=f"{net}.{name}")
+    assert plain.alpha == pytest.approx(whole.alpha, rel=1e-12) and (plain.alpha != config.alpha) == alpha_auto

@@ -36,14 +36,28 @@ def train_both(model: Model, ref: ReferenceQCSANE, batch, steps: int = 4) -> Non
 
 
 @pytest.mark.parametrize(
-    "preset, loss",
-    [("qc-sane", "quantile"), ("qc-sane", "mse"), ("qc-sane", "tqc"), ("qc-sane", "quantile_per_head"), ("sac", "mse")],
+    "preset, loss, auto",
+    [
+        ("qc-sane", "quantile", False),
+        ("qc-sane", "mse", False),
+        ("qc-sane", "tqc", False),
+        ("qc-sane", "quantile_per_head", False),
+        ("sac", "mse", False),
+        ("qc-sane", "quantile", True),
+        ("sac", "mse", True),
+    ],
 )
-def test_stacked_update_equals_reference_update(walker_spec, batch, cpu, preset, loss) -> None:
-    cfg = Config.preset(preset, critic_loss=loss, hidden_sizes=(48, 40), batch_size=24, replay_size=100, seed=2)
+def test_stacked_update_equals_reference_update(walker_spec, batch, cpu, preset, loss, auto) -> None:
+    cfg = Config.preset(
+        preset, critic_loss=loss, hidden_sizes=(48, 40), batch_size=24, replay_size=100, seed=2, alpha_auto=auto
+    )
     model = Model(walker_spec, cfg, cpu).to(torch.float64)
     model.selected = cfg.n_agents - 1
-    train_both(model, ReferenceQCSANE(model), batch)
+    ref = ReferenceQCSANE(model)
+    train_both(model, ref, batch)
+    if auto:  # the learned alpha moved, and both moved it alike
+        assert model.alpha != cfg.alpha and ref.log_alpha is not None
+        torch.testing.assert_close(model.log_alpha[0], ref.log_alpha, rtol=1e-9, atol=1e-12)
 
 
 @pytest.mark.parametrize("change", [dict(gamma=0.98), dict(alpha=0.1), dict(quantiles=(0.1, 0.5, 0.8))])
@@ -53,5 +67,14 @@ def test_a_wrong_formula_is_caught(walker_spec, batch, cpu, change) -> None:
     ref = ReferenceQCSANE(model)
     ref.config = ref.config.replace(**change)
     ref.kappa = torch.tensor(ref.config.quantiles, dtype=torch.float64)
+    with pytest.raises(AssertionError):
+        train_both(model, ref, batch)
+
+
+def test_a_wrong_entropy_target_is_caught(walker_spec, batch, cpu) -> None:
+    cfg = Config(hidden_sizes=(16, 16), batch_size=24, replay_size=32, alpha_auto=True)
+    model = Model(walker_spec, cfg, cpu).to(torch.float64)
+    ref = ReferenceQCSANE(model)
+    ref.target_entropy += 1.0
     with pytest.raises(AssertionError):
         train_both(model, ref, batch)

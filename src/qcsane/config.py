@@ -48,7 +48,13 @@ class Config:
     tau: float = 0.005
     """Polyak coefficient of the target critics: targ <- (1 - tau) targ + tau critic."""
     alpha: float = 0.2
-    """Fixed entropy coefficient alpha_e."""
+    """Entropy coefficient alpha_e (fixed, as the paper; with alpha_auto its initial value)."""
+    alpha_auto: bool = False
+    """Learn alpha by SAC's automatic entropy tuning toward target_entropy_per_dim * dim(A) (off: the paper)."""
+    target_entropy_per_dim: float = -1.0
+    """Target entropy of a learned alpha per action dimension (SAC's default: -1, i.e. -dim(A))."""
+    alpha_lr: float = 3e-4
+    """Adam learning rate of log(alpha) when alpha_auto."""
     actor_lr: float = 1e-4
     """Adam learning rate of the action-mean path (encoder, spiking layers, decoder; MLP trunk)."""
     log_std_lr: float = 3e-4
@@ -130,7 +136,9 @@ class Config:
         for name in ("alpha",):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
-        for name in ("actor_lr", "log_std_lr", "critic_lr", "encoder_std", "obs_clip"):
+        if self.alpha_auto and not self.alpha > 0:
+            raise ConfigError(f"alpha_auto learns log(alpha): the initial alpha must be > 0, got {self.alpha}")
+        for name in ("actor_lr", "log_std_lr", "critic_lr", "alpha_lr", "encoder_std", "obs_clip"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be > 0, got {getattr(self, name)}")
         if len(self.mean_range) != 2 or not self.mean_range[0] < self.mean_range[1]:
@@ -223,6 +231,8 @@ def field_docs() -> dict[str, str]:
 
 
 # The ablations of Fig. 4: each add-on is applied to PopSAN on its own; qc-sane has all three.
+# qc-sane follows Table I (n = 3, kappa = {0.1, 0.5, 0.9}); the published repository's current head
+# uses n = 4 and kappa = {0.1, 0.9, 0.2, 0.8}, which table2/table3.yaml cover as sensitivity settings.
 PRESETS: dict[str, dict[str, Any]] = {
     "qc-sane": dict(actor="spiking", activation="selu", critic_loss="quantile", n_agents=3),
     "popsan": dict(actor="spiking", activation="relu", critic_loss="mse", n_agents=1),
@@ -230,4 +240,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     "popsan-quantile": dict(actor="spiking", activation="relu", critic_loss="quantile", n_agents=1),
     "popsan-ensemble": dict(actor="spiking", activation="relu", critic_loss="mse", n_agents=3),
     "sac": dict(actor="mlp", activation="relu", critic_loss="mse", n_agents=1, actor_lr=3e-4),
+    # Beyond the paper (issue: what QC_SANE's parts do): QC_SANE with one change each.
+    "qc-sane-per-head": dict(actor="spiking", activation="selu", critic_loss="quantile_per_head", n_agents=3),
+    "qc-sane-alpha": dict(actor="spiking", activation="selu", critic_loss="quantile", n_agents=3, alpha_auto=True),
 }

@@ -19,6 +19,8 @@ from qcsane.seeds import SeedStream, derive_seed
 
 # An observation corruption: (raw obs of one env, that episode's noise generator) -> obs.
 Corruption = Callable[[np.ndarray, np.random.Generator], np.ndarray]
+# Sees every step of every episode: (episode index, network input z, action, reward, terminated, truncated).
+StepObserver = Callable[[int, np.ndarray, np.ndarray, float, bool, bool], None]
 
 
 @dataclass(frozen=True)
@@ -42,6 +44,23 @@ def epoch_test_episodes(n_agents: int, num_episodes: int, run_seed: int, epoch: 
     return [Episode(i, s) for i in range(n_agents) for s in seeds]
 
 
+def heldout_test_episodes(agent: int, num_episodes: int, run_seed: int, epoch: int) -> list[Episode]:
+    """After selection, the selected ``agent`` on num_episodes reset seeds that no agent was selected on.
+
+    The seeds come from their own stream; one that happens to equal a selection seed of the
+    same epoch is skipped, so the two sets are disjoint by construction.
+    """
+    selection = {ep.seed for ep in epoch_test_episodes(1, num_episodes, run_seed, epoch)}
+    seeds: list[int] = []
+    key = 0
+    while len(seeds) < num_episodes:
+        seed = derive_seed(run_seed, SeedStream.HELDOUT_EPISODE, epoch, key)
+        key += 1
+        if seed not in selection and seed not in seeds:
+            seeds.append(seed)
+    return [Episode(agent, s) for s in seeds]
+
+
 def evaluation_episodes(n_agents: int, num_episodes: int, seed: int) -> list[Episode]:
     """``qcsane evaluate``'s episodes: every agent plays the same num_episodes seeds."""
     seeds = [derive_seed(seed, SeedStream.EVALUATE, j) for j in range(num_episodes)]
@@ -63,13 +82,15 @@ def run_episodes(
     episodes: Sequence[Episode],
     max_ep_len: int,
     envs: list[gym.Env] | None = None,
+    observer: StepObserver | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Returns and lengths of ``episodes``, all run together with batched deterministic actions.
 
     At each step the active episodes are grouped by agent into an [n, k, obs] block (k the
     largest group, padded), so the whole ensemble acts in one stacked forward pass.
     ``env`` gives fresh environments (:meth:`EnvSource.test_env`); ``envs`` may supply
-    reusable ones instead (at least len(episodes)).
+    reusable ones instead (at least len(episodes)). ``observer`` sees every step (e.g. to
+    record the trajectories the critics' bias is measured on).
     """
     count = len(episodes)
     own = envs is None
@@ -96,8 +117,10 @@ def run_episodes(
                     if j in post_norm and corruption is not None:
                         z[row] = corruption(z[row], rngs[j])
             actions = _batched_actions(agent, z, members[idx], n_agents)
-            for a, j in zip(actions, idx):
+            for row, (a, j) in enumerate(zip(actions, idx)):
                 o, reward, terminated, truncated, _ = envs[j].step(a)
+                if observer is not None:
+                    observer(j, z[row], a, float(reward), bool(terminated), bool(truncated))
                 returns[j] += float(reward)
                 lengths[j] += 1
                 if terminated or truncated:

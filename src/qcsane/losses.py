@@ -34,7 +34,7 @@ def critic_target(
     done: Tensor,
     next_logp: Tensor,
     gamma: float,
-    alpha: float,
+    alpha: float | Tensor,
     loss: str,
     drop_per_net: int = 0,
 ) -> Tensor:
@@ -94,6 +94,15 @@ def actor_values(heads: Tensor, loss: str) -> Tensor:
     return heads.mean(-1).min(0).values
 
 
-def actor_loss(values: Tensor, logp: Tensor, alpha: float) -> Tensor:
+def actor_loss(values: Tensor, logp: Tensor, alpha: float | Tensor) -> Tensor:
     """Sum over agents of L_pi(theta_i) = mean_batch [alpha log pi_i - Q(s, a_i)]; values, logp [n, B]."""
     return (alpha * logp - values).mean(-1).sum()
+
+
+def alpha_loss(log_alpha: Tensor, logp: Tensor, target_entropy: float) -> Tensor:
+    """SAC's entropy tuning (Haarnoja et al. 2018b): -log(alpha) (log pi + target), averaged over agents and batch.
+
+    Its gradient in log(alpha) is entropy - target: alpha grows while the policies' entropy is
+    below the target and shrinks above it. One alpha serves the whole ensemble.
+    """
+    return -(log_alpha * (logp + target_entropy)).mean()

@@ -10,6 +10,7 @@ from __future__ import annotations
 import copy
 import io
 import logging
+import math
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -110,6 +111,13 @@ class Model:
         self.critic_target.requires_grad_(False)
         self.kappa = torch.tensor(c.quantiles, device=self.device)
         self.normalizer = RunningNormalizer(s.obs_dim, c.norm_update_every, c.obs_clip)
+        # SAC's automatic entropy tuning (alpha_auto): log(alpha) is learned; else alpha is the constant c.alpha
+        self.log_alpha: Tensor | None = None
+        if c.alpha_auto:
+            # shape (1,), not a scalar: inside torch.compile the single-tensor Adam silently skips a
+            # 0-dim tensor (torch 2.13, CPU); fused Adam as for every other parameter
+            self.log_alpha = torch.full((1,), math.log(c.alpha), device=self.device, requires_grad=True)
+        self.target_entropy = c.target_entropy_per_dim * s.act_dim
         self.selected = 0
         self._policies: dict[int, Any] = {}
         self._mirror: Actor | None = None  # CPU copy of the actor for acting off a CPU device
@@ -134,12 +142,22 @@ class Model:
         self.critic_params: list[Tensor] = list(self.critic.parameters())
         self.critic_opt = torch.optim.Adam(self.critic_params, lr=c.critic_lr, fused=True)
         self.target_params: list[Tensor] = list(self.critic_target.parameters())
+        self.alpha_opt = None
+        if self.log_alpha is not None:
+            self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=c.alpha_lr, fused=True)
+
+    @property
+    def alpha(self) -> float:
+        """The entropy coefficient now: the config's, or the learned one."""
+        return self.config.alpha if self.log_alpha is None else float(self.log_alpha.detach().exp())
 
     def to(self: M, dtype: torch.dtype) -> M:
         """Cast networks (e.g. float64 for exactness tests); optimiser state is reset."""
         for net in (self.actor, self.critic, self.critic_target):
             net.to(dtype)
         self.kappa = torch.tensor(self.config.quantiles, device=self.device, dtype=dtype)  # not float32-rounded
+        if self.log_alpha is not None:
+            self.log_alpha = self.log_alpha.detach().to(dtype).requires_grad_(True)
         self._build_optimizers()
         self._policies.clear()
         self._mirror = None
@@ -179,13 +197,15 @@ class Model:
         """The update on tensors: what the ``compiled-update`` backend hands to torch.compile whole."""
         c = self.config
         obs, act, next_obs = b["obs"], b["act"], b["next_obs"]
+        # fixed: the paper's constant; learned: this update's value, a constant of the losses below
+        alpha: float | Tensor = c.alpha if self.log_alpha is None else self.log_alpha.detach().exp()
 
         # Critics: y = r + gamma (1 - d) (min_j mean_k Qbar_j^k(s', a') - alpha log pi(a'|s'))
         with torch.no_grad(), self.actor.fixed_shapes():
             next_act, next_logp = self.actor(next_obs.unsqueeze(0), eps=noise["next"], member=self.selected)
             target_heads = self.critic_target(next_obs, next_act[0])
             y = losses.critic_target(
-                target_heads, b["rew"], b["done"], next_logp[0], c.gamma, c.alpha, c.critic_loss, c.drop_per_net
+                target_heads, b["rew"], b["done"], next_logp[0], c.gamma, alpha, c.critic_loss, c.drop_per_net
             )
         heads = self.critic(obs, act)
         loss_q = losses.critic_loss(heads, y, c.critic_loss, self.kappa)
@@ -199,10 +219,15 @@ class Model:
         pi_act, logp = self.actor(obs, eps=noise["pi"])
         q_pi = self.critic(obs.repeat(n, 1), pi_act.reshape(n * B, -1), frozen=True).view(c.n_critics, n, B, -1)
         values = losses.actor_values(q_pi, c.critic_loss)
-        loss_pi = losses.actor_loss(values, logp, c.alpha)
+        loss_pi = losses.actor_loss(values, logp, alpha)
         self.actor_opt.zero_grad(set_to_none=True)
         torch.autograd.backward(loss_pi, inputs=self.actor_params)
         self.actor_opt.step()
+        if self.log_alpha is not None and self.alpha_opt is not None:
+            loss_alpha = losses.alpha_loss(self.log_alpha, logp.detach(), self.target_entropy)
+            self.alpha_opt.zero_grad(set_to_none=True)
+            loss_alpha.backward()
+            self.alpha_opt.step()
 
         with torch.no_grad():
             torch._foreach_lerp_(self.target_params, self.critic_params, c.tau)
@@ -311,6 +336,8 @@ class Model:
             "actor_opt": self.actor_opt.state_dict(),
             "critic_opt": self.critic_opt.state_dict(),
             "normalizer": self.normalizer.state_dict(),
+            "log_alpha": None if self.log_alpha is None else self.log_alpha.detach().clone(),
+            "alpha_opt": None if self.alpha_opt is None else self.alpha_opt.state_dict(),
         }
 
     def load_model_state(self, state: dict[str, Any]) -> None:
@@ -320,6 +347,10 @@ class Model:
         self.actor_opt.load_state_dict(state["actor_opt"])
         self.critic_opt.load_state_dict(state["critic_opt"])
         self.normalizer.load_state_dict(state["normalizer"])
+        if self.log_alpha is not None and self.alpha_opt is not None:
+            with torch.no_grad():
+                self.log_alpha.copy_(state["log_alpha"])
+            self.alpha_opt.load_state_dict(state["alpha_opt"])
         self.selected = int(state["selected"])
         self._mirror_stale = self._mirror is not None
 

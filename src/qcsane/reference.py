@@ -190,6 +190,11 @@ class ReferenceQCSANE:
         self.q_params = list(itertools.chain(*(q.parameters() for q in self.critics)))
         self.q_opt = torch.optim.Adam(self.q_params, lr=c.critic_lr, foreach=False)
         self.kappa = torch.tensor(c.quantiles, device=dev, dtype=dtype)
+        self.target_entropy = c.target_entropy_per_dim * s.act_dim  # -dim(A) by default
+        self.log_alpha: Tensor | None = None  # SAC's automatic entropy tuning, when alpha_auto
+        if c.alpha_auto:
+            self.log_alpha = torch.tensor(float(model.log_alpha.detach()), device=dev, dtype=dtype, requires_grad=True)
+            self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=c.alpha_lr, foreach=False)
 
     def param_groups(self, agent: PopSANAgent | MLPAgent) -> list[dict[str, Any]]:
         """The mean path at actor_lr, the log-std path at log_std_lr."""
@@ -198,14 +203,14 @@ class ReferenceQCSANE:
         return [{"params": mean_path, "lr": self.config.actor_lr}, {"params": log_std, "lr": self.config.log_std_lr}]
 
     # ---- eq. (2)-(3) and the alternatives, written out
-    def target(self, next_heads: list[Tensor], rew: Tensor, done: Tensor, next_logp: Tensor) -> Tensor:
+    def target(self, next_heads: list[Tensor], rew: Tensor, done: Tensor, next_logp: Tensor, alpha: float) -> Tensor:
         c = self.config
         if c.critic_loss == "tqc":  # pool every critic's atoms, drop the top drop_per_net per critic
             atoms = torch.cat(next_heads, -1).sort(-1).values
             atoms = atoms[:, : len(next_heads) * (c.n_heads - c.drop_per_net)]
-            return rew[:, None] + c.gamma * (1 - done[:, None]) * (atoms - c.alpha * next_logp[:, None])
+            return rew[:, None] + c.gamma * (1 - done[:, None]) * (atoms - alpha * next_logp[:, None])
         q_next = torch.min(torch.stack([h.mean(-1) for h in next_heads]), 0).values  # min_j mean_k Qbar_j^k
-        return rew + c.gamma * (1 - done) * (q_next - c.alpha * next_logp)
+        return rew + c.gamma * (1 - done) * (q_next - alpha * next_logp)
 
     def critic_loss(self, heads: Tensor, y: Tensor) -> Tensor:
         """One critic's loss, averaged over the batch; heads [B, c]."""
@@ -233,25 +238,32 @@ class ReferenceQCSANE:
     def update(self, b: dict[str, Tensor], noise: dict[str, Tensor]) -> dict[str, Tensor]:
         c = self.config
         obs, act, rew, next_obs, done = b["obs"], b["act"], b["rew"], b["next_obs"], b["done"]
+        alpha = c.alpha if self.log_alpha is None else math.exp(self.log_alpha.item())
         with torch.no_grad():
             a2, logp2 = self.agents[self.selected](next_obs, noise["next"][0])
-            y = self.target([q(next_obs, a2) for q in self.targets], rew, done, logp2)
+            y = self.target([q(next_obs, a2) for q in self.targets], rew, done, logp2, alpha)
         loss_q = sum(self.critic_loss(q(obs, act), y) for q in self.critics)
         self.q_opt.zero_grad()
         loss_q.backward()  # type: ignore[union-attr]
         self.q_opt.step()
         for p in self.q_params:
             p.requires_grad_(False)
-        losses_pi = []
+        losses_pi, logps = [], []
         for i, agent in enumerate(self.agents):
             a, logp = agent(obs, noise["pi"][i])
-            loss_pi = (c.alpha * logp - self.actor_value([q(obs, a) for q in self.critics])).mean()
+            loss_pi = (alpha * logp - self.actor_value([q(obs, a) for q in self.critics])).mean()
             self.pi_opts[i].zero_grad()
             loss_pi.backward()
             self.pi_opts[i].step()
             losses_pi.append(loss_pi.detach())
+            logps.append(logp.detach())
         for p in self.q_params:
             p.requires_grad_(True)
+        if self.log_alpha is not None:  # one alpha for the ensemble: d/d log(alpha) = entropy - target
+            loss_alpha = -(self.log_alpha * (torch.cat(logps) + self.target_entropy)).mean()
+            self.alpha_opt.zero_grad()
+            loss_alpha.backward()
+            self.alpha_opt.step()
         with torch.no_grad():
             for q, q_targ in zip(self.critics, self.targets):
                 for p, p_targ in zip(q.parameters(), q_targ.parameters()):

@@ -24,6 +24,10 @@ class SeedStream(IntEnum):
     """Reset of episode e of a robustness cell: keys (e,)."""
     ROBUSTNESS_NOISE = 4
     """Sensor-noise generator of a robustness episode: keys (e, dim + 1, sigma in micro-units)."""
+    HELDOUT_EPISODE = 5
+    """Reset of the end-of-epoch held-out episode j of epoch e (the selected agent, after selection): keys (e, j)."""
+    DIAGNOSTICS = 6
+    """Replay states the end-of-epoch diagnostics of epoch e are computed on: keys (e,)."""
 
 
 def derive_seed(run_seed: int, stream: SeedStream, *keys: int) -> int:

@@ -2,7 +2,8 @@
 
 Per environment step t: act (uniformly random for t <= start_steps, else the selected
 agent's sampled action), store (s, a, r, s', d) with d the terminal flag alone (a
-time-limit truncation is not a terminal), and from t >= update_after every update_every
+time-limit truncation is not a terminal, and, as in the published loop, neither is a
+termination on the episode's max_ep_len-th step), and from t >= update_after every update_every
 steps run update_every updates. After every steps_per_epoch steps: test every agent
 (batched deterministic episodes), follow the winner (select), log, save.
 
@@ -28,11 +29,11 @@ import numpy as np
 from qcsane.buffer import ReplayBuffer
 from qcsane.envs import EnvLike, EnvSource, env_source
 from qcsane.errors import TrainingError
-from qcsane.evaluation import epoch_test_episodes, run_episodes
+from qcsane.evaluation import epoch_test_episodes, heldout_test_episodes, run_episodes
 from qcsane.files import atomic_write_json
 from qcsane.model import Model
 from qcsane.seeds import SeedStream, derive_seed
-from qcsane.train import checkpoint
+from qcsane.train import checkpoint, diagnostics
 from qcsane.train.lock import LOCK_NAME, RunLock
 from qcsane.train.logger import RunLogger
 
@@ -135,7 +136,9 @@ class Trainer:
                 next_obs, raw_reward, terminated, truncated, _ = self.env.step(action)
                 reward = float(raw_reward)
                 self._check_finite(next_obs, reward, t)
-                self.buffer.store(self.obs, action, reward, next_obs, terminated)
+                # As the published loop: the step that reaches max_ep_len is never a terminal (d = 0),
+                # even when the environment also terminates there.
+                self.buffer.store(self.obs, action, reward, next_obs, terminated and self.ep_len + 1 != c.max_ep_len)
                 self.episode_actions.append(np.asarray(action, dtype=np.float32))
                 self.ep_ret += float(reward)
                 self.ep_len += 1
@@ -209,15 +212,25 @@ class Trainer:
         returns, _ = run_episodes(agent, self.source, episodes, c.max_ep_len, envs=self.test_envs)
         per_agent = returns.reshape(c.n_agents, c.num_test_episodes).mean(1)
         selected = agent.select(per_agent)
+        # The published metric is the best of n means on the episodes that chose it (optimistic);
+        # the held-out return is the chosen agent's on reset seeds no agent was selected on.
+        trajectories = diagnostics.Trajectories()
+        heldout = heldout_test_episodes(selected, c.num_test_episodes, c.seed, epoch)
+        heldout_returns, _ = run_episodes(
+            agent, self.source, heldout, c.max_ep_len, envs=self.test_envs, observer=trajectories.observe
+        )
         row: dict[str, Any] = {"step": self.t, "epoch": epoch, "time_s": round(self.elapsed, 3), "fps": round(fps, 2)}
         for i, r in enumerate(per_agent):
             row[f"eval_return_agent{i}"] = float(r)
         row["eval_return_selected"] = float(per_agent[selected])
+        row["eval_return_heldout"] = float(heldout_returns.mean())
         row["selected_agent"] = selected
         row["train_episode_return"] = float(np.mean(train_returns)) if train_returns else float("nan")
         row["updates"] = n_updates
         for k, v in sums.items():
             row[k] = float(v) / max(n_updates, 1)
+        row["alpha"] = agent.alpha
+        row.update(diagnostics.epoch_diagnostics(agent, self.buffer, trajectories, epoch))
         self.rows.append(row)
         improved = row["eval_return_selected"] > self.best_return
         if improved:
