@@ -23,6 +23,7 @@ studies:
   evaluate: {episodes: 10}
   robustness: {sigmas: [1.0, 0.8, 0.6, 0.4, 0.2], seeds: 10, episodes: 2}
 retries: 1
+snapshots: true                  # every epoch's model, for the attack study's matched-quality comparison
 smoke:
   out: ../runs/ablation-smoke
   base: {total_steps: 400, steps_per_epoch: 200, start_steps: 100, update_after: 100, batch_size: 32,

@@ -75,6 +75,7 @@ def test_trial_names_are_deterministic_and_name_every_grid_field(tmp_path) -> No
 @pytest.mark.parametrize(
     "change, key",
     [
+        ({"snapshots": "yes"}, "snapshots: must be true or false"),
         ({"outt": "x"}, "outt: unknown top-level key"),
         ({"out": None}, "out: required"),
         ({"base": {"env": "Pendulum-v1", "gama": 0.9}}, "base.gama: not a Config field"),

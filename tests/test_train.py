@@ -186,3 +186,13 @@ def test_terminal_steps_store_done_and_truncations_do_not(tiny_agent) -> None:
     truncated = np.array([u for _, u in ends])
     assert terminal.any() and truncated.any() and not (terminal & truncated).any()
     np.testing.assert_array_equal(trainer.buffer.done[:60], terminal.astype(np.float32))
+
+
+def test_snapshots_keep_every_epochs_model(tmp_path, tiny_agent) -> None:
+    agent = tiny_agent(epochs=2)
+    Trainer(agent, run_dir=tmp_path / "run", tensorboard=False, snapshots=True).run()
+    names = sorted(p.name for p in (tmp_path / "run" / "models").iterdir())
+    assert names == ["model_000000150.pt", "model_000000300.pt"]
+    last = QCSANE.load(tmp_path / "run" / "models" / names[-1])
+    obs = np.random.default_rng(0).standard_normal((3, 4))
+    np.testing.assert_array_equal(last.predict(obs, deterministic=True)[0], agent.predict(obs, deterministic=True)[0])

@@ -40,6 +40,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--total-steps", type=int, help="environment steps (sets epochs; the run stops there)")
     p.add_argument("--no-progress", action="store_true", help="no progress display")
     p.add_argument("--no-tensorboard", action="store_true", help="do not write TensorBoard events")
+    p.add_argument("--snapshots", action="store_true", help="keep every epoch's model in RUN/models/")
     add_runtime_flags(p)
     add_config_flags(p)
     p.set_defaults(func=cmd_train)
@@ -90,6 +91,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         resume=bool(args.resume),
         overwrite=args.overwrite,
         tensorboard=not args.no_tensorboard,
+        snapshots=args.snapshots,
     )
     total = args.total_steps if args.total_steps is not None else config.total_steps
     trainer.run(total)

@@ -6,7 +6,8 @@ Top-level keys: ``out`` (the sweep's directory, relative to the spec file or abs
 list of values; the trials are the cross product), ``runtime`` (Runtime fields: backend,
 precision, device, acting), ``resources`` (per trial: ``cpus``, ``gpus``), ``studies``
 (``evaluate`` and ``robustness`` with their command's flags as a mapping), ``retries``
-(default 1), ``smoke`` (the same keys again, overriding these: the spec's tiny form,
+(default 1), ``snapshots`` (true: every trial keeps each epoch's model in ``models/``, for
+studies that compare models at matched quality), ``smoke`` (the same keys again, overriding these: the spec's tiny form,
 selected with ``--smoke``) and ``extends`` (another spec file whose keys this one
 overrides, e.g. Fig. 5's robustness study over Fig. 4's trials).
 
@@ -30,7 +31,7 @@ from qcsane.config import PRESETS, Config
 from qcsane.errors import ConfigError
 from qcsane.runtime import Runtime
 
-TOP_KEYS = ("extends", "out", "base", "grid", "runtime", "resources", "studies", "retries", "smoke")
+TOP_KEYS = ("extends", "out", "base", "grid", "runtime", "resources", "studies", "retries", "snapshots", "smoke")
 NAMED = ("env", "variant", "seed")  # the grid fields that make the fixed part of a trial's path
 RUNTIME_KEYS = ("device", "backend", "precision", "acting")
 RESOURCE_KEYS = ("cpus", "gpus")
@@ -96,6 +97,7 @@ class Spec:
     studies: dict[str, dict[str, Any]] = field(default_factory=dict)
     retries: int = 1
     smoke: bool = False
+    snapshots: bool = False
 
     # ------------------------------------------------------------------ trials
     def trials(self) -> list[Trial]:
@@ -225,7 +227,10 @@ def parse_spec(data: Any, path: str | Path = "sweep.yaml", smoke: bool = False) 
     retries = data.get("retries", 1)
     if isinstance(retries, bool) or not isinstance(retries, int) or retries < 0:
         raise SpecError(f"retries: must be a non-negative integer, got {retries!r}")
-    spec = Spec(path, out, base, grid, runtime, resources, studies, retries, smoke)
+    snapshots = data.get("snapshots", False)
+    if not isinstance(snapshots, bool):
+        raise SpecError(f"snapshots: must be true or false, got {snapshots!r}")
+    spec = Spec(path, out, base, grid, runtime, resources, studies, retries, smoke, snapshots)
     _check_studies(spec)
     spec.trials()  # every trial's Config must validate now, not hours into the sweep
     _check_envs(spec)

@@ -141,6 +141,7 @@ def _train(spec: Spec, trial: Trial, run_dir: Path, show_progress: bool) -> None
         resume=resume,
         overwrite=not resume,
         keep=(STATE,),
+        snapshots=spec.snapshots,
     )
     trainer.run(trial.total_steps)
     if trainer.t < trial.total_steps:

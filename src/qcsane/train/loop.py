@@ -37,6 +37,9 @@ from qcsane.train import checkpoint, diagnostics
 from qcsane.train.lock import LOCK_NAME, RunLock
 from qcsane.train.logger import RunLogger
 
+SNAPSHOTS = "models"
+"""The folder of a run directory that holds every epoch's model when the Trainer keeps snapshots."""
+
 
 class Trainer:
     """Runs Algorithm 1 for a :class:`~qcsane.model.Model`, optionally into a run directory.
@@ -45,6 +48,8 @@ class Trainer:
     model's environment id) gives the training environment and the test episodes'.
     ``keep`` names files of the run directory that belong to the caller (a sweep's
     ``trial.json``): they do not make the directory a run, and overwrite keeps them.
+    ``snapshots`` keeps every epoch's model as ``models/model_<step>.pt`` (to compare models
+    of several runs at matched quality later); by default only the best and the last are kept.
     """
 
     def __init__(
@@ -57,8 +62,10 @@ class Trainer:
         overwrite: bool = False,
         tensorboard: bool = True,
         keep: tuple[str, ...] = (),
+        snapshots: bool = False,
     ) -> None:
         self.agent, self.config = agent, agent.config
+        self.snapshots = snapshots
         self.run_dir = Path(run_dir) if run_dir is not None else None
         # held from here until run() ends (or close()): no second writer, not even --overwrite
         self.lock = RunLock(self.run_dir) if self.run_dir is not None else None
@@ -239,6 +246,8 @@ class Trainer:
             agent.save(self.run_dir / "model_last.pt")
             if improved:
                 agent.save(self.run_dir / "model_best.pt")
+            if self.snapshots:
+                agent.save(self.run_dir / SNAPSHOTS / f"model_{self.t:09d}.pt")
             checkpoint.save(self)
         self.logger.epoch(row)
         return row
