@@ -19,12 +19,14 @@ PNG = b"\x89PNG"
 FINAL = {"qc-sane": [1.0, 2.0, 3.0, 100.0], "sac": [10.0, 20.0]}
 
 
-def fake_run(folder: Path, variant: str, seed: int, returns: list[float], **config) -> None:
+def fake_run(folder: Path, variant: str, seed: int, returns: list[float], heldout: bool = True, **config) -> None:
+    """A run directory whose held-out returns are ``returns`` and whose published ones are 5 more."""
     folder.mkdir(parents=True)
     cfg = Config.preset(variant, seed=seed, **config).to_dict()
     (folder / "config.json").write_text(json.dumps({"config": cfg, "env": {"env_id": "Hopper-v5"}}))
     rows = [
-        {"step": 100 * (i + 1), "time_s": 60.0 * (i + 1), "eval_return_selected": r, "selected_agent": 0}
+        {"step": 100 * (i + 1), "time_s": 60.0 * (i + 1), "eval_return_selected": r + 5, "selected_agent": 0}
+        | ({"eval_return_heldout": r} if heldout else {})
         for i, r in enumerate(returns)
     ]
     write_csv(folder / "metrics.csv", rows)
@@ -96,6 +98,57 @@ def test_report_and_plot_commands(sweep, tmp_path, capsys) -> None:
     assert main(["plot", "curves", str(sweep), "--out", str(tmp_path / "x.pdf")]) == 2
     assert main(["report", str(tmp_path / "empty")]) == 2
     assert "no sweep directory" in capsys.readouterr().err
+
+
+def test_report_compares_on_the_heldout_return_by_default(sweep) -> None:
+    text = build_report(sweep).read_text()
+    assert "Compared on: **held-out test return" in text and "`eval_return_heldout`" in text
+    qc = next(r for r in read_csv(sweep / "returns.csv") if r["variant"] == "qc-sane")
+    assert float(qc["final_mean"]) == pytest.approx(26.5) and float(qc["published_final_mean"]) == pytest.approx(31.5)
+    text = build_report(sweep, metric="eval_return_selected").read_text()
+    qc = next(r for r in read_csv(sweep / "returns.csv") if r["variant"] == "qc-sane")
+    assert float(qc["final_mean"]) == pytest.approx(31.5) and "published_final_mean" not in qc
+    assert "Compared on: **published test return" in text
+    assert main(["report", str(sweep), "--metric", "published"]) == 0
+    assert "Compared on: **published" in (sweep / "report.md").read_text()
+
+
+def test_runs_without_the_heldout_return_are_refused_with_the_way_out(tmp_path) -> None:
+    fake_run(tmp_path / "old" / "Hopper-v5" / "popsan" / "seed0", "popsan", 0, [1.0], heldout=False)
+    with pytest.raises(aggregate.StudyError, match="log only the published one: use eval_return_selected"):
+        build_report(tmp_path / "old")
+    assert build_report(tmp_path / "old", metric="eval_return_selected").exists()
+
+
+def test_probability_of_improvement_and_steps_to_a_target(sweep) -> None:
+    assert aggregate.probability_of_improvement(np.array([1.0, 2.0, 3.0]), np.array([2.0, 2.0])) == 0.5
+    assert aggregate.probability_of_improvement(np.array([5.0]), np.array([1.0, 2.0])) == 1.0
+    low, high = aggregate.improvement_interval(np.arange(6.0), np.arange(6.0) + 2)
+    assert 0 <= low <= aggregate.probability_of_improvement(np.arange(6.0), np.arange(6.0) + 2) <= high <= 1
+    text = build_report(sweep, baseline="sac", target=10.0).read_text()
+    qc = next(r for r in read_csv(sweep / "returns.csv") if r["variant"] == "qc-sane")
+    # finals 1, 2, 3, 100 against 10, 20: only 100 beats them
+    assert float(qc["poi"]) == pytest.approx(2 / 8) and "P(final > sac)" in text
+    # held-out returns per seed [final / 2, final] at steps 100, 200: only seed 3 reaches 10, at step 100
+    assert "| never, never, never, 100 |" in text and "first step >= 10" in text
+    with pytest.raises(aggregate.StudyError, match="--baseline 'nope' is not a variant"):
+        build_report(sweep, baseline="nope")
+
+
+def test_curve_caption_claims_a_band_only_where_one_is_drawn(tmp_path) -> None:
+    from qcsane.studies.plots import curve_panels
+
+    root = tmp_path / "s"
+    for seed in range(3):
+        fake_run(root / "Hopper-v5" / "qc-sane" / f"seed{seed}", "qc-sane", seed, [float(seed)])
+    fake_run(root / "Hopper-v5" / "sac" / "seed0", "sac", 0, [1.0])
+    rows = aggregate.curves(aggregate.find_runs(root))
+    caption = curve_panels(rows, tmp_path / "a.png", "y")
+    assert "band: 95% bootstrap interval" in caption and "none for sac: fewer than 3 seeds" in caption
+    only_sac = [r for r in rows if r["variant"] == "sac"]
+    caption = curve_panels(only_sac, tmp_path / "b.png", "y")
+    assert "band" not in caption and "no interval" in caption
+    assert (tmp_path / "b.png").read_bytes()[:4] == PNG
 
 
 def test_agents_figure_labels_each_visited_state_with_its_acting_agent(tmp_path, tiny_agent, capsys) -> None:

@@ -169,3 +169,25 @@ def test_sensitivity_and_compare(runs, tmp_path, capsys) -> None:
     table = (tmp_path / "c" / "compare_table.md").read_text()
     assert "keeps most" in table and "| 0 |" in table
     assert (tmp_path / "c" / "compare_heatmap.png").exists()
+
+
+def test_compare_keeps_most_is_the_share_of_the_clean_return(tmp_path) -> None:
+    """A run with a high return under noise but a much higher clean one keeps less: the share decides."""
+    from qcsane.files import write_csv
+    from qcsane.studies.sensitivity import compare
+
+    params = rb.grid_params(sigmas=(0.5,), seeds=1, episodes=1, dims="0")
+    for name, clean, noisy in (("small", 100.0, 90.0), ("big", 1000.0, 500.0)):
+        run = tmp_path / name
+        run.mkdir()
+        info = {"config": Config().to_dict(), "env": {"env_id": "Hopper-v5"}}
+        (run / "config.json").write_text(json.dumps(info))
+        rows = [{"agent": 0, "dim": -1, "sigma": 0.0, "mean": clean, "std": 0.0, "n": 1}]
+        rows.append({"agent": 0, "dim": 0, "sigma": 0.5, "mean": noisy, "std": 0.0, "n": 1})
+        write_csv(run / "robustness_summary.csv", rows)
+        (run / "robustness.json").write_text(json.dumps({"params": params, "selected": 0}))
+    compare([tmp_path / "small", tmp_path / "big"], tmp_path, params)
+    table = (tmp_path / "compare_table.md").read_text()
+    assert "| clean | 100.0 | 1000.0 | — |" in table
+    assert "| 0 | 90.0 (90%) | 500.0 (50%) | small |" in table
+    assert rb.kept([90.0], [100.0]) == pytest.approx(0.9) and np.isnan(rb.kept([1.0], [-5.0]))

@@ -12,13 +12,25 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("report", help="a Markdown report of a sweep: returns, curves, robustness, sensitivity")
     p.add_argument("sweep", help="sweep directory (the spec's out), or any folder of run directories")
     p.add_argument("--out", help="folder for report.md and its figures (default: the sweep directory)")
+    p.add_argument(
+        "--metric",
+        default="heldout",
+        help="what variants are compared on: heldout (default: the selected agent on unseen reset seeds), "
+        "published (the paper's: the best agent on its selection episodes) or a metrics.csv column",
+    )
+    p.add_argument("--baseline", help="variant to compare every other with (probability of improvement)")
+    p.add_argument("--target", type=float, help="also list the first step each seed reached this return")
     p.set_defaults(func=cmd_report)
 
     plot = sub.add_parser("plot", help="figures: learning curves of a sweep, or a run's states by acting agent")
     kinds = plot.add_subparsers(dest="kind", required=True, metavar="KIND")
     c = kinds.add_parser("curves", help="one panel per environment, one line per variant (mean and 95%% band)")
     c.add_argument("sweep", help="sweep directory")
-    c.add_argument("--metric", default="eval_return_selected", help="metrics.csv column (default %(default)s)")
+    c.add_argument(
+        "--metric",
+        default="heldout",
+        help="heldout (default), published or any metrics.csv column (e.g. critic_bias, dq_da_norm, logp)",
+    )
     c.add_argument("--out", required=True, help="PNG to write; curves.csv is written beside it")
     c.set_defaults(func=cmd_curves)
     a = kinds.add_parser("agents", help="t-SNE (or PCA) of a run's visited states, coloured by the acting agent")
@@ -30,9 +42,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
+    from qcsane.studies.aggregate import metric_column
     from qcsane.studies.report import build_report
 
-    path = build_report(args.sweep, args.out, command_line(args))
+    path = build_report(
+        args.sweep, args.out, command_line(args), metric_column(args.metric), args.baseline, args.target
+    )
     record_command(args.sweep, args)
     print(f"wrote {path} (with returns.csv, curves.csv, curves.png and the robustness figures beside it)")
     return 0
@@ -40,18 +55,18 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 def cmd_curves(args: argparse.Namespace) -> int:
     from qcsane.files import write_csv
-    from qcsane.studies.aggregate import curves, find_runs
+    from qcsane.studies.aggregate import curves, find_runs, metric_column, metric_label
     from qcsane.studies.plots import curve_panels
 
     if not args.out.endswith(".png"):
         raise CLIError(f"--out must name a .png file, got {args.out}")
-    rows = curves(find_runs(args.sweep), args.metric)
+    metric = metric_column(args.metric)
+    rows = curves(find_runs(args.sweep), metric)
     out = Path(args.out)
-    label = "test return of the selected agent" if args.metric == "eval_return_selected" else args.metric
-    curve_panels(rows, out, label)
+    caption = curve_panels(rows, out, metric_label(metric))
     write_csv(out.with_name("curves.csv"), rows)
     record_command(args.sweep, args)
-    print(f"wrote {out} and {out.with_name('curves.csv')}")
+    print(f"wrote {out} ({metric}: {caption}) and {out.with_name('curves.csv')}")
     return 0
 
 

@@ -7,7 +7,14 @@ environment and the seed; elsewhere, the folder's name without its ``-seed<N>`` 
 Statistics over seeds (``n`` runs of one group): mean and (population) standard deviation;
 the 95% interval of the mean by the percentile bootstrap (from 3 runs up); the interquartile mean (IQM:
 the mean of the middle 50% of runs, Agarwal et al. 2021's robust aggregate) with its
-bootstrap interval, reported only from 4 runs up (below that it is the plain mean).
+bootstrap interval, reported only from 4 runs up (below that it is the plain mean); the
+probability of improvement P(X > Y) of one group over another (Agarwal et al. 2021: over
+every pair of runs, ties count half) with an interval that resamples each group's runs.
+
+Metrics: ``heldout`` (``eval_return_heldout``, the selected agent on reset seeds no agent was
+selected on: the default for comparing variants) or ``published`` (``eval_return_selected``,
+the best of the n agents' means on the episodes that selected it: the paper's curves; it is
+optimistic, the more so the more agents), or any other column of ``metrics.csv``.
 """
 
 from __future__ import annotations
@@ -25,6 +32,24 @@ from qcsane.errors import StudyError
 from qcsane.files import read_csv
 
 BOOTSTRAP_REPS = 2000
+HELDOUT, PUBLISHED = "eval_return_heldout", "eval_return_selected"
+METRICS = {"heldout": HELDOUT, "published": PUBLISHED}
+"""Short names of the two test returns."""
+METRIC_LABELS = {
+    HELDOUT: "held-out test return (selected agent, unseen reset seeds)",
+    PUBLISHED: "published test return (best agent on its selection episodes)",
+}
+
+
+def metric_column(name: str) -> str:
+    """``heldout`` / ``published`` -> their column; any other name is a column itself."""
+    return METRICS.get(name, name)
+
+
+def metric_label(column: str) -> str:
+    return METRIC_LABELS.get(column, column)
+
+
 MIN_CI_RUNS = 3
 MIN_IQM_RUNS = 4
 
@@ -106,6 +131,44 @@ def iqm(values: np.ndarray) -> float:
     return float(x[cut : len(x) - cut].mean())
 
 
+def probability_of_improvement(x: np.ndarray, y: np.ndarray) -> float:
+    """P(X > Y) over every pair of a run of X and a run of Y; a tie counts one half."""
+    x, y = np.asarray(x, dtype=float)[:, None], np.asarray(y, dtype=float)[None, :]
+    return float(((x > y) + 0.5 * (x == y)).mean())
+
+
+def improvement_interval(x: np.ndarray, y: np.ndarray, seed: int = 0, level: float = 0.95) -> tuple[float, float]:
+    """Percentile-bootstrap interval of P(X > Y), resampling the runs of X and of Y independently."""
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    if min(len(x), len(y)) < MIN_CI_RUNS:
+        return float("nan"), float("nan")
+    rng = np.random.default_rng(seed)
+    stats = [
+        probability_of_improvement(x[rng.integers(0, len(x), len(x))], y[rng.integers(0, len(y), len(y))])
+        for _ in range(BOOTSTRAP_REPS)
+    ]
+    tail = (1 - level) / 2 * 100
+    low, high = np.percentile(stats, [tail, 100 - tail])
+    return float(low), float(high)
+
+
+def first_step_reaching(run: Run, metric: str, target: float) -> float:
+    """The first logged step whose ``metric`` is at least ``target`` (NaN if none)."""
+    return next((float(r["step"]) for r in run.rows if float(r[metric]) >= target), float("nan"))
+
+
+def require_metric(runs: list[Run], metric: str) -> None:
+    """Refuse a metric some run does not log, naming the run (and the way out for older runs)."""
+    for run in runs:
+        if metric not in run.rows[0]:
+            hint = (
+                f"; runs made before the held-out return existed log only the published one: use {PUBLISHED}"
+                if metric == HELDOUT
+                else ""
+            )
+            raise StudyError(f"metric {metric!r} is not a column of {run.path / 'metrics.csv'}{hint}")
+
+
 def summary(values: list[float]) -> dict[str, float]:
     """Mean, std, 95% bootstrap interval of the mean, IQM and its interval (NaN below MIN_IQM_RUNS)."""
     x = np.asarray(values, dtype=float)
@@ -120,12 +183,11 @@ def summary(values: list[float]) -> dict[str, float]:
 
 
 # ---------------------------------------------------------------------- curves
-def curves(runs: list[Run], metric: str = "eval_return_selected") -> list[dict[str, Any]]:
+def curves(runs: list[Run], metric: str = HELDOUT) -> list[dict[str, Any]]:
     """One row per (env, group, step): mean, std and the 95% bootstrap interval over the seeds."""
+    require_metric(runs, metric)
     rows = []
     for (env, group), members in grouped(runs).items():
-        if any(metric not in m.rows[0] for m in members):
-            raise StudyError(f"metric {metric!r} is not a column of {members[0].path / 'metrics.csv'}")
         n = min(len(m.rows) for m in members)  # seeds still running: their common prefix
         steps = [m.rows[i]["step"] for i in range(n) for m in members[:1]]
         values = np.array([[float(m.rows[i][metric]) for i in range(n)] for m in members])  # [seeds, steps]

@@ -24,8 +24,14 @@ def heatmaps(
     colorbar_label: str = "mean return",
     cmap: str = "viridis",
     fmt: str = "{:.0f}",
+    noise_space: str = "raw",
+    title: str = "",
 ) -> Path:
-    """One annotated heatmap per (title, dims, [dims, sigmas] matrix), side by side, shared scale."""
+    """One annotated heatmap per (title, dims, [dims, sigmas] matrix), side by side, shared scale.
+
+    ``noise_space`` says on the x axis in which units sigma is ('raw': the sensor's own units,
+    added before the normaliser; 'normalized': the network's input units, after it).
+    """
     from qcsane.files import atomic_write
 
     plt = _pyplot()
@@ -44,7 +50,7 @@ def heatmaps(
         image = ax.imshow(matrix, cmap=cmap, vmin=vmin, vmax=vmax, aspect="auto")
         ax.set_xticks(range(len(sigmas)), [f"{s:g}" for s in sigmas])
         ax.set_yticks(range(len(dims)), [str(d) for d in dims])
-        ax.set_xlabel("noise std sigma")
+        ax.set_xlabel(f"noise std sigma ({'raw sensor' if noise_space == 'raw' else 'normalised'} units)")
         ax.set_ylabel("state dimension")
         ax.set_title(title, fontsize=10)
         mid = (vmin + vmax) / 2
@@ -60,6 +66,8 @@ def heatmaps(
                     color="black" if matrix[i, j] > mid else "white",
                 )
     fig.colorbar(image, ax=axes[0].tolist(), label=colorbar_label, shrink=0.9)
+    if title:
+        fig.suptitle(title, fontsize=11)
 
     def write(fh):
         fig.savefig(fh, format="png", dpi=130)
@@ -113,28 +121,43 @@ def spike_raster(trains: list, names: list[str], title: str, path: str | Path, m
     return out
 
 
-def curve_panels(rows: list[dict], path: str | Path, ylabel: str, title: str = "") -> Path:
-    """One panel per environment, one line per variant (mean over seeds) with its 95% bootstrap band."""
+def curve_panels(rows: list[dict], path: str | Path, ylabel: str, title: str = "") -> str:
+    """One panel per environment, one line per variant (mean over seeds) with its 95% bootstrap band.
+
+    Writes the figure and returns its caption, which claims a band only where one is drawn
+    (a group needs 3 seeds for one). Lines have markers, so a single epoch still shows.
+    """
     from qcsane.files import atomic_write
 
     plt = _pyplot()
     envs = list(dict.fromkeys(r["env"] for r in rows))
     fig, axes = plt.subplots(1, len(envs), figsize=(5.2 * len(envs), 3.8), squeeze=False, constrained_layout=True)
+    banded, plain = [], []
     for ax, env in zip(axes[0], envs):
         for variant in dict.fromkeys(r["variant"] for r in rows if r["env"] == env):
             pts = [r for r in rows if r["env"] == env and r["variant"] == variant]
             steps = np.array([r["step"] for r in pts])
             mean = np.array([r["mean"] for r in pts])
-            (line,) = ax.plot(steps, mean, label=f"{variant} (n={pts[0]['seeds']})")
+            (line,) = ax.plot(steps, mean, marker="o", markersize=3, label=f"{variant} (n={pts[0]['seeds']})")
             low, high = np.array([r["ci_low"] for r in pts]), np.array([r["ci_high"] for r in pts])
-            if np.isfinite(low).all():
+            if np.isfinite(low).any():
                 ax.fill_between(steps, low, high, color=line.get_color(), alpha=0.2, linewidth=0)
+                banded.append(variant)
+            else:
+                plain.append(variant)
         ax.set_title(env, fontsize=10)
         ax.set_xlabel("environment steps")
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle(title or "mean over seeds; band: 95% bootstrap interval of the mean", fontsize=10)
-    out = atomic_write(Path(path), lambda fh: fig.savefig(fh, format="png", dpi=130))
+    caption = "mean over seeds"
+    if banded:
+        caption += "; band: 95% bootstrap interval of the mean"
+        if plain:
+            caption += f" (none for {', '.join(dict.fromkeys(plain))}: fewer than 3 seeds)"
+    else:
+        caption += " (no interval: fewer than 3 seeds)"
+    fig.suptitle(title or caption, fontsize=10)
+    atomic_write(Path(path), lambda fh: fig.savefig(fh, format="png", dpi=130))
     plt.close(fig)
-    return out
+    return caption

@@ -1,7 +1,9 @@
 """``qcsane report SWEEP_DIR``: one Markdown file with a sweep's results, figures beside it.
 
 Sections: test returns per environment and variant (final and best over seeds, the IQM
-where there are enough seeds, the evaluate study), the learning curves, the robustness
+where there are enough seeds, the probability of improvement over a baseline variant, the
+first step reaching a target, the evaluate study), on the held-out test return by default
+(``metric``; the published one beside it), the learning curves, the robustness
 grids (mean over seeds of each variant's selected-agent heatmap, on one scale per
 environment), the sensitivity tables (Tables II and III) where the sweep varies
 ``quantiles`` or ``n_agents``, and the commands that produced the directory.
@@ -19,15 +21,30 @@ from typing import Any
 import numpy as np
 
 from qcsane import __version__
+from qcsane.errors import StudyError
 from qcsane.files import atomic_write_bytes, write_csv
-from qcsane.studies.aggregate import MIN_CI_RUNS, MIN_IQM_RUNS, Run, curves, find_runs, grouped, summary
+from qcsane.studies.aggregate import (
+    HELDOUT,
+    MIN_CI_RUNS,
+    MIN_IQM_RUNS,
+    PUBLISHED,
+    Run,
+    curves,
+    find_runs,
+    first_step_reaching,
+    grouped,
+    improvement_interval,
+    metric_label,
+    probability_of_improvement,
+    require_metric,
+    summary,
+)
 from qcsane.studies.plots import curve_panels, heatmaps
-from qcsane.studies.robustness import CLEAN, heatmap_matrix, read_summary
+from qcsane.studies.robustness import CLEAN, heatmap_matrix, kept, read_summary
 from qcsane.studies.tables import markdown_table
 
 COMMANDS = "commands.log"
 """Each sweep directory's record of the qcsane commands run on it (appended by the CLI)."""
-METRIC = "eval_return_selected"
 
 
 def _pm(s: dict[str, float]) -> str:
@@ -51,44 +68,61 @@ def _evaluated(members: list[Run]) -> str:
     return f"{np.mean(per_seed):.1f} ± {np.std(per_seed):.1f} ({results[0]['params']['episodes']} ep/seed)"
 
 
-def returns_table(runs: list[Run]) -> tuple[str, list[dict[str, Any]]]:
-    """Markdown and CSV rows of the selected agent's final and best test returns per (env, variant)."""
+def _steps_to(members: list[Run], metric: str, target: float) -> str:
+    steps = [first_step_reaching(m, metric, target) for m in members]
+    return ", ".join("never" if math.isnan(s) else f"{s:.0f}" for s in steps)
+
+
+def returns_table(
+    runs: list[Run], metric: str = HELDOUT, baseline: str | None = None, target: float | None = None
+) -> tuple[str, list[dict[str, Any]]]:
+    """Markdown and CSV rows of the final and best ``metric`` per (env, variant), over seeds.
+
+    With ``baseline`` (a variant): each variant's probability of improvement over it, P(final
+    of a run of the variant > final of a run of the baseline). With ``target``: the first step
+    each seed's ``metric`` reached it. The published metric stands beside a held-out one.
+    """
+    require_metric(runs, metric)
+    groups = grouped(runs)
+    if baseline is not None and not any(group == baseline for _, group in groups):
+        raise StudyError(f"--baseline {baseline!r} is not a variant of this sweep ({', '.join(g for _, g in groups)})")
     rows, csv_rows = [], []
-    for (env, group), members in grouped(runs).items():
-        final = summary([m.rows[-1][METRIC] for m in members])
-        best = summary([max(r[METRIC] for r in m.rows) for m in members])
+    for (env, group), members in groups.items():
+        finals = [m.rows[-1][metric] for m in members]
+        final = summary(finals)
+        best = summary([max(r[metric] for r in m.rows) for m in members])
         steps = sorted({int(m.rows[-1]["step"]) for m in members})
         minutes = float(np.mean([m.rows[-1]["time_s"] for m in members])) / 60
-        rows.append(
-            [
-                env,
-                group,
-                len(members),
-                "/".join(map(str, steps)),
-                _pm(final),
-                _with_interval(final, "mean"),
-                _with_interval(final, "iqm"),
-                _pm(best),
-                _evaluated(members),
-                f"{minutes:.1f}",
-            ]
-        )
-        row: dict[str, Any] = {"env": env, "variant": group, "seeds": len(members), "steps": steps[-1]}
-        row.update({f"final_{k}": v for k, v in final.items()})
-        row.update({f"best_{k}": v for k, v in best.items()})
-        csv_rows.append(row)
-    header = [
-        "env",
-        "variant",
-        "seeds",
-        "steps",
-        "final test return (mean ± std)",
-        "final: mean [95% CI]",
-        "final: IQM [95% CI]",
-        "best test return (mean ± std)",
-        "evaluate: best model (mean ± std over seeds)",
-        "minutes/run",
-    ]
+        row: list[Any] = [env, group, len(members), "/".join(map(str, steps)), _pm(final)]
+        row += [_with_interval(final, "mean"), _with_interval(final, "iqm"), _pm(best)]
+        out: dict[str, Any] = {"env": env, "variant": group, "seeds": len(members), "steps": steps[-1]}
+        out.update({f"final_{k}": v for k, v in final.items()})
+        out.update({f"best_{k}": v for k, v in best.items()})
+        if metric != PUBLISHED:
+            published = summary([m.rows[-1][PUBLISHED] for m in members])
+            row.append(_pm(published))
+            out.update({f"published_final_{k}": published[k] for k in ("mean", "std")})
+        if baseline is not None:
+            base = [m.rows[-1][metric] for m in groups.get((env, baseline), [])]
+            poi = probability_of_improvement(np.array(finals), np.array(base)) if base else float("nan")
+            low, high = improvement_interval(np.array(finals), np.array(base)) if base else (math.nan, math.nan)
+            row.append("—" if group == baseline else f"{poi:.2f} [{low:.2f}, {high:.2f}]")
+            out.update(poi=poi, poi_low=low, poi_high=high)
+        if target is not None:
+            row.append(_steps_to(members, metric, target))
+            out["steps_to_target"] = [first_step_reaching(m, metric, target) for m in members]
+        row += [_evaluated(members), f"{minutes:.1f}"]
+        rows.append(row)
+        csv_rows.append(out)
+    header = ["env", "variant", "seeds", "steps", "final (mean ± std)", "final: mean [95% CI]"]
+    header += ["final: IQM [95% CI]", "best (mean ± std)"]
+    if metric != PUBLISHED:
+        header.append("final published metric (mean ± std)")
+    if baseline is not None:
+        header.append(f"P(final > {baseline}) [95% CI]")
+    if target is not None:
+        header.append(f"first step >= {target:g} (per seed)")
+    header += ["evaluate: best model (mean ± std over seeds)", "minutes/run"]
     return markdown_table(header, rows), csv_rows
 
 
@@ -108,7 +142,7 @@ def robustness_section(runs: list[Run], out: Path) -> str:
     for (env, group), members in grouped(runs).items():
         by_env.setdefault(env, []).append((group, members))
     for env, groups in by_env.items():
-        panels, rows, sigmas = [], [], None
+        panels, rows, sigmas, noise_space = [], [], None, "raw"
         for group, members in groups:
             found = [r for r in (_robustness(m) for m in members) if r is not None]
             if len(found) != len(members):
@@ -116,7 +150,7 @@ def robustness_section(runs: list[Run], out: Path) -> str:
             params = found[0][0]["params"]
             if any(f[0]["params"] != params for f in found):
                 continue  # seeds studied with different grids: not averaged
-            sigmas = params["sigmas"]
+            sigmas, noise_space = params["sigmas"], params.get("noise_space", "raw")
             dims = heatmap_matrix(found[0][1], sigmas, found[0][0]["selected"])[0]
             matrices = np.stack([heatmap_matrix(f[1], sigmas, f[0]["selected"])[1] for f in found])
             clean = np.array([next(r["mean"] for r in f[1] if r["dim"] == CLEAN) for f in found])
@@ -131,7 +165,7 @@ def robustness_section(runs: list[Run], out: Path) -> str:
                     len(found),
                     f"{clean.mean():.1f} ± {clean.std():.1f}",
                     f"{noisy.mean():.1f} ± {noisy.std():.1f}",
-                    f"{100 * np.mean(noisy / clean):.0f}%" if (clean > 0).all() else "— (returns <= 0)",
+                    _percent(kept(noisy, clean)),
                     ", ".join(map(str, worst)),
                     f"{params['seeds']} x {params['episodes']}",
                 ]
@@ -139,7 +173,7 @@ def robustness_section(runs: list[Run], out: Path) -> str:
         if not panels or sigmas is None:
             continue
         name = f"robustness_{_slug(env)}.png"
-        heatmaps(panels, sigmas, out / name)
+        heatmaps(panels, sigmas, out / name, noise_space=noise_space, title=f"{env}: selected agents, mean over seeds")
         header = [
             "variant",
             "seeds",
@@ -179,35 +213,62 @@ def sensitivity_section(runs: list[Run], out: Path) -> str:
     return text
 
 
+def _percent(share: float) -> str:
+    return "— (clean return <= 0)" if math.isnan(share) else f"{100 * share:.0f}%"
+
+
 def _slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9]+", "_", text).strip("_").lower()
 
 
-def build_report(sweep_dir: str | Path, out: str | Path | None = None, command: str | None = None) -> Path:
+def build_report(
+    sweep_dir: str | Path,
+    out: str | Path | None = None,
+    command: str | None = None,
+    metric: str = HELDOUT,
+    baseline: str | None = None,
+    target: float | None = None,
+) -> Path:
     """Write ``report.md`` (and its figures and CSVs) for the runs under ``sweep_dir``; returns its path.
 
-    ``command`` (this report's own command line) is listed after the sweep's ``commands.log``.
+    ``metric`` is the column the variants are compared on (default: the held-out test return);
+    ``baseline`` and ``target`` add the probability of improvement and the steps to a return
+    (:func:`returns_table`). ``command`` (this report's own command line) is listed after the
+    sweep's ``commands.log``.
     """
     root = Path(sweep_dir)
     runs = find_runs(root)
     folder = Path(out) if out is not None else root
     folder.mkdir(parents=True, exist_ok=True)
-    table, csv_rows = returns_table(runs)
+    table, csv_rows = returns_table(runs, metric, baseline, target)
     write_csv(folder / "returns.csv", csv_rows)
-    curve_rows = curves(runs, METRIC)
+    curve_rows = curves(runs, metric)
     write_csv(folder / "curves.csv", curve_rows)
-    curve_panels(curve_rows, folder / "curves.png", "test return of the selected agent")
+    label = metric_label(metric)
+    drawn = curve_panels(curve_rows, folder / "curves.png", label)
+    other = (
+        f"The published metric ({PUBLISHED}) stands beside it: it is optimistic, the best of n agents' means "
+        "on the very episodes that selected it. "
+        if metric == HELDOUT
+        else ""
+    )
     parts = [
         f"# Report: {root.resolve().name}\n",
         f"{len(runs)} runs under `{root}`; qcsane {__version__}; written {time.strftime('%Y-%m-%d %H:%M')}.\n",
         "## Test returns\n",
-        "Selected agent's mean test return at the end of the last epoch (final) and its best over all epochs "
-        f"(best); mean ± std over seeds, the 95% percentile-bootstrap interval of the mean (from {MIN_CI_RUNS} "
-        f"seeds) and the interquartile mean (from {MIN_IQM_RUNS} seeds). "
-        "Evaluate: the best model's deterministic episodes after training.\n",
+        f"Compared on: **{label}** (`{metric}`). {other}"
+        "Final: at the end of the last epoch; best: the best epoch; mean ± std over seeds, the 95% "
+        f"percentile-bootstrap interval of the mean (from {MIN_CI_RUNS} seeds) and the interquartile mean "
+        f"(from {MIN_IQM_RUNS} seeds)"
+        + (
+            f"; P(final > {baseline}): the probability of improvement over {baseline} (pairs of runs)"
+            if baseline
+            else ""
+        )
+        + ". Evaluate: the best model's deterministic episodes after training.\n",
         table,
         "\n## Learning curves\n",
-        "![curves](curves.png)\n\nMean over seeds; band: 95% bootstrap interval of the mean. Data: `curves.csv`.\n",
+        f"![curves](curves.png)\n\n{label}: {drawn}. Data: `curves.csv`.\n",
     ]
     robust = robustness_section(runs, folder)
     if robust:

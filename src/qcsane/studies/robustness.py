@@ -208,6 +208,18 @@ def robustness_table(summary: list[dict[str, Any]], sigmas: Sequence[float], age
     return markdown_table(["dim", *(f"sigma={s:g}" for s in sigmas)], rows)
 
 
+def kept(noisy: Any, clean: Any) -> float:
+    """The share of the clean return kept under noise: mean of noisy / clean (NaN if a clean return is <= 0).
+
+    The one definition behind "kept" in ``qcsane report`` and ``qcsane compare``; a share is
+    undefined where the clean return is not positive.
+    """
+    noisy, clean = np.asarray(noisy, dtype=float), np.asarray(clean, dtype=float)
+    if (clean <= 0).any():
+        return float("nan")
+    return float(np.mean(noisy / clean))
+
+
 def heatmap_matrix(summary: list[dict[str, Any]], sigmas: Sequence[float], agent: int) -> tuple[list[int], np.ndarray]:
     """Dimensions and a [dims, sigmas] matrix of mean returns for one agent."""
     cells = {(r["dim"], r["sigma"]): r["mean"] for r in summary if r["agent"] == agent}
@@ -292,7 +304,7 @@ def run_robustness(
         )
         for m in members
     ]
-    heatmaps(panels, sigmas, out / "robustness_heatmap.png")
+    heatmaps(panels, sigmas, out / "robustness_heatmap.png", noise_space=params["noise_space"])
     table = "".join(
         f"### agent {m}\n\n" * (len(members) > 1) + robustness_table(summary, sigmas, m) + "\n" for m in members
     )
