@@ -226,3 +226,33 @@ def test_video_of_the_selected_agent(tmp_path) -> None:
 
     frames = imageio.mimread(path)
     assert 2 <= len(frames) <= 21
+
+
+def test_ctrl_c_of_train_exits_130_without_a_done_line(tmp_path, user_envs, monkeypatch, capsys) -> None:
+    monkeypatch.setenv("QCSANE_TEST_FAULT", "sigint")
+    monkeypatch.setenv("QCSANE_TEST_FAULT_SEED", "0")
+    monkeypatch.setenv("QCSANE_TEST_FAULT_STEP", "20")
+    run = tmp_path / "run"
+    argv = ["train", "--env", f"{user_envs}:Fragile-v0", "--variant", "sac", "--out", str(run), "--no-progress"]
+    argv += ["--total-steps", "300", "--steps-per-epoch", "100", "--start-steps", "50", "--update-after", "50"]
+    argv += ["--batch-size", "16", "--hidden-sizes", "8", "8", "--num-test-episodes", "1", "--backend", "stacked"]
+    assert main([*argv, "--no-tensorboard"]) == 130
+    out, err = capsys.readouterr()
+    assert "done:" not in out and "interrupted at step 20 of 300; continue with --resume" in err
+    monkeypatch.delenv("QCSANE_TEST_FAULT")
+    assert main(["train", "--resume", str(run), "--no-progress"]) == 0
+    assert "done: step 300" in capsys.readouterr().out
+
+
+def test_info_shows_the_budget_of_the_last_resume_and_a_cut_epoch_is_not_continued(tmp_path, capsys) -> None:
+    run = tmp_path / "run"
+    argv = ["train", "--env", "Pendulum-v1", "--variant", "sac", "--out", str(run), "--no-progress"]
+    argv += ["--total-steps", "150", "--steps-per-epoch", "100", "--start-steps", "50", "--update-after", "50"]
+    argv += ["--batch-size", "16", "--hidden-sizes", "8", "8", "--num-test-episodes", "1", "--backend", "stacked"]
+    assert main([*argv, "--no-tensorboard"]) == 0  # epochs of 100: tests at 100 and at 150 (cut short)
+    assert main(["info", str(run)]) == 0
+    assert "step 150 of 150" in capsys.readouterr().out
+    assert main(["train", "--resume", str(run), "--total-steps", "250", "--no-progress"]) == 2
+    assert "cannot continue exactly" in capsys.readouterr().err
+    steps = [r["step"] for r in read_csv(run / "metrics.csv")]
+    assert steps == ["100", "150"]  # no second row of the cut epoch

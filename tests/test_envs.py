@@ -97,3 +97,65 @@ def test_a_model_is_refused_on_an_env_with_other_spaces(tmp_path, tiny_agent) ->
     agent.save(tmp_path / "m.pt")
     with pytest.raises(ModelError, match="trained on PointMass"):
         QCSANE.load(tmp_path / "m.pt", env=gym.make("Pendulum-v1"))
+
+
+# ---------------------------------------------------------------------- ids that name a user's module
+TINY_CLI = ["--variant", "sac", "--total-steps", "150", "--steps-per-epoch", "150", "--start-steps", "100"]
+TINY_CLI += ["--update-after", "100", "--batch-size", "32", "--hidden-sizes", "16", "16", "--num-test-episodes", "1"]
+TINY_CLI += ["--no-progress", "--no-tensorboard", "--backend", "stacked"]
+
+
+def test_a_module_env_id_keeps_its_registered_time_limit(user_envs, tmp_path, capsys) -> None:
+    """``module:Name-v0`` imports the module before its time limit is looked up (it registers 37 steps)."""
+    from qcsane.cli import main
+    from qcsane.envs import episode_limit
+
+    env_id = f"{user_envs}:Drift-v0"
+    assert episode_limit(env_id, 1000) == 37 and episode_limit("Reacher", 1000) == 50  # unversioned: the latest
+    run = tmp_path / "run"
+    assert main(["train", "--env", env_id, "--out", str(run), *TINY_CLI]) == 0
+    capsys.readouterr()
+    assert main(["evaluate", str(run), "--episodes", "2"]) == 0
+    assert "mean length 37" in capsys.readouterr().out
+
+
+def test_a_module_that_cannot_be_imported_is_a_user_error(tmp_path, capsys) -> None:
+    from qcsane.cli import main
+
+    assert main(["train", "--env", "myrobt:MyRobot-v0", "--out", str(tmp_path / "r"), *TINY_CLI]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "cannot import 'myrobt', the module of environment 'myrobt:MyRobot-v0'" in err[0]
+    assert main(["train", "--env", "NoSuchEnv-v3", "--out", str(tmp_path / "r"), *TINY_CLI]) == 2
+    assert "NoSuchEnv-v3" in capsys.readouterr().err
+
+
+def test_evaluating_a_run_whose_module_is_gone_is_a_user_error(user_envs, tmp_path, monkeypatch, capsys) -> None:
+    import sys
+
+    from qcsane.cli import main
+
+    run = tmp_path / "run"
+    assert main(["train", "--env", f"{user_envs}:Drift-v0", "--out", str(run), *TINY_CLI]) == 0
+    monkeypatch.setattr(sys, "path", [p for p in sys.path if "pyenvs" not in p])
+    monkeypatch.delitem(sys.modules, user_envs)
+    capsys.readouterr()
+    assert main(["evaluate", str(run), "--episodes", "1"]) == 2
+    assert f"cannot import {user_envs!r}" in capsys.readouterr().err
+
+
+def test_predict_answers_in_the_envs_own_units_on_an_asymmetric_box(user_envs, tiny_agent) -> None:
+    """Trained on low [-2, 0], high [2, 1]: actions come back inside that box, the rescaled action mapped back."""
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    agent = tiny_agent("sac", env=f"{user_envs}:Asymmetric-v0", epochs=1, max_ep_len=40)
+    agent.learn()
+    obs = np.random.default_rng(0).standard_normal((256, 2)) * 3
+    act, _ = agent.predict(obs, deterministic=True)
+    low, high = np.array([-2.0, 0.0]), np.array([2.0, 1.0])
+    internal = agent.act_fast(agent.normalizer.normalize(obs), deterministic=True)  # the policy's [-1, 1]
+    assert np.all(act >= low) and np.all(act <= high) and act[:, 1].min() >= 0.0
+    np.testing.assert_allclose(act, low + (internal + 1) * (high - low) / 2, rtol=1e-6, atol=1e-6)
+    # SB3's evaluate_policy drives the raw env, which asserts its box
+    env = DummyVecEnv([lambda: gym.make(f"{user_envs}:Asymmetric-v0")])
+    evaluate_policy(agent, env, n_eval_episodes=1)

@@ -7,7 +7,6 @@ import os
 import subprocess
 import sys
 from pathlib import Path
-from typing import Any
 
 import pytest
 import yaml
@@ -17,37 +16,8 @@ from qcsane.files import read_csv
 from qcsane.sweep import load_spec, parse_spec, run_sweep
 from qcsane.sweep import trial as trial_mod
 from qcsane.sweep.spec import SpecError
-from qcsane.train.lock import RunDirLocked, RunLock
 
 EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
-# a Pendulum run of 200 steps with tiny networks: the conftest's tiny fields, made smaller
-SMALLER = dict(epochs=2, steps_per_epoch=100, start_steps=50, update_after=50, batch_size=16, hidden_sizes=[8, 8])
-
-
-@pytest.fixture
-def tiny_spec(tiny):
-    """tiny_spec(folder, **top_level_keys): write folder/sweep.yaml, a sweep of seconds-long Pendulum trials."""
-
-    def write(folder: Path, **over: Any) -> dict[str, Any]:
-        return _write_spec(folder, {"env": "Pendulum-v1", **tiny(**SMALLER, num_test_episodes=1, max_ep_len=40)}, over)
-
-    return write
-
-
-def _write_spec(tmp_path: Path, base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
-    base["hidden_sizes"] = list(base["hidden_sizes"])
-    spec = {
-        "out": "out",
-        "base": base,
-        "runtime": {"backend": "stacked"},
-        "grid": {"variant": ["qc-sane", "sac"], "seed": [0, 1]},
-        "studies": {"evaluate": {"episodes": 1}},
-        "retries": 1,
-    }
-    spec.update(over)
-    path = tmp_path / "sweep.yaml"
-    path.write_text(yaml.safe_dump(spec))
-    return spec
 
 
 # ---------------------------------------------------------------------- parsing
@@ -154,60 +124,63 @@ def test_the_paper_specs_parse_with_the_paper_budgets(name) -> None:
     assert all(t.total_steps <= 500 for t in load_spec(EXPERIMENTS / f"{name}.yaml", smoke=True).trials())
 
 
-# ---------------------------------------------------------------------- locks
-def test_a_live_holder_refuses_a_second_writer_and_a_dead_one_is_taken_over(tmp_path, tiny_agent, capsys) -> None:
-    from qcsane.train import Trainer
-
-    run = tmp_path / "run"
-    agent = tiny_agent(steps_per_epoch=100, epochs=1, start_steps=50, update_after=50)
-    Trainer(agent, run_dir=run, tensorboard=False).run()
-    before = sorted(p.name for p in run.iterdir())
-    holder = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
-    try:
-        (run / "run.lock").write_text(json.dumps({"pid": holder.pid, "host": os.uname().nodename, "time": 0}))
-        with pytest.raises(RunDirLocked, match=f"in use by pid {holder.pid}"):
-            Trainer(agent, run_dir=run, overwrite=True, tensorboard=False)
-        assert sorted(p.name for p in run.iterdir()) == before + ["run.lock"]  # nothing deleted
-        code = main(["train", "--resume", str(run), "--no-progress"])
-        assert code == 2 and f"in use by pid {holder.pid}" in capsys.readouterr().err
-    finally:
-        holder.kill()
-        holder.wait()
-    Trainer(agent, run_dir=run, overwrite=True, tensorboard=False).run()  # the dead holder's lock is taken over
-    assert not (run / "run.lock").exists()
-    with RunLock(run), RunLock(run):  # re-entrant within one process
-        assert (run / "run.lock").exists()
-    assert not (run / "run.lock").exists()
-
-
 # ---------------------------------------------------------------------- running
 def _metrics(path: Path) -> list[dict[str, str]]:
     return [{k: v for k, v in r.items() if k not in ("time_s", "fps")} for r in read_csv(path)]
 
 
 @pytest.mark.slow
-def test_sweep_retries_reports_failures_skips_done_trials_and_resumes(tmp_path, tiny_spec, monkeypatch, capsys) -> None:
-    tiny_spec(tmp_path)
+def test_sweep_retries_reports_failures_skips_done_trials_and_resumes(
+    tmp_path, tiny_spec, user_envs, monkeypatch, capsys
+) -> None:
+    """The fault comes from outside: a user's environment (``module:Name-v0``) that raises in seed 1's run."""
+    env = f"{user_envs}:Fragile-v0"
+    tiny_spec(tmp_path, base={"env": env, "max_ep_len": 50})
     path = str(tmp_path / "sweep.yaml")
-    monkeypatch.setenv(trial_mod.FAIL_ENV, "sac/seed1")
+    monkeypatch.setenv("QCSANE_TEST_FAULT", "raise")
+    monkeypatch.setenv("QCSANE_TEST_FAULT_SEED", "1")
     assert main(["sweep", path, "--workers", "2"]) == 3  # not everything finished
     out = capsys.readouterr().out
-    assert "failed   Pendulum-v1/sac/seed1 (attempts 2): RuntimeError: injected failure" in out
-    assert "3 done, 0 running, 1 failed, 0 pending" in out
+    assert f"failed   {env}/sac/seed1 (attempts 2): RuntimeError: Fragile-v0: injected environment failure" in out
+    assert "2 done, 0 running, 2 failed, 0 pending" in out
     assert main(["sweep", "status", path, "--json"]) == 0
     status = json.loads(capsys.readouterr().out)
-    assert (status["done"], status["failed"], status["pending"], status["running"]) == (3, 1, 0, 0)
-    failed = [t for t in status["trials"] if t["status"] == "failed"]
-    assert failed == [{"dir": "Pendulum-v1/sac/seed1", "status": "failed", "error": failed[0]["error"]}]
-    done_dir = tmp_path / "out/Pendulum-v1/qc-sane/seed0"
-    stamps = {p: p.stat().st_mtime_ns for p in done_dir.rglob("*") if p.is_file()}
-    monkeypatch.delenv(trial_mod.FAIL_ENV)
+    assert (status["done"], status["failed"], status["pending"], status["running"]) == (2, 2, 0, 0)
+    failed = {t["dir"]: t for t in status["trials"] if t["status"] == "failed"}
+    assert sorted(failed) == [f"{env}/qc-sane/seed1", f"{env}/sac/seed1"]
+    assert "injected environment failure" in failed[f"{env}/sac/seed1"]["error"]
+    assert failed[f"{env}/sac/seed1"]["attempts"] == 2
+    done_dir = tmp_path / f"out/{env}/qc-sane/seed0"
+    stamps = {p: p.stat().st_mtime_ns for p in done_dir.rglob("*") if p.is_file() and p.name != "run.lock"}
+    monkeypatch.delenv("QCSANE_TEST_FAULT")
     assert main(["sweep", path, "--workers", "2"]) == 0
     out = capsys.readouterr().out
     assert "4 done, 0 running, 0 failed, 0 pending" in out
-    assert {p: p.stat().st_mtime_ns for p in done_dir.rglob("*") if p.is_file()} == stamps  # skipped, untouched
-    assert json.loads((tmp_path / "out/Pendulum-v1/sac/seed1/trial.json").read_text())["attempts"] == 3
-    assert (tmp_path / "out/Pendulum-v1/sac/seed1/evaluate.json").exists()
+    after = {p: p.stat().st_mtime_ns for p in done_dir.rglob("*") if p.is_file() and p.name != "run.lock"}
+    assert after == stamps  # skipped, untouched
+    assert json.loads((tmp_path / f"out/{env}/sac/seed1/trial.json").read_text())["attempts"] == 3
+    assert (tmp_path / f"out/{env}/sac/seed1/evaluate.json").exists()
+    # episodes of the user's env keep its registered time limit (50) through a sweep too
+    assert json.loads((tmp_path / f"out/{env}/sac/seed1/evaluate.json").read_text())["lengths"] == [[50]]
+
+
+@pytest.mark.slow
+def test_a_worker_killed_by_a_signal_is_failed_with_the_signal(tmp_path, tiny_spec, user_envs, monkeypatch, capsys):
+    env = f"{user_envs}:Fragile-v0"
+    tiny_spec(tmp_path, base={"env": env, "max_ep_len": 50}, grid={"variant": ["sac"], "seed": [0]}, retries=0)
+    path = str(tmp_path / "sweep.yaml")
+    monkeypatch.setenv("QCSANE_TEST_FAULT", "kill")
+    monkeypatch.setenv("QCSANE_TEST_FAULT_SEED", "0")
+    assert main(["sweep", path, "--workers", "1"]) == 3
+    assert "worker process killed by signal 9 (SIGKILL)" in capsys.readouterr().out
+    run = tmp_path / f"out/{env}/sac/seed0"
+    state = json.loads((run / "trial.json").read_text())
+    assert state["status"] == "failed" and state["exit"] == {"signal": 9, "name": "SIGKILL"}
+    assert main(["sweep", "status", path, "--json"]) == 0
+    (trial,) = json.loads(capsys.readouterr().out)["trials"]
+    assert trial["status"] == "failed" and trial["exit"]["signal"] == 9
+    monkeypatch.delenv("QCSANE_TEST_FAULT")
+    assert main(["sweep", path, "--workers", "1"]) == 0
 
 
 @pytest.mark.slow
@@ -228,7 +201,9 @@ def test_an_interrupted_trial_resumes_exactly(tmp_path, tiny_spec, monkeypatch) 
     monkeypatch.setattr(Trainer, "run", lambda self, total=None, callback=None: original(self, total, lambda r: False))
     with pytest.raises(trial_mod.TrialInterrupted):
         trial_mod.run_trial(spec, trial)  # stops after its first epoch, checkpoint saved
-    assert trial_mod.trial_status(spec, trial) == ("pending", None) and len(read_csv(run / "metrics.csv")) == 1
+    status, detail = trial_mod.trial_status(spec, trial)
+    assert status == "pending" and "interrupted at step 100" in str(detail)
+    assert len(read_csv(run / "metrics.csv")) == 1
     monkeypatch.setattr(Trainer, "run", original)
     assert run_sweep(spec, workers=1)[0].status == "done"
     assert _metrics(run / "metrics.csv") == _metrics(reference.out / trial.dir / "metrics.csv")
@@ -255,7 +230,8 @@ def test_ctrl_c_stops_a_sweep_with_checkpoints_and_a_rerun_finishes_it(tmp_path,
     out, _ = proc.communicate(timeout=120)
     assert proc.returncode == 130, out
     state = json.loads((run / "trial.json").read_text())
-    assert state["status"] == "pending" and not (run / "run.lock").exists()
+    assert state["status"] == "interrupted" and "interrupted at step" in state["error"], state
+    assert not (run / "run.lease").exists() and "interrupted" in out
     stopped_at = json.loads((run / "checkpoint.json").read_text())["step"]
     assert 0 < stopped_at < 4000
     assert main(["sweep", str(spec_file)]) == 0  # resumed from the checkpoint, then finished
@@ -285,24 +261,53 @@ def test_a_larger_budget_continues_done_trials_exactly(tmp_path, tiny_spec) -> N
     data["base"].update(gamma=0.9, epochs=4)  # any other change is refused, naming the field
     (tmp_path / "grow" / "sweep.yaml").write_text(yaml.safe_dump(data))
     assert main(["sweep", str(tmp_path / "grow" / "sweep.yaml"), "--workers", "1"]) == 3
-    assert "differs in epochs, gamma" in json.loads((run / "trial.json").read_text())["error"]
+    assert "gamma (trained 0.99, spec 0.9)" in json.loads((run / "trial.json").read_text())["error"]
 
 
-def test_a_trial_held_by_another_process_is_reported_running(tmp_path, tiny_spec) -> None:
+@pytest.mark.slow
+def test_a_finished_trial_with_other_settings_in_the_spec_is_refused_not_reported_done(tmp_path, tiny_spec, capsys):
+    tiny_spec(tmp_path, grid={"variant": ["sac"], "seed": [0]})
+    path = tmp_path / "sweep.yaml"
+    assert main(["sweep", str(path), "--workers", "1"]) == 0
+    spec = load_spec(path)
+    run = spec.out / spec.trials()[0].dir
+    data = yaml.safe_load(path.read_text())
+    data["base"]["gamma"] = 0.9
+    path.write_text(yaml.safe_dump(data))
+    capsys.readouterr()
+    assert main(["sweep", "status", str(path)]) == 0  # status alone already says so, before anything runs
+    assert "1 failed" in (out := capsys.readouterr().out) and "gamma (trained 0.99, spec 0.9)" in out
+    assert main(["sweep", str(path), "--workers", "1"]) == 3
+    state = json.loads((run / "trial.json").read_text())
+    assert state["status"] == "failed" and state["config"]["gamma"] == 0.99  # the record keeps what trained
+    assert json.loads((run / "config.json").read_text())["config"]["gamma"] == 0.99
+
+
+@pytest.mark.slow
+def test_a_budget_that_would_cross_a_cut_evaluation_is_refused(tmp_path, tiny_spec) -> None:
+    """250 steps in epochs of 100 end with an evaluation at 250; 290 could only continue inexactly."""
+    tiny_spec(tmp_path, base={"total_steps": 250}, grid={"variant": ["sac"], "seed": [0]})
+    path = tmp_path / "sweep.yaml"
+    assert main(["sweep", str(path), "--workers", "1"]) == 0
+    data = yaml.safe_load(path.read_text())
+    data["base"]["total_steps"] = 290
+    path.write_text(yaml.safe_dump(data))
+    assert main(["sweep", str(path), "--workers", "1"]) == 3
+    spec = load_spec(path)
+    status, detail = trial_mod.trial_status(spec, spec.trials()[0])
+    assert status == "failed" and "finished a budget of 250 steps inside an epoch of 100 steps" in str(detail)
+
+
+def test_a_trial_held_by_another_process_is_reported_running(tmp_path, tiny_spec, hold_lock) -> None:
     tiny_spec(tmp_path, grid={"variant": ["sac"], "seed": [0]})
     spec = load_spec(tmp_path / "sweep.yaml")
     (trial,) = spec.trials()
-    holder = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
-    try:
-        run = spec.out / trial.dir
-        run.mkdir(parents=True)
-        (run / "run.lock").write_text(json.dumps({"pid": holder.pid, "host": os.uname().nodename, "time": 0}))
-        assert trial_mod.trial_status(spec, trial) == ("running", f"pid {holder.pid} on {os.uname().nodename}")
-        (outcome,) = run_sweep(spec, workers=1)
-        assert outcome.status == "running" and not (run / "config.json").exists()  # left alone
-    finally:
-        holder.kill()
-        holder.wait()
+    run = spec.out / trial.dir
+    holder = hold_lock(run)
+    status, detail = trial_mod.trial_status(spec, trial)
+    assert status == "running" and detail is not None and f"pid {holder.pid} on {os.uname().nodename}" in detail
+    (outcome,) = run_sweep(spec, workers=1)
+    assert outcome.status == "running" and not (run / "config.json").exists()  # left alone
 
 
 @pytest.mark.slow

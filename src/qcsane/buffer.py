@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 
@@ -101,13 +102,12 @@ class ReplayBuffer:
             "done": self.done[idx],
         }
 
-    def save(self, path: str | Path) -> None:
-        """Write the filled part and the normaliser to an .npz file (caller makes it atomic)."""
+    def save(self, fh: BinaryIO) -> None:
+        """Write the filled part and the normaliser as .npz to a binary file (the caller makes it durable)."""
         n = self.size
         arrays = {k: getattr(self, k)[:n] for k in self.FIELDS}
         arrays.update({f"norm_{k}": v for k, v in self.normalizer.state_dict().items()})
-        with open(path, "wb") as fh:
-            np.savez(fh, ptr=np.array(self.ptr), capacity=np.array(self.capacity), **arrays)
+        np.savez(fh, ptr=np.array(self.ptr), capacity=np.array(self.capacity), **arrays)
 
     def load(self, path: str | Path) -> None:
         """Restore what :meth:`save` wrote into this (same-shaped) buffer."""

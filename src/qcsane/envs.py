@@ -8,6 +8,7 @@ episodes, so an env instance keeps its wrappers and an unregistered class works.
 from __future__ import annotations
 
 import copy
+import importlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -39,6 +40,19 @@ class SpaceSpec:
     def act_limit(self) -> np.ndarray:
         """Per-dimension bound of the actor's tanh output (published: act_limit = high)."""
         return np.asarray(self.act_high if self.symmetric else (1.0,) * self.act_dim, dtype=np.float32)
+
+    def to_env_units(self, action: np.ndarray) -> np.ndarray:
+        """An action of the policy's space in the environment's own box.
+
+        Symmetric box: the policy acts in it already. Asymmetric: the policy acts in [-1, 1],
+        mapped affinely onto [low, high] (what Gymnasium's RescaleAction does for training).
+        """
+        if self.symmetric:
+            return action
+        low, high = np.asarray(self.act_low), np.asarray(self.act_high)
+        return np.clip(low + (np.asarray(action, dtype=np.float64) + 1.0) * (high - low) / 2, low, high).astype(
+            np.asarray(action).dtype
+        )
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -73,16 +87,45 @@ def space_spec(env: gym.Env, env_id: str | None = None) -> SpaceSpec:
     )
 
 
+def registered_spec(env_id: str) -> gym.envs.registration.EnvSpec:
+    """The registry entry ``gym.make(env_id)`` will use, importing the module of a ``module:Name-v0`` id first.
+
+    An id without a version resolves to its latest version, as ``gym.make`` does. A module that
+    cannot be imported, or an id that is not registered, is an :class:`EnvError` naming it.
+    """
+    from gymnasium.envs.registration import find_highest_version, get_env_id, parse_env_id
+
+    module, name = env_id.split(":", 1) if ":" in env_id else (None, env_id)
+    if module is not None:
+        try:
+            importlib.import_module(module)
+        except ImportError as exc:
+            raise EnvError(
+                f"cannot import {module!r}, the module of environment {env_id!r} ({exc}); "
+                "is it installed, or on PYTHONPATH?"
+            ) from None
+    spec = gym.registry.get(name)
+    if spec is None:
+        try:
+            ns, base, version = parse_env_id(name)
+        except gym.error.Error as exc:
+            raise EnvError(f"{env_id!r} is not a Gymnasium id: {exc}") from None
+        latest = find_highest_version(ns, base) if version is None else None
+        spec = gym.registry.get(get_env_id(ns, base, latest)) if latest is not None else None
+    if spec is None:
+        hint = f" (does {module} register it?)" if module else ""
+        raise EnvError(f"{env_id!r} is not a registered Gymnasium id{hint}")
+    return spec
+
+
 def episode_limit(env_id: str, max_ep_len: int | None) -> int | None:
     """The episode length: the environment's registered limit, capped by ``max_ep_len``.
 
     As in the published loop, which ends an episode at ``max_ep_len`` steps or at the
-    environment's own time limit, whichever comes first (Reacher: 50, Walker2d: 1000).
+    environment's own time limit, whichever comes first (Reacher: 50, Walker2d: 1000). The
+    limit is the one registered for the id ``gym.make`` resolves (its module imported first).
     """
-    try:
-        registered = gym.spec(env_id).max_episode_steps
-    except gym.error.Error:
-        registered = None
+    registered = registered_spec(env_id).max_episode_steps
     if registered is None:
         return max_ep_len
     return registered if max_ep_len is None else min(registered, max_ep_len)
@@ -95,16 +138,18 @@ def _rescaled(env: gym.Env, spec: SpaceSpec) -> gym.Env:
     return gym.wrappers.RescaleAction(env, np.float32(-1.0), np.float32(1.0))
 
 
-def make_env(env_id: str, max_episode_steps: int | None = None, **kwargs: Any) -> gym.Env:
-    """gym.make with a clear error for unknown ids and a rescale for asymmetric action bounds.
+def make_env(env_id: str, max_episode_steps: int | None = None, rescale: bool = True, **kwargs: Any) -> gym.Env:
+    """gym.make with a clear error for unknown ids and (``rescale``) asymmetric action bounds mapped to [-1, 1].
 
     ``max_episode_steps`` caps the registered time limit (it never extends it).
     """
+    limit = episode_limit(env_id, max_episode_steps)
     try:
-        env = gym.make(env_id, max_episode_steps=episode_limit(env_id, max_episode_steps), **kwargs)
-    except gym.error.Error as exc:  # unknown id, missing extra, bad version
+        env = gym.make(env_id, max_episode_steps=limit, **kwargs)
+    except (gym.error.Error, ImportError) as exc:  # unknown id, missing extra, bad version
         raise EnvError(f"cannot make environment {env_id!r}: {exc}") from exc
-    return _rescaled(env, space_spec(env, env_id))
+    spec = space_spec(env, env_id)
+    return _rescaled(env, spec) if rescale else env
 
 
 def prepare_env(env: gym.Env, max_episode_steps: int | None = None) -> gym.Env:
@@ -120,8 +165,8 @@ def prepare_env(env: gym.Env, max_episode_steps: int | None = None) -> gym.Env:
 
 
 def check_env_id(env_id: str) -> SpaceSpec:
-    """Make the environment once to validate its id and spaces before anything starts."""
-    env = make_env(env_id)
+    """Make the environment once to validate its id and spaces (its own, before any rescale) before anything starts."""
+    env = make_env(env_id, rescale=False)
     try:
         return space_spec(env, env_id)
     finally:

@@ -1,4 +1,18 @@
-"""Files a run writes: crash-safe writes (temp file, fsync, rename), CSV tables, provenance."""
+"""Files a run writes, durably: a write is done only when it survives a crash or a power cut.
+
+Every file qcsane writes goes through three primitives:
+
+* :func:`atomic_write`: the bytes go to a temporary file beside the target, which is
+  fsynced, renamed over the target, and the directory fsynced (SQLite's rule: fsync, rename,
+  fsync the directory). A crash at any point leaves the old file or the new one, whole.
+* :func:`atomic_dir`: a directory of files made the same way (each file fsynced, the
+  directory fsynced, renamed into place, its parent fsynced): a checkpoint is one unit.
+* :func:`append_lines`: lines appended to a log and fsynced; a crash can leave the last
+  line cut short, which :func:`repair_lines` removes before the next append.
+
+The rename of the first two is :func:`_commit` and the append :func:`_append`: the crash
+tests patch these two to stop a process at each write point in turn.
+"""
 
 from __future__ import annotations
 
@@ -6,29 +20,107 @@ import csv
 import io
 import json
 import os
+import shutil
 import subprocess
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any, BinaryIO
 
+TMP_SUFFIX = ".tmp"
+"""Temporary files and folders end with this; a crash can leave them behind, and nothing reads them."""
+
+
+def fsync_dir(path: Path) -> None:
+    """Make a directory's entries (a rename, a new file) durable."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _commit(tmp: Path, path: Path) -> None:
+    """Rename the finished (fsynced) ``tmp`` over ``path`` and make the rename durable."""
+    os.replace(tmp, path)
+    fsync_dir(path.parent)
+
 
 def atomic_write(path: Path, write: Callable[[BinaryIO], Any]) -> Path:
-    """Call ``write`` on a temp file next to ``path`` and rename it over ``path`` once complete."""
+    """Call ``write`` on a temp file next to ``path``; once complete and fsynced, it replaces ``path``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=TMP_SUFFIX, dir=path.parent)
     os.fchmod(fd, 0o666 & ~_umask())  # mkstemp makes the file private; give it the mode open() would
     try:
         with os.fdopen(fd, "wb") as fh:
             write(fh)
             fh.flush()
             os.fsync(fh.fileno())
-        os.replace(tmp, path)
+        _commit(Path(tmp), path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def atomic_dir(path: Path, files: dict[str, Callable[[BinaryIO], Any]]) -> Path:
+    """Create the directory ``path`` holding ``files`` (name -> writer) as one unit; ``path`` must not exist."""
+    path = Path(path)
+    if path.exists():
+        raise FileExistsError(f"{path} exists: a committed directory is never modified")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=TMP_SUFFIX, dir=path.parent))
+    os.chmod(tmp, 0o777 & ~_umask())
+    try:
+        for name, write in files.items():
+            with open(tmp / name, "wb") as fh:
+                write(fh)
+                fh.flush()
+                os.fsync(fh.fileno())
+        fsync_dir(tmp)
+        _commit(tmp, path)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return path
+
+
+def append_lines(path: Path, lines: Iterable[str]) -> None:
+    """Append whole lines (each without its newline) to ``path`` and fsync them."""
+    _append(Path(path), "".join(line + "\n" for line in lines))
+
+
+def _append(path: Path, text: str) -> None:
+    """The one append of the package (the crash tests patch it to cut a write short)."""
+    with open(path, "a") as fh:
+        fh.write(text)
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def repair_lines(path: Path) -> None:
+    """Cut a line that a crash left unfinished (no newline) off the end of ``path``."""
+    with open(path, "rb+") as fh:
+        data = fh.read()
+        if data and not data.endswith(b"\n"):
+            fh.truncate(data.rfind(b"\n") + 1)
+            fh.flush()
+            os.fsync(fh.fileno())
+
+
+def is_tmp(name: str) -> bool:
+    """Whether a file name is one of the temporary files or folders an interrupted write leaves."""
+    return name.startswith(".") and name.endswith(TMP_SUFFIX)
+
+
+def remove_tmp(folder: Path) -> None:
+    """Delete what interrupted writes left in ``folder`` (temporary files and folders)."""
+    for p in Path(folder).glob(f".*{TMP_SUFFIX}"):
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p, ignore_errors=True)
+        else:
+            p.unlink(missing_ok=True)
 
 
 def _umask() -> int:
@@ -44,11 +136,15 @@ def atomic_write_bytes(path: Path, data: bytes) -> Path:
 
 def atomic_write_json(path: Path, obj: Any) -> Path:
     """Write ``obj`` as indented JSON to ``path`` atomically."""
-    return atomic_write_bytes(path, (json.dumps(obj, indent=2, default=str) + "\n").encode())
+    return atomic_write_bytes(path, json_bytes(obj))
 
 
-def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
-    """All rows, columns in order of first appearance, written atomically."""
+def json_bytes(obj: Any) -> bytes:
+    return (json.dumps(obj, indent=2, default=str) + "\n").encode()
+
+
+def csv_bytes(rows: list[dict[str, Any]]) -> bytes:
+    """All rows as CSV, columns in order of first appearance."""
     columns: list[str] = []
     for row in rows:
         columns += [k for k in row if k not in columns]
@@ -56,7 +152,12 @@ def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
     writer = csv.DictWriter(text, fieldnames=columns, restval="")
     writer.writeheader()
     writer.writerows(rows)
-    atomic_write_bytes(path, text.getvalue().encode())
+    return text.getvalue().encode()
+
+
+def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+    """All rows, columns in order of first appearance, written atomically."""
+    atomic_write_bytes(path, csv_bytes(rows))
 
 
 def read_csv(path: Path) -> list[dict[str, str]]:

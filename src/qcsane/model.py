@@ -309,7 +309,11 @@ class Model:
         episode_start: np.ndarray | None = None,
         deterministic: bool = False,
     ) -> tuple[np.ndarray, Any]:
-        """Stable-Baselines3's signature: raw observation(s) -> (action(s), state)."""
+        """Stable-Baselines3's signature: raw observation(s) -> (action(s) in the environment's own units, state).
+
+        For an asymmetric action box the policy acts in [-1, 1] (training rescales the env); the
+        action returned is mapped back onto the box, as a robot driving the raw env needs.
+        """
         obs = np.asarray(observation, dtype=np.float64)
         single = obs.ndim == 1
         if obs.shape[-1] != self.spec.obs_dim or obs.ndim not in (1, 2):
@@ -319,7 +323,7 @@ class Model:
         if not np.all(np.isfinite(obs)):
             raise ModelError("observation contains NaN or inf")
         batch = self.normalizer.normalize(obs.reshape(-1, self.spec.obs_dim))
-        action = self.act_fast(batch, deterministic)
+        action = self.spec.to_env_units(self.act_fast(batch, deterministic))
         return (action[0] if single else action), state
 
     # ------------------------------------------------------------------ persistence
@@ -374,7 +378,9 @@ class Model:
         """
         path = Path(path)
         if path.is_dir():
-            path = path / "model_best.pt" if (path / "model_best.pt").exists() else path / "model_last.pt"
+            if not (path / "model_best.pt").exists():
+                raise ModelError(f"{path} has no model_best.pt (is it a run directory that finished an epoch?)")
+            path = path / "model_best.pt"
         if not path.exists():
             raise ModelError(f"no model at {path}")
         try:

@@ -18,7 +18,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "structure); prints medians.",
     )
     p.add_argument("--n-agents", type=int, default=3, help="agents n (default 3)")
-    p.add_argument("--quantiles", type=int, default=3, help="quantile heads c (default 3)")
+    p.add_argument(
+        "--n-quantiles", type=int, default=3, help="number c of quantile heads (default 3; train's --quantiles: levels)"
+    )
     p.add_argument("--obs-dim", type=int, default=17, help="observation size (default 17, Walker2d)")
     p.add_argument("--act-dim", type=int, default=6, help="action size (default 6, Walker2d)")
     p.add_argument("--batch", type=int, default=256, help="batch size (default 256)")
@@ -36,14 +38,14 @@ def register(sub: argparse._SubParsersAction) -> None:
 def cmd_bench(args: argparse.Namespace) -> int:
     from qcsane.bench import format_table, run_bench
 
-    for name in ("n_agents", "quantiles", "obs_dim", "act_dim", "batch", "repeats", "inner"):
+    for name in ("n_agents", "n_quantiles", "obs_dim", "act_dim", "batch", "repeats", "inner"):
         if getattr(args, name) < 1:
             raise CLIError(f"--{name.replace('_', '-')} must be at least 1")
     if args.threads is not None and args.threads < 1:
         raise CLIError("--threads must be at least 1")
     result = run_bench(
         args.n_agents,
-        args.quantiles,
+        args.n_quantiles,
         args.obs_dim,
         args.act_dim,
         args.batch,

@@ -67,5 +67,6 @@ def cmd_energy(args: argparse.Namespace) -> int:
             f"{t['energy_spiking_pj'] / 1e3:.1f} nJ; dense: {t['dense_macs_per_action']:.0f} MACs "
             f"= {t['energy_dense_pj'] / 1e3:.1f} nJ ({t['energy_dense_pj'] / t['energy_spiking_pj']:.1f}x)"
         )
-    print(f"constants: {args.e_ac} pJ per accumulate, {args.e_mac} pJ per MAC; wrote energy.json to {out}")
+    written = "energy.json, energy_firing_rates.png" + (f" and {args.raster}" if args.raster else "")
+    print(f"constants: {args.e_ac} pJ per accumulate, {args.e_mac} pJ per MAC; wrote {written} to {out}")
     return 0

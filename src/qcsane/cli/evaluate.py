@@ -72,8 +72,9 @@ def cmd_info(args: argparse.Namespace) -> int:
         if rows:
             best = max(rows, key=lambda r: float(r["eval_return_selected"]))
             last = rows[-1]
+            budget = info.get("total_steps", cfg.total_steps)  # the last budget asked for (--total-steps)
             print(
-                f"  {len(rows)} epochs, step {last['step']} of {cfg.total_steps}, "
+                f"  {len(rows)} epochs, step {last['step']} of {budget}, "
                 f"{float(last['time_s']):.0f} s, {float(last['fps']):.0f} steps/s"
             )
             print(

@@ -56,8 +56,8 @@ def cmd_robustness(args: argparse.Namespace) -> int:
     meta = result["meta"]
     print(
         f"{meta['episodes']} episodes, {meta['steps']} steps in {meta['seconds']:.1f} s; "
-        f"wrote robustness.csv, robustness_summary.csv, robustness_heatmap.png, robustness_table.md to "
-        f"{result['out']}"
+        "wrote robustness.csv, robustness_summary.csv, robustness_heatmap.png, robustness_table.md and "
+        f"robustness.json (settings and summary) to {result['out']}"
     )
     return 0
 

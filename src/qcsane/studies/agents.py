@@ -25,16 +25,16 @@ METHODS = ("tsne", "pca")
 
 def visited_states(run: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
     """(states [N, obs], step of each, acting agent of each (-1: random), config) of a run's buffer."""
+    from qcsane.train import checkpoint
+
     run = Path(run)
-    pointer = run / "checkpoint.json"
-    if not pointer.exists():
+    where = checkpoint.latest(run)
+    if where is None:
         raise StudyError(f"{run} has no checkpoint (has it finished an epoch?)")
-    where = json.loads(pointer.read_text())
-    folder = run / where["folder"]
     config = json.loads((run / "config.json").read_text())["config"]
-    with np.load(folder / "buffer.npz") as data:
+    with np.load(where.buffer) as data:
         obs, ptr, capacity = data["obs"], int(data["ptr"]), int(data["capacity"])
-    total = int(where["step"])
+    total = where.step
     if len(obs) < capacity:
         steps = np.arange(len(obs))
     else:  # wrapped: the oldest transition sits at ptr

@@ -112,7 +112,8 @@ def spike_raster(trains: list, names: list[str], title: str, path: str | Path, m
         grid = spikes[:max_neurons].transpose(0, 2, 1).reshape(min(n, max_neurons), B * T)  # [neurons, time]
         rows, cols = np.nonzero(grid)
         ax.scatter(cols, rows, s=1.5, marker="|", color="black")
-        ax.set_ylabel(f"{name}\nneuron", fontsize=8)
+        shown = f"first {grid.shape[0]} of {n}" if n > grid.shape[0] else f"all {n}"
+        ax.set_ylabel(f"{name}\n({shown})", fontsize=8)
         ax.set_ylim(-1, grid.shape[0])
     np.atleast_1d(axes)[-1].set_xlabel("time step (spike_ts steps per action, actions in order)")
     fig.suptitle(title, fontsize=11)

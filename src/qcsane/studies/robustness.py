@@ -4,8 +4,14 @@ Every cell (dimension, sigma) is evaluated over seeds x episodes of deterministi
 episodes; all of them, and the clean baseline, run as one batch of environments with one
 policy forward per step, split over worker processes (one per core). The grid is
 incremental: finished chunks of episodes are appended to ``robustness_partial.jsonl`` as
-they finish, so an interrupted grid (Ctrl-C, a crash, a sweep's retry) reruns only the
-missing episodes; the partial file is removed once the grid's files are written.
+they finish (fsynced; a line a crash cut short is removed before the next append), so an
+interrupted grid (Ctrl-C, a crash, a sweep's retry) reruns only the missing episodes; the
+partial file is removed once the grid's files are written.
+
+A grid runs under the output folder's run lock (one writer: a second ``qcsane robustness``
+or a sweep's study on the same run is refused), and ``robustness.json``, written last, is
+the grid's commit record: its settings and its summary in one file, so a crash between
+files never pairs a new summary with old settings (readers take the summary from it).
 """
 
 from __future__ import annotations
@@ -26,7 +32,7 @@ import numpy as np
 
 from qcsane.errors import StudyError
 from qcsane.evaluation import Episode, run_episodes
-from qcsane.files import atomic_write_bytes, atomic_write_json, read_csv, write_csv
+from qcsane.files import append_lines, atomic_write_bytes, atomic_write_json, read_csv, repair_lines, write_csv
 from qcsane.model import Model
 from qcsane.seeds import SeedStream, derive_seed
 from qcsane.studies.plots import heatmaps
@@ -270,8 +276,17 @@ def run_robustness(
     show_progress: bool = True,
 ) -> dict[str, Any]:
     """Run (and write) one robustness grid; returns its summary and metadata."""
+    from qcsane.train.lock import RunLock
+
     model_path, folder = resolve_model(target, params["model"])
     out = Path(out) if out is not None else folder
+    with RunLock(out):
+        return _run_locked(model_path, out, params, workers, show_progress)
+
+
+def _run_locked(
+    model_path: Path, out: Path, params: dict[str, Any], workers: int | None, show_progress: bool
+) -> dict[str, Any]:
     agent = Model.load(model_path, device="cpu")
     dims = parse_dims(params["dims"], agent.spec.obs_dim)
     cells = grid_cells(dims, params["sigmas"], params["seeds"], params["episodes"])
@@ -304,7 +319,8 @@ def run_robustness(
         )
         for m in members
     ]
-    heatmaps(panels, sigmas, out / "robustness_heatmap.png", noise_space=params["noise_space"])
+    title = f"{agent.env_id}: return with Gaussian noise on one state dimension"
+    heatmaps(panels, sigmas, out / "robustness_heatmap.png", noise_space=params["noise_space"], title=title)
     table = "".join(
         f"### agent {m}\n\n" * (len(members) > 1) + robustness_table(summary, sigmas, m) + "\n" for m in members
     )
@@ -318,7 +334,7 @@ def run_robustness(
         "seconds": round(seconds, 2),
         "selected": agent.selected,
     }
-    atomic_write_json(out / "robustness.json", meta)
+    atomic_write_json(out / "robustness.json", {**meta, "summary": summary})  # the commit record, last
     (out / PARTIAL).unlink(missing_ok=True)
     return {"summary": summary, "meta": meta, "out": out}
 
@@ -347,19 +363,18 @@ def _incremental(
                     done[int(row["i"])] = (float(row["return"]), int(row["length"]))
     todo = [i for i in range(len(episodes)) if i not in done]
     partial.parent.mkdir(parents=True, exist_ok=True)
-    with open(partial, "w" if not done else "a") as fh:
-        if not done:
-            fh.write(json.dumps(header) + "\n")
+    if done:
+        repair_lines(partial)  # a line cut short by a crash must not swallow the next record
+    else:
+        atomic_write_bytes(partial, (json.dumps(header) + "\n").encode())
 
-        def keep(a: int, b: int, r: np.ndarray, ln: np.ndarray) -> None:
-            for i, ret, length in zip(todo[a:b], r, ln):
-                fh.write(json.dumps({"i": i, "return": float(ret), "length": int(length)}) + "\n")
-            fh.flush()
-            os.fsync(fh.fileno())
+    def keep(a: int, b: int, r: np.ndarray, ln: np.ndarray) -> None:
+        rows = [{"i": i, "return": float(ret), "length": int(length)} for i, ret, length in zip(todo[a:b], r, ln)]
+        append_lines(partial, [json.dumps(row) for row in rows])
 
-        if todo:
-            r, ln = _with_progress(model_path, [episodes[i] for i in todo], workers, show_progress, keep)
-            done.update({i: (float(a), int(b)) for i, a, b in zip(todo, r, ln)})
+    if todo:
+        r, ln = _with_progress(model_path, [episodes[i] for i in todo], workers, show_progress, keep)
+        done.update({i: (float(a), int(b)) for i, a, b in zip(todo, r, ln)})
     returns = np.array([done[i][0] for i in range(len(episodes))])
     lengths = np.array([done[i][1] for i in range(len(episodes))], dtype=np.int64)
     return returns, lengths
@@ -384,18 +399,31 @@ def _with_progress(model_path: Path, episodes: list[Episode], workers: int | Non
         return run_grid(model_path, episodes, workers, progress=lambda k: bar.advance(task, k), on_chunk=on_chunk)
 
 
+def read_meta(folder: str | Path) -> dict[str, Any] | None:
+    """A folder's committed grid (``robustness.json``: settings, model, summary), or None."""
+    try:
+        return dict(json.loads((Path(folder) / "robustness.json").read_text()))
+    except (OSError, ValueError):
+        return None
+
+
 def read_summary(folder: str | Path) -> list[dict[str, Any]]:
-    """``robustness_summary.csv`` of a folder, typed as :func:`summarize` returns it."""
-    return [
-        {k: (float(v) if k in ("sigma", "mean", "std") else int(v)) for k, v in r.items()}
-        for r in read_csv(Path(folder) / "robustness_summary.csv")
-    ]
+    """The committed summary of a folder's grid, typed as :func:`summarize` returns it.
+
+    From ``robustness.json``, which holds it with its settings; grids written by older
+    versions have it in ``robustness_summary.csv`` alone.
+    """
+    meta = read_meta(folder)
+    if meta is not None and "summary" in meta:
+        rows = meta["summary"]
+    else:
+        rows = read_csv(Path(folder) / "robustness_summary.csv")
+    return [{k: (float(v) if k in ("sigma", "mean", "std") else int(v)) for k, v in r.items()} for r in rows]
 
 
 def cached_or_run(run: str | Path, params: dict[str, Any], workers: int | None) -> list[dict[str, Any]]:
     """The run's robustness summary, reused when it was made with the same grid."""
-    folder = Path(run)
-    meta_file = folder / "robustness.json"
-    if meta_file.exists() and json.loads(meta_file.read_text()).get("params") == params:
-        return read_summary(folder)
+    meta = read_meta(run)
+    if meta is not None and meta.get("params") == params:
+        return read_summary(run)
     return run_robustness(run, params, workers=workers)["summary"]

@@ -19,7 +19,8 @@ def record_video(agent, env_id: str, path: str | Path, seed: int = 0, fps: int |
 
     from qcsane.envs import make_env
 
-    env = make_env(env_id, max_episode_steps=agent.config.max_ep_len, render_mode="rgb_array")
+    # predict answers in the env's own units: the env is not rescaled here
+    env = make_env(env_id, max_episode_steps=agent.config.max_ep_len, rescale=False, render_mode="rgb_array")
     rate = fps or int(env.metadata.get("render_fps", 30))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -8,18 +8,21 @@ A trial another process holds is reported as running and left alone.
 
 from __future__ import annotations
 
+import json
 import multiprocessing as mp
 import os
 import signal
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from qcsane.errors import QcsaneError
-from qcsane.sweep.spec import Spec, Trial
-from qcsane.sweep.trial import TrialInterrupted, read_state, run_trial, trial_status
-from qcsane.train.lock import RunDirLocked
+from qcsane.errors import ConfigError, QcsaneError
+from qcsane.files import atomic_write_json
+from qcsane.sweep.spec import Spec, SpecError, Trial
+from qcsane.sweep.trial import TrialInterrupted, TrialRefused, read_state, record_exit, run_trial, trial_status
+from qcsane.train.lock import HEARTBEAT_S, RunDirLocked, lease_timeout
 
 BACKENDS = ("local", "ray")
 
@@ -30,13 +33,17 @@ class Outcome:
 
     trial: Trial
     status: str
-    """done | failed | running (held by another process) | pending (interrupted)."""
+    """done | failed | running (held by another process) | interrupted (a rerun resumes it) | pending."""
     attempts: int = 0
     error: str | None = None
 
 
+EXIT_DONE, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_LOCKED, EXIT_REFUSED = 0, 3, 4, 5, 6
+"""How a worker says how its attempt ended; any other exit (a signal, a crash) is recorded by the sweep."""
+
+
 def _child(spec: Spec, trial: Trial) -> None:
-    """One attempt in a fresh process: exit 0 done, 3 failed, 4 interrupted, 5 held elsewhere."""
+    """One attempt in a fresh process; its exit status says how it ended (EXIT_*)."""
     # Its own process group: a Ctrl-C at the terminal reaches the sweep alone, which passes one
     # SIGINT on (a second one would abort the trainer mid-step instead of checkpointing).
     os.setpgrp()
@@ -45,13 +52,13 @@ def _child(spec: Spec, trial: Trial) -> None:
     torch.set_num_threads(int(spec.resources["cpus"]))
     try:
         state = run_trial(spec, trial)
-    except TrialInterrupted:
-        os._exit(4)
+    except (TrialInterrupted, KeyboardInterrupt):
+        os._exit(EXIT_INTERRUPTED)
     except RunDirLocked:
-        os._exit(5)
-    except KeyboardInterrupt:
-        os._exit(4)
-    os._exit(0 if state.get("status") == "done" else 3)
+        os._exit(EXIT_LOCKED)
+    except TrialRefused:
+        os._exit(EXIT_REFUSED)
+    os._exit(EXIT_DONE if state.get("status") == "done" else EXIT_FAILED)
 
 
 def run_local(
@@ -77,7 +84,7 @@ def run_local(
                 trial, attempt = live.pop(proc)
                 proc.join()
                 outcome = _outcome(spec, trial, attempt, proc.exitcode)
-                if outcome.status == "failed" and attempt <= spec.retries:
+                if outcome.status == "failed" and attempt <= spec.retries and proc.exitcode != EXIT_REFUSED:
                     queue.append((trial, attempt + 1))
                     continue
                 outcomes[trial.dir] = outcome
@@ -88,7 +95,9 @@ def run_local(
                 os.kill(proc.pid, signal.SIGINT)
         for proc, (trial, attempt) in live.items():
             proc.join(timeout=120)
-            outcomes[trial.dir] = Outcome(trial, "pending", attempt, "interrupted; a rerun resumes it")
+            if proc.exitcode not in (EXIT_INTERRUPTED, EXIT_DONE, EXIT_FAILED):
+                record_exit(spec.out / trial.dir, proc.exitcode, "stopped by Ctrl-C of the sweep")
+            outcomes[trial.dir] = Outcome(trial, "interrupted", attempt, "interrupted; a rerun resumes it")
         raise
     return [outcomes[t.dir] for t in trials]
 
@@ -110,35 +119,96 @@ def _start(proc: Any, threads: int) -> None:
 
 
 def _outcome(spec: Spec, trial: Trial, attempt: int, code: int | None) -> Outcome:
-    state = read_state(spec.out / trial.dir)
-    if code == 0:
+    run_dir = spec.out / trial.dir
+    if code == EXIT_DONE:
         return Outcome(trial, "done", attempt)
-    if code == 5:
+    if code == EXIT_LOCKED:
         return Outcome(trial, "running", attempt, trial_status(spec, trial)[1])
-    if code == 4:
-        return Outcome(trial, "pending", attempt, "interrupted; a rerun resumes it")
-    error = state.get("error") if code == 3 else f"worker process exited with code {code}"
-    return Outcome(trial, "failed", attempt, error or f"worker process exited with code {code}")
+    if code == EXIT_INTERRUPTED:
+        return Outcome(trial, "interrupted", attempt, "interrupted; a rerun resumes it")
+    if code in (EXIT_FAILED, EXIT_REFUSED):
+        return Outcome(trial, "failed", attempt, read_state(run_dir).get("error"))
+    # killed by a signal (kill -9, the OOM killer) or died before it could say: the sweep records it
+    record_exit(run_dir, code, "died without recording its end")
+    return Outcome(trial, "failed", attempt, read_state(run_dir).get("error"))
 
 
 # ---------------------------------------------------------------------- Ray Tune
-def _ray_trainable(spec: Spec, trials: dict[str, Trial]) -> Callable[[dict[str, Any]], None]:
-    def trainable(config: dict[str, Any]) -> None:
-        import torch
-        from ray import tune
+STEP_S = 2.0
+"""A Ray trial reports to Tune this often while it trains, so Tune can stop it between reports."""
 
-        torch.set_num_threads(int(spec.resources["cpus"]))
-        trial = trials[config["trial"]]
-        state = run_trial(spec, trial)
-        if state.get("status") != "done":
-            raise RuntimeError(state.get("error") or "trial failed")  # Ray retries it (FailureConfig)
-        tune.report({"trained": state.get("trained", 0), "attempts": state.get("attempts", 1)})
 
-    return trainable
+def _ray_trainable(spec: Spec, trials: dict[str, Trial]) -> Any:
+    """A Tune class trainable running :func:`run_trial` in a thread of its own.
+
+    Tune stops a trial (Ctrl-C of the sweep, the end of the experiment) by calling
+    ``cleanup``, which sets the trainer's stop event and waits for it: the run finishes its
+    step and update round and saves a checkpoint, as on Ctrl-C at a terminal (Tune runs the
+    trial outside the main thread, where no signal handler reaches it). A retry (another
+    actor, on whichever node) resumes from the run directory's checkpoint. A directory still
+    held (the process of a node that Ray lost may still run for a moment; on another host its
+    lease stays live until its heartbeat stops) is waited for, up to the lease timeout,
+    rather than failing the retry at once.
+    """
+    from ray import tune
+
+    class QcsaneTrial(tune.Trainable):  # type: ignore[misc]
+        def setup(self, config: dict[str, Any]) -> None:
+            import torch
+
+            torch.set_num_threads(int(spec.resources["cpus"]))
+            self.trial = trials[config["trial"]]
+            self.stop_event = threading.Event()
+            self.outcome: dict[str, Any] = {}
+            self.worker = threading.Thread(target=self._work, name=f"qcsane-trial:{self.trial.dir}", daemon=True)
+            self.worker.start()
+
+        def _work(self) -> None:
+            import socket
+
+            deadline = time.time() + lease_timeout() + 2 * HEARTBEAT_S
+            while True:
+                try:
+                    state = run_trial(spec, self.trial, stop=self.stop_event)
+                    self.outcome = {"state": state, "node": socket.gethostname()}
+                    return
+                except TrialInterrupted:
+                    self.outcome = {"interrupted": True}
+                    return
+                except RunDirLocked as exc:
+                    if time.time() > deadline or self.stop_event.is_set():
+                        self.outcome = {"error": str(exc)}
+                        return
+                    time.sleep(1.0)
+                except BaseException as exc:  # noqa: BLE001 - reported to Tune, which retries
+                    self.outcome = {"error": f"{type(exc).__name__}: {exc}"}
+                    return
+
+        def step(self) -> dict[str, Any]:
+            self.worker.join(timeout=STEP_S)
+            if self.worker.is_alive():
+                return {"running": 1}
+            if "error" in self.outcome:
+                raise RuntimeError(self.outcome["error"])  # Tune retries it (FailureConfig)
+            if self.outcome.get("interrupted"):
+                return {"done": True, "interrupted": 1}
+            state = self.outcome["state"]
+            if state.get("status") != "done":
+                raise RuntimeError(state.get("error") or "trial failed")
+            return {"done": True, "state": json.dumps(state, default=str), "node": self.outcome["node"]}
+
+        def cleanup(self) -> None:
+            self.stop_event.set()  # a graceful stop: the trainer checkpoints and returns
+            self.worker.join(timeout=lease_timeout())
+
+    return QcsaneTrial
 
 
 def run_ray(spec: Spec, trials: list[Trial], workers: int | None, address: str | None) -> list[Outcome]:
-    """Run ``trials`` as one Ray Tune grid; joins the cluster at ``address`` or starts Ray on 127.0.0.1."""
+    """Run ``trials`` as one Ray Tune grid; joins the cluster at ``address`` or starts Ray on 127.0.0.1.
+
+    Raises KeyboardInterrupt after Tune stopped the trials on Ctrl-C (each saved its checkpoint).
+    """
     if not address or address.rsplit(":", 1)[0] in ("127.0.0.1", "localhost", "[::1]"):
         # A Ray instance of our own (or one on loopback) serves this machine only: every server on
         # 127.0.0.1 (Ray maps 127.0.0.1 to the node's address unless told this is no cluster),
@@ -183,16 +253,46 @@ def run_ray(spec: Spec, trials: list[Trial], workers: int | None, address: str |
                 verbose=0,
             ),
         )
-        tuner.fit()
+        results = tuner.fit()
     finally:
         if started:
             ray.shutdown()
+    _record_remote(spec, {t.dir: t for t in trials}, results)
     outcomes = []
     for t in trials:
         status, detail = trial_status(spec, t)
-        attempts = int(read_state(spec.out / t.dir).get("attempts", 0))
-        outcomes.append(Outcome(t, status, attempts, detail))
+        state = read_state(spec.out / t.dir)
+        if state.get("status") == "interrupted":
+            status = "interrupted"
+        outcomes.append(Outcome(t, status, int(state.get("attempts", 0)), detail))
+    if any(o.status == "interrupted" for o in outcomes):
+        raise KeyboardInterrupt
     return outcomes
+
+
+def _record_remote(spec: Spec, trials: dict[str, Trial], results: Any) -> None:
+    """What Tune reported of each trial, written here where the trial's own files are not (no shared storage).
+
+    A trial that finished on another node, whose directory this machine cannot see, gets
+    its ``trial.json`` as Tune reported it (with the node that holds its files), so ``sweep
+    status`` here counts it done; one Tune gave up on gets its error.
+    """
+    for result in results:
+        name = (result.config or {}).get("trial")
+        if name not in trials:
+            continue
+        run_dir = spec.out / name
+        local = read_state(run_dir)
+        metrics = result.metrics or {}
+        if "state" in metrics and local.get("status") != "done":
+            remote = json.loads(metrics["state"])
+            remote["files_on"] = metrics.get("node")
+            run_dir.mkdir(parents=True, exist_ok=True)
+            atomic_write_json(run_dir / "trial.json", remote)
+        elif result.error is not None and local.get("status") in (None, "running"):
+            local.update(status="failed", error=f"Ray Tune: {result.error}")
+            run_dir.mkdir(parents=True, exist_ok=True)
+            atomic_write_json(run_dir / "trial.json", local)
 
 
 def run_sweep(
@@ -207,12 +307,17 @@ def run_sweep(
         raise QcsaneError(f"backend must be one of {', '.join(BACKENDS)}; got {backend!r}")
     if workers is not None and workers < 1:
         raise QcsaneError("--workers must be at least 1")
+    if backend == "local":  # here, the trials' device must exist here (on Ray, on the nodes)
+        try:
+            spec.runtime.torch_device()
+        except ConfigError as exc:
+            raise SpecError(f"runtime: {exc}") from None
     spec.out.mkdir(parents=True, exist_ok=True)
     skipped, todo = [], []
     for t in spec.trials():
         status, detail = trial_status(spec, t)
         if status in ("done", "running"):
-            skipped.append(Outcome(t, status, 0, detail))
+            skipped.append(Outcome(t, status, int(read_state(spec.out / t.dir).get("attempts", 0)), detail))
         else:
             todo.append(t)
     for o in skipped:

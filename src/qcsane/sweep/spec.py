@@ -252,12 +252,15 @@ def _check_studies(spec: Spec) -> None:
 
 
 def _check_envs(spec: Spec) -> None:
-    import gymnasium as gym
+    """Each trial's environment resolves as ``gym.make`` resolves it (a ``module:Name-v0`` id imports its module)."""
+    from qcsane.envs import registered_spec
+    from qcsane.errors import EnvError
 
     for env in sorted({t.env for t in spec.trials()}):
-        if env not in gym.registry:
-            where = "grid.env" if "env" in spec.grid else "base.env"
-            raise SpecError(f"{where}: {env!r} is not a registered Gymnasium id")
+        try:
+            registered_spec(env)
+        except EnvError as exc:
+            raise SpecError(f"{'grid.env' if 'env' in spec.grid else 'base.env'}: {exc}") from None
 
 
 def load_spec(path: str | Path, smoke: bool = False) -> Spec:

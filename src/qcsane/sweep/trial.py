@@ -2,36 +2,49 @@
 
 A trial's directory is a run directory (``qcsane train``'s files) plus ``trial.json``,
 which records what is finished: ``trained`` (steps), each study with the settings it ran
-with, and the last error. Status: ``done`` (trained and every study of the spec finished
-with the spec's settings), ``running`` (a live process holds the directory's lock),
-``failed`` (the last attempt raised; its error is kept), ``pending`` (anything else,
-including a run interrupted mid-training: a rerun resumes it from its checkpoint).
-Finished work is never redone or rewritten: a rerun trains only what is missing and runs
-only the studies whose result is missing or was made with other settings.
+with, the attempts, and how the last attempt ended (``status``, ``error``, ``exit``: the
+exit code or the signal of a worker that died). Status: ``done`` (trained with the spec's
+settings and every study of the spec finished with the spec's settings), ``running`` (a
+live process holds the directory's lock), ``failed`` (the last attempt raised or its worker
+died; or the directory holds a run trained with other settings than the spec's, which is
+refused, naming the fields), ``pending`` (anything else, an interrupted run included: a
+rerun resumes it from its checkpoint).
+
+The settings a run trained with (its ``config.json``) are its identity: a spec that differs
+from them is refused whether or not training would continue; the only change allowed is a
+larger budget that continues exactly (from a checkpoint at an epoch boundary, or one that
+ends where the new budget ends). Finished work is never redone or rewritten: a rerun
+trains only what is missing and runs only the studies whose result is missing or was made
+with other settings.
 """
 
 from __future__ import annotations
 
 import json
-import os
+import signal
+import threading
 import time
 import traceback
 from pathlib import Path
 from typing import Any
 
+from qcsane.config import Config
 from qcsane.errors import QcsaneError, TrainingError
 from qcsane.files import atomic_write_json
 from qcsane.sweep.spec import Spec, Trial
-from qcsane.train.lock import RunDirLocked, RunLock, holder_of
+from qcsane.train import checkpoint
+from qcsane.train.lock import RunDirLocked, RunLock, describe, lock_state
 
 STATE = "trial.json"
 STATUSES = ("done", "running", "failed", "pending")
-FAIL_ENV = "QCSANE_SWEEP_FAIL"
-"""Test hook: a trial whose directory contains this variable's value raises (attempts counted in trial.json)."""
 
 
 class TrialInterrupted(QcsaneError):
     """Training stopped on Ctrl-C; its checkpoint is saved and a rerun resumes it."""
+
+
+class TrialRefused(TrainingError):
+    """The trial's directory holds a run trained with other settings than the spec's."""
 
 
 def read_state(run_dir: Path) -> dict[str, Any]:
@@ -45,56 +58,138 @@ def _write_state(run_dir: Path, state: dict[str, Any]) -> None:
     atomic_write_json(run_dir / STATE, state)
 
 
+def _normal(config: dict[str, Any]) -> dict[str, Any]:
+    """A config mapping with every field (older runs lack the newer ones, which had their defaults)."""
+    return Config.from_dict(config).to_dict()
+
+
+def identity_problem(run_dir: Path, trial: Trial) -> str | None:
+    """Why the run in ``run_dir`` cannot be this trial, or None (no run yet, the same, or an exact extension)."""
+    info_file = run_dir / "config.json"
+    if not info_file.exists():
+        return None
+    info = json.loads(info_file.read_text())
+    recorded, wanted = _normal(info.get("config") or {}), _normal(trial.config)
+    if info.get("env", {}).get("env_id") not in (None, trial.env):
+        return f"trained on {info['env']['env_id']}, the spec says {trial.env}"
+    differing = sorted(k for k in wanted if recorded.get(k) != wanted.get(k) and k != "epochs")
+    if differing:
+        fields = ", ".join(f"{k} (trained {recorded.get(k)!r}, spec {wanted.get(k)!r})" for k in differing)
+        return f"trained with other settings: {fields}"
+    where = checkpoint.latest(run_dir)
+    step = where.step if where is not None else 0
+    spe = int(wanted["steps_per_epoch"])
+    if step > trial.total_steps:
+        return f"trained {step} steps, more than the spec's budget of {trial.total_steps}"
+    trained = read_state(run_dir).get("trained")  # a finished budget; an interruption leaves none
+    if trained is not None and int(trained) % spe and int(trained) != trial.total_steps:
+        return (  # its last evaluation came inside an epoch: a longer run would not have made it
+            f"finished a budget of {trained} steps inside an epoch of {spe} steps (a cut final evaluation), "
+            f"which a budget of {trial.total_steps} steps cannot continue exactly"
+        )
+    return None
+
+
 def trial_status(spec: Spec, trial: Trial) -> tuple[str, str | None]:
-    """(status, detail): detail is the error of a failed trial, the holder of a running one."""
+    """(status, detail): the error of a failed trial, the holder of a running one, why a pending one waits."""
     run_dir = spec.out / trial.dir
-    holder = holder_of(run_dir)
-    if holder is not None:
-        return "running", f"pid {holder.get('pid')} on {holder.get('host')}"
-    state = read_state(run_dir)
-    if _is_done(spec, trial, state):
+    state, holder = lock_state(run_dir)
+    if state == "live" and holder is not None:
+        return "running", describe(holder)
+    problem = identity_problem(run_dir, trial)
+    if problem is not None:
+        return "failed", f"{run_dir} holds a run {problem}; move it away or change the spec"
+    record = read_state(run_dir)
+    if _is_done(spec, trial, record):
         return "done", None
-    if state.get("status") == "failed":
-        return "failed", state.get("error")
+    if record.get("status") == "failed":
+        return "failed", record.get("error")
+    if state == "stale" and holder is not None:
+        return "pending", f"stale lock of {describe(holder)}: a rerun takes it over"
+    if record.get("status") == "interrupted":
+        return "pending", record.get("error")
     return "pending", None
 
 
 def sweep_status(spec: Spec) -> dict[str, Any]:
-    """``{"done": N, "running": N, "failed": N, "pending": N, "trials": [{"dir", "status", "error"}]}``."""
+    """``{"done": N, "running": N, "failed": N, "pending": N, "trials": [{"dir", "status", "detail", ...}]}``.
+
+    ``error`` is the detail of a failed trial; ``exit`` how the last attempt's worker ended.
+    """
     trials = []
     for t in spec.trials():
         status, detail = trial_status(spec, t)
-        trials.append({"dir": t.dir, "status": status, "error": detail if status == "failed" else None})
+        record = read_state(spec.out / t.dir)
+        trials.append(
+            {
+                "dir": t.dir,
+                "status": status,
+                "error": detail if status == "failed" else None,
+                "detail": detail,
+                "attempts": int(record.get("attempts", 0)),
+                "exit": record.get("exit"),
+            }
+        )
     return {**{s: sum(1 for t in trials if t["status"] == s) for s in STATUSES}, "trials": trials}
 
 
 def _is_done(spec: Spec, trial: Trial, state: dict[str, Any]) -> bool:
-    if state.get("trained") != trial.total_steps or state.get("config") != trial.config:
+    recorded = state.get("config")
+    if state.get("trained") != trial.total_steps or recorded is None or _normal(recorded) != _normal(trial.config):
         return False
     done = state.get("studies", {})
     return all(done.get(name) == params for name, params in spec.studies.items())
 
 
-def run_trial(spec: Spec, trial: Trial, show_progress: bool = False) -> dict[str, Any]:
+def record_exit(run_dir: Path, code: int | None, how: str) -> None:
+    """Write in ``trial.json`` how a worker that could not say it itself ended (killed by a signal, ...)."""
+    with RunLock(run_dir):  # the dead worker's lock was released by the kernel
+        state = read_state(run_dir)
+        if code is not None and code < 0:
+            name = signal.Signals(-code).name if -code in signal.Signals._value2member_map_ else str(-code)
+            state["exit"] = {"signal": -code, "name": name}
+            error = f"worker process killed by signal {-code} ({name})"
+        else:
+            state["exit"] = {"code": code}
+            error = f"worker process exited with code {code} ({how})"
+        state.update(status="failed", error=error, finished=time.time())
+        _write_state(run_dir, state)
+
+
+def run_trial(
+    spec: Spec, trial: Trial, show_progress: bool = False, stop: threading.Event | None = None
+) -> dict[str, Any]:
     """Train and study one trial in this process; returns its final state (status done or failed).
 
-    Raises :class:`TrialInterrupted` on Ctrl-C (checkpoint saved) and
-    :class:`~qcsane.train.lock.RunDirLocked` when another process holds the directory.
+    ``stop`` set by another thread stops training as Ctrl-C does (checkpoint, then
+    :class:`TrialInterrupted`).
+
+    Raises :class:`TrialInterrupted` on Ctrl-C (checkpoint saved),
+    :class:`~qcsane.train.lock.RunDirLocked` when another process holds the directory, and
+    :class:`TrialRefused` when it holds a run trained with other settings (recorded as failed).
     """
     run_dir = spec.out / trial.dir
     with RunLock(run_dir):
         state = read_state(run_dir)
+        problem = identity_problem(run_dir, trial)
+        if problem is not None:
+            message = f"{run_dir} holds a run {problem}; move it away or change the spec"
+            state.update(status="failed", error=message, exit=None)
+            _write_state(run_dir, state)
+            raise TrialRefused(message)
         if _is_done(spec, trial, state):
+            if state.get("status") != "done":
+                state.update(status="done", error=None)
+                _write_state(run_dir, state)
             return state
         state["attempts"] = int(state.get("attempts", 0)) + 1
-        state.update(status="running", config=trial.config, started=time.time(), error=None)
+        state.update(status="running", started=time.time(), error=None, exit=None)
         _write_state(run_dir, state)
         try:
-            if os.environ.get(FAIL_ENV) and os.environ[FAIL_ENV] in trial.dir:
-                raise RuntimeError(f"injected failure ({FAIL_ENV}={os.environ[FAIL_ENV]})")
-            if state.get("trained") != trial.total_steps:
-                _train(spec, trial, run_dir, show_progress)
-                state.update(trained=trial.total_steps, studies={})  # studies of an older model are void
+            if state.get("trained") != trial.total_steps or _normal(state.get("config") or {}) != _normal(trial.config):
+                _train(spec, trial, run_dir, show_progress, stop)
+                # the settings are recorded once the run trained with them; studies of an older model are void
+                state.update(trained=trial.total_steps, config=trial.config, studies={})
                 _write_state(run_dir, state)
             studies = state.setdefault("studies", {})
             for name, params in spec.studies.items():
@@ -102,35 +197,34 @@ def run_trial(spec: Spec, trial: Trial, show_progress: bool = False) -> dict[str
                     STUDIES[name](run_dir, params)
                     studies[name] = params
                     _write_state(run_dir, state)
-        except TrialInterrupted:
-            state.update(status="pending", error=None)
+        except TrialInterrupted as exc:
+            state.update(status="interrupted", error=str(exc))
             _write_state(run_dir, state)
             raise
         except RunDirLocked:
             raise
         except BaseException as exc:
+            if isinstance(exc, KeyboardInterrupt):
+                state.update(status="interrupted", error="interrupted (Ctrl-C); a rerun resumes it")
+                _write_state(run_dir, state)
+                raise
             state.update(status="failed", error=f"{type(exc).__name__}: {exc}", traceback=traceback.format_exc())
             _write_state(run_dir, state)
-            if isinstance(exc, KeyboardInterrupt):
-                raise
             return state
         state.update(status="done", finished=time.time(), error=None, traceback=None)
         _write_state(run_dir, state)
         return state
 
 
-def _train(spec: Spec, trial: Trial, run_dir: Path, show_progress: bool) -> None:
+def _train(spec: Spec, trial: Trial, run_dir: Path, show_progress: bool, stop: threading.Event | None) -> None:
     from qcsane.api import QCSANE
-    from qcsane.config import Config
     from qcsane.train import Trainer
 
-    info_file = run_dir / "config.json"
-    resume = (run_dir / "checkpoint.json").exists()
-    if resume:
-        info = json.loads(info_file.read_text()) if info_file.exists() else {}
-        recorded = info.get("config") or {}
-        if recorded != trial.config:
-            _extend(run_dir, trial, info)
+    resume = checkpoint.latest(run_dir) is not None
+    if resume:  # a larger budget (identity_problem allowed it): the run's config.json says so
+        info = json.loads((run_dir / "config.json").read_text())
+        if info.get("config", {}).get("epochs") != trial.config["epochs"]:
+            atomic_write_json(run_dir / "config.json", {**info, "config": trial.config})
     agent = QCSANE(trial.env, Config.from_dict(trial.config), spec.runtime)
     # no checkpoint yet means no epoch finished: nothing to keep, start afresh
     trainer = Trainer(
@@ -142,30 +236,11 @@ def _train(spec: Spec, trial: Trial, run_dir: Path, show_progress: bool) -> None
         overwrite=not resume,
         keep=(STATE,),
         snapshots=spec.snapshots,
+        stop=stop,
     )
     trainer.run(trial.total_steps)
     if trainer.t < trial.total_steps:
-        raise TrialInterrupted(f"{trial.dir} interrupted at step {trainer.t}; its checkpoint is saved")
-
-
-def _extend(run_dir: Path, trial: Trial, info: dict[str, Any]) -> None:
-    """A larger budget for a trained trial (only ``epochs`` differs): it continues from its checkpoint.
-
-    Exact (the rows equal those of a run with the larger budget from the start) when the
-    old budget ended at an epoch boundary, which is required.
-    """
-    recorded = info.get("config") or {}
-    differing = sorted(k for k in set(recorded) | set(trial.config) if recorded.get(k) != trial.config.get(k))
-    step = int(json.loads((run_dir / "checkpoint.json").read_text())["step"])
-    spe = int(trial.config["steps_per_epoch"])
-    if differing != ["epochs"] or step > trial.total_steps or step % spe:
-        why = (
-            f"differs in {', '.join(differing)}"
-            if differing != ["epochs"]
-            else f"stopped at step {step}, which a budget of {trial.total_steps} steps cannot continue exactly"
-        )
-        raise TrainingError(f"{run_dir} holds a run that {why}; move it away or change the spec")
-    atomic_write_json(run_dir / "config.json", {**info, "config": trial.config})
+        raise TrialInterrupted(f"interrupted at step {trainer.t}; its checkpoint is saved and a rerun resumes it")
 
 
 def _evaluate(run_dir: Path, params: dict[str, Any]) -> None:

@@ -1,10 +1,17 @@
-"""Checkpoints of a training run, and exact resume.
+"""Checkpoints of a training run, and exact resume; the one reader of their layout.
 
-A checkpoint folder ``checkpoint_<step>/`` holds the model with its optimisers
-(``state.pt``), the trainer's state (step, running episode, the epoch's statistics, every
-RNG) and the replay buffer; it is written whole before ``checkpoint.json`` points at it,
-so a crash leaves the previous checkpoint usable. Resume rebuilds the running episode by
-resetting the environment with that episode's seed and replaying its actions.
+A checkpoint is a folder ``checkpoint_<step>/`` holding the model with its optimisers and
+the trainer's state (``state.pt``: step, running episode, the epoch's statistics, the rows
+of ``metrics.csv``, every RNG) and the replay buffer (``buffer.npz``). It is written as one
+unit (:func:`qcsane.files.atomic_dir`: each file fsynced, the folder renamed into place, the
+directory fsynced), then ``checkpoint.json`` is switched to it (atomically, durably), and
+only then is the previous checkpoint removed. A folder the pointer names is never modified:
+a crash or a power cut at any moment leaves the pointer at a whole checkpoint.
+
+The checkpoint is the truth of a run: on resume ``metrics.csv`` is rewritten from its rows
+(so it can never lag or lead it) and TensorBoard events after its step are dropped. Resume
+rebuilds the running episode by resetting the environment with that episode's seed and
+replaying its actions.
 """
 
 from __future__ import annotations
@@ -13,19 +20,51 @@ import io
 import json
 import random
 import shutil
+from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 
 from qcsane.errors import TrainingError
-from qcsane.files import atomic_write_bytes, atomic_write_json, git_commit
+from qcsane.files import atomic_dir, atomic_write_json, git_commit, remove_tmp
 from qcsane.seeds import SeedStream, derive_seed
 
 if TYPE_CHECKING:
     from qcsane.train.loop import Trainer
 
 STATE_FORMAT = 1
+POINTER = "checkpoint.json"
+BUFFER, STATE = "buffer.npz", "state.pt"
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    """Where a run's latest checkpoint is and the step it was taken at."""
+
+    folder: Path
+    step: int
+
+    @property
+    def buffer(self) -> Path:
+        return self.folder / BUFFER
+
+    @property
+    def state(self) -> Path:
+        return self.folder / STATE
+
+
+def latest(run_dir: str | Path) -> Checkpoint | None:
+    """The checkpoint ``checkpoint.json`` names, or None when the run has none (or an unreadable pointer)."""
+    pointer = Path(run_dir) / POINTER
+    try:
+        where = json.loads(pointer.read_text())
+        return Checkpoint(Path(run_dir) / str(where["folder"]), int(where["step"]))
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise TrainingError(f"{pointer} is unreadable ({exc})") from exc
 
 
 def run_info(trainer: Trainer) -> dict[str, Any]:
@@ -70,32 +109,41 @@ def _trainer_state(t: Trainer) -> dict[str, Any]:
     }
 
 
+def _free_name(run_dir: Path, step: int) -> str:
+    name = base = f"checkpoint_{step:09d}"
+    k = 0
+    while (run_dir / name).exists():  # a folder of this step exists (perhaps the live one): never touch it
+        k += 1
+        name = f"{base}.{k}"
+    return name
+
+
 def save(t: Trainer) -> None:
-    """Write model, trainer state and buffer into a new folder, then switch the pointer to it."""
+    """Write a new checkpoint folder as one unit, switch the pointer to it, then remove the older ones."""
     assert t.run_dir is not None
-    folder = t.run_dir / f"checkpoint_{t.t:09d}"
-    folder.mkdir(parents=True, exist_ok=True)
-    t.buffer.save(folder / "buffer.npz")
-    buf = io.BytesIO()
-    torch.save({"model": t.agent.model_state(), "trainer": _trainer_state(t)}, buf)
-    atomic_write_bytes(folder / "state.pt", buf.getvalue())
-    atomic_write_json(t.run_dir / "checkpoint.json", {"folder": folder.name, "step": t.t})
+    if t.lock is not None:
+        t.lock.check()
+    state = io.BytesIO()
+    torch.save({"model": t.agent.model_state(), "trainer": _trainer_state(t)}, state)
+    name = _free_name(t.run_dir, t.t)
+    atomic_dir(t.run_dir / name, {BUFFER: t.buffer.save, STATE: lambda fh: fh.write(state.getvalue())})
+    atomic_write_json(t.run_dir / POINTER, {"folder": name, "step": t.t})
     for old in t.run_dir.glob("checkpoint_*"):
-        if old.name != folder.name:
+        if old.name != name and old.is_dir():
             shutil.rmtree(old, ignore_errors=True)
+    remove_tmp(t.run_dir)  # what interrupted writes left behind
 
 
 def load(t: Trainer) -> None:
     """Restore the trainer (and its model) from the run directory's last checkpoint."""
     assert t.run_dir is not None
-    pointer = t.run_dir / "checkpoint.json"
-    if not pointer.exists():
+    where = latest(t.run_dir)
+    if where is None:
         raise TrainingError(f"cannot resume: no checkpoint in {t.run_dir}")
     try:
-        folder = t.run_dir / json.loads(pointer.read_text())["folder"]
-        state = torch.load(folder / "state.pt", map_location="cpu", weights_only=False)
+        state = torch.load(where.state, map_location="cpu", weights_only=False)
         t.agent.load_model_state(state["model"])
-        t.buffer.load(folder / "buffer.npz")
+        t.buffer.load(where.buffer)
     except Exception as exc:
         raise TrainingError(f"cannot resume from {t.run_dir}: checkpoint unreadable ({exc})") from exc
     t.buffer.normalizer = t.agent.normalizer
@@ -123,4 +171,5 @@ def load(t: Trainer) -> None:
     t.obs, t.episode_actions = obs, list(ts["episode_actions"])
     t.ep_ret, t.ep_len = ts["ep_ret"], ts["ep_len"]
     t.env.action_space.np_random.bit_generator.state = rng["action_space"]
+    t.saved_at = t.t
     t.logger.resume(t.rows, t.t)

@@ -1,25 +1,62 @@
-"""One writer per run directory: a lock file that names its holder (pid, host, start time).
+"""One writer per run directory: a kernel lock on this host, a lease across hosts.
 
-Training holds the lock for its lifetime, and a sweep holds it over a trial's training and
-studies. A lock left behind by a dead process on this host is detected (its pid is gone,
-or belongs to a process that started later) and taken over; a lock held by a live process,
-or by any process on another host, is refused with a message naming the holder. The lock
-is re-entrant within one process (a sweep's trial, then the Trainer inside it).
+* ``run.lock`` is the file the kernel locks (``fcntl.flock``, exclusive, on an open file
+  descriptor). The kernel releases it when its holder dies, ``kill -9`` included, so on one
+  host the lock is never held twice and never outlives its holder. The file itself is never
+  deleted: deleting a lock file that another process has open would let two processes lock
+  two different files.
+* ``run.lease`` names the holder (pid, host, process start time, a random token) for
+  messages and for other hosts. It is written atomically when the lock is taken and its
+  ``heartbeat`` is refreshed every :data:`HEARTBEAT_S` seconds by a thread of the holder.
+  Another host, whose kernel knows nothing of this host's lock (e.g. NFS without lock
+  forwarding), treats a lease whose heartbeat is older than the lease timeout
+  (``QCSANE_LEASE_TIMEOUT`` seconds, default :data:`DEFAULT_TIMEOUT_S`) as stale and may
+  take over; a fresh one is refused. Without a shared kernel lock two hosts can still race
+  for a free directory in the instant between reading and writing the lease: the lease
+  narrows that window (the loser sees the winner's token and backs off) but cannot close it.
+
+Only the owner (its token) refreshes or removes the lease. A holder that finds its lease
+taken over (it stalled past the timeout, e.g. a suspended machine) stops writing:
+:meth:`RunLock.check` raises. The lock is re-entrant within one process (a sweep's trial,
+then the Trainer inside it).
 """
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import socket
+import threading
 import time
+import uuid
 from pathlib import Path
 from typing import Any
 
 from qcsane.errors import TrainingError
+from qcsane.files import atomic_write_json
 
 LOCK_NAME = "run.lock"
-_HELD: dict[str, int] = {}  # lock path -> re-entry count, for this process
+LEASE_NAME = "run.lease"
+HEARTBEAT_S = 10.0
+"""Seconds between two refreshes of a held lease."""
+DEFAULT_TIMEOUT_S = 120.0
+"""A lease on another host whose heartbeat is older than this is stale (QCSANE_LEASE_TIMEOUT overrides)."""
+_HELD: dict[str, RunLock] = {}  # lock path -> the lock this process holds on it
+_GUARD = threading.Lock()
+
+
+def lease_timeout() -> float:
+    """The lease timeout in seconds (``QCSANE_LEASE_TIMEOUT``, default 120)."""
+    return float(os.environ.get("QCSANE_LEASE_TIMEOUT", DEFAULT_TIMEOUT_S))
+
+
+def describe(holder: dict[str, Any]) -> str:
+    """'pid P on HOST (since T, last heartbeat N s ago)'."""
+    since = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(float(holder.get("since", holder.get("time", 0)))))
+    beat = holder.get("heartbeat")
+    age = f", last heartbeat {time.time() - float(beat):.0f} s ago" if beat is not None else ""
+    return f"pid {holder.get('pid')} on {holder.get('host')} (since {since}{age})"
 
 
 class RunDirLocked(TrainingError):
@@ -27,10 +64,8 @@ class RunDirLocked(TrainingError):
 
     def __init__(self, run_dir: Path, holder: dict[str, Any]) -> None:
         self.run_dir, self.holder = run_dir, holder
-        since = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(float(holder.get("time", 0))))
         super().__init__(
-            f"run directory {run_dir} is in use by pid {holder.get('pid')} on {holder.get('host')} "
-            f"(since {since}); wait for it to finish or stop it first"
+            f"run directory {run_dir} is in use by {describe(holder)}; wait for it to finish or stop it first"
         )
 
 
@@ -43,83 +78,160 @@ def _process_start(pid: int) -> str | None:
     return stat.rsplit(")", 1)[1].split()[19]
 
 
-def _me() -> dict[str, Any]:
-    pid = os.getpid()
-    return {"pid": pid, "host": socket.gethostname(), "start": _process_start(pid), "time": time.time()}
+def read_lease(run_dir: Path) -> dict[str, Any] | None:
+    """The holder a directory's lease names (or an older version's lock file), or None."""
+    for name in (LEASE_NAME, LOCK_NAME):  # older versions wrote the holder into run.lock itself
+        try:
+            holder = json.loads((Path(run_dir) / name).read_text())
+        except (OSError, ValueError):
+            continue
+        if isinstance(holder, dict) and "pid" in holder:
+            return holder
+    return None
 
 
-def holder_of(run_dir: Path) -> dict[str, Any] | None:
-    """The live holder of ``run_dir``'s lock, or None when it is free (or its holder is dead)."""
-    try:
-        holder = json.loads((Path(run_dir) / LOCK_NAME).read_text())
-    except (OSError, ValueError):
-        return None
+def lock_state(run_dir: Path) -> tuple[str, dict[str, Any] | None]:
+    """('free' | 'live' | 'stale', the holder): for status and messages; taking the lock decides.
+
+    On this host a holder is live while its process is (pid and start time); on another host
+    while its heartbeat is younger than the lease timeout.
+    """
+    holder = read_lease(run_dir)
+    if holder is None:
+        return "free", None
+    if str((Path(run_dir) / LOCK_NAME).resolve()) in _HELD:
+        return "live", holder
     if holder.get("host") != socket.gethostname():
-        return holder  # cannot check a process on another host: assume it lives
+        beat = float(holder.get("heartbeat", holder.get("time", 0)))
+        return ("live" if time.time() - beat < lease_timeout() else "stale"), holder
     pid = int(holder.get("pid", -1))
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
-        return None
+        return "stale", holder
     except PermissionError:
-        return holder
+        return "live", holder
     start = holder.get("start")
     if start is not None and _process_start(pid) not in (None, start):
-        return None  # the pid was reused by a later process
-    return holder
+        return "stale", holder  # the pid was reused by a later process
+    return "live", holder
+
+
+def holder_of(run_dir: Path) -> dict[str, Any] | None:
+    """The live holder of ``run_dir``'s lock, or None when it is free or stale."""
+    state, holder = lock_state(run_dir)
+    return holder if state == "live" else None
 
 
 class RunLock:
     """``with RunLock(dir):`` or ``acquire()`` / ``release()``; the directory is created if needed."""
 
-    def __init__(self, run_dir: str | Path) -> None:
+    def __init__(self, run_dir: str | Path, heartbeat_s: float = HEARTBEAT_S) -> None:
         self.run_dir = Path(run_dir)
         self.path = self.run_dir / LOCK_NAME
+        self.heartbeat_s = heartbeat_s
         self.held = False
+        self.lost: dict[str, Any] | None = None  # the holder that took our lease over
+        self._fd: int | None = None
+        self._token = ""
+        self._count = 0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def _key(self) -> str:
+        return str(self.path.resolve())
 
     def acquire(self) -> RunLock:
         if self.held:
             return self
-        key = str(self.path.resolve())
-        if _HELD.get(key):
-            _HELD[key] += 1
-            self.held = True
-            return self
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        for _ in range(3):
-            try:
-                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
-            except FileExistsError:
-                holder = holder_of(self.run_dir)
-                if holder is not None:
-                    raise RunDirLocked(self.run_dir, holder) from None
-                self._take_over_stale()
-                continue
-            with os.fdopen(fd, "w") as fh:
-                json.dump(_me(), fh)
-            _HELD[key] = 1
-            self.held = True
-            return self
-        raise TrainingError(f"could not lock {self.run_dir}: its lock file keeps changing")
+        with _GUARD:
+            owner = _HELD.get(self._key())
+            if owner is not None:  # re-entry: this process holds it through another RunLock
+                owner._count += 1
+                self._owner, self.held = owner, True
+                return self
+            self._take()
+            self._owner, self._count, self.held = self, 1, True
+            _HELD[self._key()] = self
+        return self
 
-    def _take_over_stale(self) -> None:
-        # rename first: of two processes taking over the same stale lock, only one rename succeeds
-        stale = self.path.with_name(f".{LOCK_NAME}.stale.{os.getpid()}")
+    def _take(self) -> None:
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
         try:
-            os.replace(self.path, stale)
-        except FileNotFoundError:
-            return
-        stale.unlink(missing_ok=True)
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise RunDirLocked(self.run_dir, read_lease(self.run_dir) or {"pid": "?", "host": "?"}) from None
+        try:
+            state, holder = lock_state(self.run_dir)
+            # we hold this host's lock, so a holder on this host is gone, unless it is an older
+            # version that did not take the kernel lock (no token); a fresh lease elsewhere is live
+            if state == "live" and holder is not None:
+                if holder.get("host") != socket.gethostname() or "token" not in holder:
+                    raise RunDirLocked(self.run_dir, holder)
+            self._token = uuid.uuid4().hex
+            now = time.time()
+            pid = os.getpid()
+            me = {"pid": pid, "host": socket.gethostname(), "start": _process_start(pid), "since": now}
+            self._lease = {**me, "heartbeat": now, "token": self._token}
+            atomic_write_json(self.run_dir / LEASE_NAME, self._lease)
+            theirs = read_lease(self.run_dir)
+            if theirs is not None and theirs.get("token") != self._token:  # another host wrote in between
+                raise RunDirLocked(self.run_dir, theirs)
+        except BaseException:
+            fcntl.flock(fd, fcntl.LOCK_UN)
+            os.close(fd)
+            raise
+        self._fd = fd
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._beat, name=f"qcsane-lease:{self.run_dir}", daemon=True)
+        self._thread.start()
+
+    def _beat(self) -> None:
+        while not self._stop.wait(self.heartbeat_s):
+            holder = read_lease(self.run_dir)
+            if holder is None or holder.get("token") != self._token:
+                self.lost = holder or {"pid": "?", "host": "?"}
+                return
+            try:
+                atomic_write_json(self.run_dir / LEASE_NAME, {**self._lease, "heartbeat": time.time()})
+            except OSError:
+                continue  # a full or flaky disk: try again at the next beat
+
+    def check(self) -> None:
+        """Raise if this process's lease was taken over by another: it must not write any more."""
+        owner = getattr(self, "_owner", self)
+        if owner.lost is not None:
+            raise TrainingError(
+                f"lost the lock of {self.run_dir} to {describe(owner.lost)} (this process stalled longer than the "
+                "lease timeout); stopping without writing"
+            )
 
     def release(self) -> None:
         if not self.held:
             return
         self.held = False
-        key = str(self.path.resolve())
-        _HELD[key] -= 1
-        if _HELD[key] == 0:
-            del _HELD[key]
-            self.path.unlink(missing_ok=True)
+        with _GUARD:
+            owner = self._owner
+            owner._count -= 1
+            if owner._count > 0:
+                return
+            _HELD.pop(owner._key(), None)
+            owner._drop()
+
+    def _drop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
+        holder = read_lease(self.run_dir)
+        if holder is not None and holder.get("token") == self._token:
+            (self.run_dir / LEASE_NAME).unlink(missing_ok=True)  # only the owner removes its lease
+        if self._fd is not None:
+            fcntl.flock(self._fd, fcntl.LOCK_UN)
+            os.close(self._fd)
+            self._fd = None
 
     def __enter__(self) -> RunLock:
         return self.acquire()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -35,15 +36,38 @@ class RunLogger:
         return self._writer
 
     def resume(self, rows: list[dict[str, Any]], step: int) -> None:
-        """Continue after a checkpoint: keep its rows, drop TensorBoard events written after it."""
-        self.rows = list(rows)
-        self._purge_step = step
+        """Continue after a checkpoint: its rows are metrics.csv now; TensorBoard events after its step are dropped.
 
-    def start(self, total: int, step: int) -> None:
+        Rows written after the checkpoint by the run that crashed are discarded with it: the
+        resumed run writes them again.
+        """
+        self.rows = list(rows)
+        self._purge_step = step + 1
+        if self.run_dir is not None:
+            if self.rows:
+                write_csv(self.run_dir / "metrics.csv", self.rows)
+            else:
+                (self.run_dir / "metrics.csv").unlink(missing_ok=True)
+
+    def sync(self) -> None:
+        """Flush the TensorBoard events and make them durable (fsync)."""
+        if self._writer is None or self.run_dir is None:
+            return
+        self._writer.flush()
+        for events in (self.run_dir / "tensorboard").glob("events.out.tfevents.*"):
+            fd = os.open(events, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+
+    def start(self, total: int, step: int, warmup: int = 0) -> None:
+        """``warmup``: the steps of random actions (no policy, usually no updates), far faster than the rest."""
         if not self.progress_enabled:
             return
         if not sys.stdout.isatty():
             self._plain = {"total": total, "every": max(total // 20, 1), "t0": time.perf_counter(), "s0": step}
+            self._plain["warmup"] = warmup
             return
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
@@ -63,13 +87,16 @@ class RunLogger:
             self._progress.update(self._task, completed=step)
         elif self._plain is not None and step % self._plain["every"] == 0:
             p, now = self._plain, time.perf_counter()
-            # the rate of the last interval: random start steps are far faster than steps with updates
+            # the rate of the last interval: random start steps are far faster than steps with updates,
+            # so an interval of the warm-up says nothing of the time left
             rate = (step - p["s0"]) / max(now - p["t0"], 1e-9)
+            warm = step <= p["warmup"]
             p["t0"], p["s0"] = now, step
             left = (p["total"] - step) / max(rate, 1e-9)
+            when = "time left known after it" if warm else f"about {left / 60:.1f} min left"
             print(
-                f"train: step {step}/{p['total']} ({100 * step / p['total']:.0f}%), {rate:.1f} steps/s, "
-                f"about {left / 60:.1f} min left",
+                f"train: step {step}/{p['total']} ({100 * step / p['total']:.0f}%), {rate:.1f} steps/s"
+                f"{' (random warm-up)' if warm else ''}, {when}",
                 flush=True,
             )
 

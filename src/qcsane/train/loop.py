@@ -15,6 +15,7 @@ mid-episode exactly by resetting it with that seed and replaying the episode's a
 
 from __future__ import annotations
 
+import json
 import random
 import shutil
 import signal
@@ -30,11 +31,11 @@ from qcsane.buffer import ReplayBuffer
 from qcsane.envs import EnvLike, EnvSource, env_source
 from qcsane.errors import TrainingError
 from qcsane.evaluation import epoch_test_episodes, heldout_test_episodes, run_episodes
-from qcsane.files import atomic_write_json
+from qcsane.files import atomic_write_json, is_tmp
 from qcsane.model import Model
 from qcsane.seeds import SeedStream, derive_seed
 from qcsane.train import checkpoint, diagnostics
-from qcsane.train.lock import LOCK_NAME, RunLock
+from qcsane.train.lock import LEASE_NAME, LOCK_NAME, RunLock
 from qcsane.train.logger import RunLogger
 
 SNAPSHOTS = "models"
@@ -50,6 +51,8 @@ class Trainer:
     ``trial.json``): they do not make the directory a run, and overwrite keeps them.
     ``snapshots`` keeps every epoch's model as ``models/model_<step>.pt`` (to compare models
     of several runs at matched quality later); by default only the best and the last are kept.
+    ``stop``: an event another thread sets to stop the run as Ctrl-C does (at the end of the
+    current step and update round, with a checkpoint), e.g. Ray Tune stopping a trial.
     """
 
     def __init__(
@@ -63,16 +66,21 @@ class Trainer:
         tensorboard: bool = True,
         keep: tuple[str, ...] = (),
         snapshots: bool = False,
+        stop: threading.Event | None = None,
     ) -> None:
         self.agent, self.config = agent, agent.config
         self.snapshots = snapshots
+        self.stop_event = stop
         self.run_dir = Path(run_dir) if run_dir is not None else None
         # held from here until run() ends (or close()): no second writer, not even --overwrite
         self.lock = RunLock(self.run_dir) if self.run_dir is not None else None
-        keep = (LOCK_NAME, *keep)
+        keep = (LOCK_NAME, LEASE_NAME, *keep)
         if self.run_dir is not None and _has_files(self.run_dir, keep) and not resume:
             if not overwrite:
-                raise TrainingError(f"run directory {self.run_dir} exists; pass resume or overwrite")
+                raise TrainingError(
+                    f"run directory {self.run_dir} exists; continue it (--resume, resume=True) "
+                    "or replace it (--overwrite, overwrite=True)"
+                )
             if not (self.run_dir / "config.json").exists():
                 raise TrainingError(f"{self.run_dir} is not empty and not a run directory; refusing to delete it")
         if self.lock is not None:
@@ -110,6 +118,7 @@ class Trainer:
         self.train_returns: list[float] = []
         self.best_return = -np.inf
         self.elapsed = 0.0
+        self.saved_at = -1  # the step of the last checkpoint this trainer wrote or resumed from
         self._stop = False
         self.logger = RunLogger(self.run_dir, progress=progress, tensorboard=tensorboard)
         if resume:
@@ -124,17 +133,27 @@ class Trainer:
         total = int(total_steps) if total_steps is not None else c.total_steps
         if total < 1:
             raise TrainingError(f"total_steps must be positive, got {total}")
+        last = int(self.rows[-1]["step"]) if self.rows else 0
+        if last == self.t and self.t % c.steps_per_epoch and total > self.t:
+            raise TrainingError(
+                f"this run's budget ended inside an epoch, with a test at step {self.t}; a run with a budget of "
+                f"{total} steps would not have tested there, so it cannot continue exactly: start a new run"
+            )
         previous = signal.getsignal(signal.SIGINT)
         in_main = _in_main_thread()
         if in_main:
             signal.signal(signal.SIGINT, self._request_stop)
         if self.lock is not None:
             self.lock.acquire()  # again, if run() is called a second time
+        self._record_budget(total)
         start, start_t = time.perf_counter(), self.t
         run_start, base_elapsed = start, self.elapsed
-        self.logger.start(total, self.t)
+        self.logger.start(total, self.t, c.start_steps)
         try:
             while self.t < total and not self._stop:
+                if self.stop_event is not None and self.stop_event.is_set():
+                    self._stop = True
+                    break
                 t = self.t
                 if t <= c.start_steps:
                     action = self.env.action_space.sample()
@@ -171,14 +190,23 @@ class Trainer:
                     if callback is not None and callback(row) is False:
                         break
             if self._stop and self.run_dir is not None:
-                self.elapsed = base_elapsed + time.perf_counter() - run_start
-                checkpoint.save(self)
+                if self.saved_at != self.t:  # else the epoch's checkpoint holds this very state: never rewrite it
+                    self.elapsed = base_elapsed + time.perf_counter() - run_start
+                    self._save_checkpoint()
                 self.logger.message(f"interrupted at step {self.t}: checkpoint saved in {self.run_dir}")
         finally:
             if in_main:
                 signal.signal(signal.SIGINT, previous)
             self.logger.close()
             self.close()
+
+    def _record_budget(self, total: int) -> None:
+        """config.json says how many steps the run is to last (what ``qcsane info`` shows)."""
+        if self.run_dir is None or not (self.run_dir / "config.json").exists():
+            return
+        info = json.loads((self.run_dir / "config.json").read_text())
+        if info.get("total_steps") != total:
+            atomic_write_json(self.run_dir / "config.json", {**info, "total_steps": total})
 
     def close(self) -> None:
         """Release the run directory (run() does this when it returns)."""
@@ -242,19 +270,29 @@ class Trainer:
         improved = row["eval_return_selected"] > self.best_return
         if improved:
             self.best_return = row["eval_return_selected"]
+        # metrics and models first, the checkpoint last: a crash in between resumes from the previous
+        # checkpoint, which rewrites metrics.csv from its own rows and redoes this epoch
+        self.logger.epoch(row)
         if self.run_dir is not None:
+            assert self.lock is not None
+            self.lock.check()
             agent.save(self.run_dir / "model_last.pt")
             if improved:
                 agent.save(self.run_dir / "model_best.pt")
             if self.snapshots:
                 agent.save(self.run_dir / SNAPSHOTS / f"model_{self.t:09d}.pt")
-            checkpoint.save(self)
-        self.logger.epoch(row)
+            self._save_checkpoint()
         return row
+
+    def _save_checkpoint(self) -> None:
+        self.logger.sync()  # the TensorBoard events up to this step are on disk before the checkpoint is
+        checkpoint.save(self)
+        self.saved_at = self.t
 
 
 def _has_files(folder: Path, keep: tuple[str, ...]) -> bool:
-    return folder.exists() and any(p.name not in keep for p in folder.iterdir())
+    """Whether ``folder`` holds anything but ``keep`` and what interrupted writes left (temporary files)."""
+    return folder.exists() and any(p.name not in keep and not is_tmp(p.name) for p in folder.iterdir())
 
 
 def _clear(folder: Path, keep: tuple[str, ...]) -> None:
