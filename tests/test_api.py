@@ -116,7 +116,7 @@ def test_missing_corrupt_and_mismatched_models_are_refused(tmp_path) -> None:
 
 @pytest.mark.parametrize(
     "env_id, match",
-    [("NoSuchEnv-v0", "cannot make environment"), ("CartPole-v1", "action space must be a 1-D Box")],
+    [("NoSuchEnv-v0", "is not a registered Gymnasium id"), ("CartPole-v1", "action space must be a 1-D Box")],
 )
 def test_unusable_environments_are_refused(env_id, match) -> None:
     with pytest.raises(EnvError, match=match):

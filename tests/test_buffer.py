@@ -32,7 +32,7 @@ def test_normalize_clips_and_scales() -> None:
 
 
 def test_buffer_ring_samples_and_round_trip(tmp_path) -> None:
-    buf = ReplayBuffer(3, 2, capacity=5, norm_update_every=2)
+    buf = ReplayBuffer(3, 2, capacity=5, normalizer=RunningNormalizer(3, update_every=2))
     for i in range(7):
         buf.store(np.full(3, i), np.full(2, i), float(i), np.full(3, i + 1), i == 6)
     assert len(buf) == 5 and buf.ptr == 2
@@ -40,17 +40,17 @@ def test_buffer_ring_samples_and_round_trip(tmp_path) -> None:
     batch = buf.sample(64, np.random.default_rng(0))
     assert batch["obs"].shape == (64, 3) and np.all(np.abs(batch["obs"]) <= 3)
     np.testing.assert_allclose(batch["obs"], buf.normalizer.normalize(batch["obs"] * 0 + batch["rew"][:, None]))
-    buf.save(tmp_path / "b.npz")
-    other = ReplayBuffer(3, 2, capacity=5, norm_update_every=2)
+    with open(tmp_path / "b.npz", "wb") as fh:
+        buf.save(fh)
+    other = ReplayBuffer(3, 2, capacity=5, normalizer=RunningNormalizer(3))  # the statistics are the model's
     other.load(tmp_path / "b.npz")
     for k in ReplayBuffer.FIELDS:
         np.testing.assert_array_equal(getattr(other, k), getattr(buf, k))
-    np.testing.assert_array_equal(other.normalizer.mean, buf.normalizer.mean)
     assert other.ptr == buf.ptr
     with pytest.raises(ValueError, match="does not match"):
-        ReplayBuffer(3, 2, capacity=6).load(tmp_path / "b.npz")
+        ReplayBuffer(3, 2, capacity=6, normalizer=RunningNormalizer(3)).load(tmp_path / "b.npz")
 
 
 def test_sampling_an_empty_buffer_is_refused() -> None:
     with pytest.raises(RuntimeError, match="empty"):
-        ReplayBuffer(1, 1, 4).sample(2, np.random.default_rng(0))
+        ReplayBuffer(1, 1, 4, RunningNormalizer(1)).sample(2, np.random.default_rng(0))

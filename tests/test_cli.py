@@ -63,7 +63,7 @@ def test_train_info_evaluate_resume(tmp_path, capsys) -> None:
     assert "agent 0 (selected)" in printed and json.loads(printed.strip().splitlines()[-1])["returns"]
     # an existing run directory is refused with one line
     assert main(TRAIN + ["--out", str(out)]) == 2
-    assert "exists; pass resume or overwrite" in capsys.readouterr().err
+    assert "exists; continue it (--resume, resume=True) or replace it (--overwrite" in capsys.readouterr().err
     # resume of a finished run trains no further and keeps its metrics
     metrics = read_csv(out / "metrics.csv")
     assert main(["train", "--resume", str(out), "--no-progress"]) == 0
@@ -99,9 +99,9 @@ def test_flags_override_config_file_which_overrides_the_variant(tmp_path) -> Non
     args = build_parser().parse_args(["train", "--variant", "sac", "--total-steps", "25000"])
     cfg, _ = config_from_args(args)
     assert (cfg.actor, cfg.epochs) == ("mlp", 3)
-    # an older config file's runtime keys set the runtime, and flags override them
-    (tmp_path / "old.json").write_text('{"device": "cpu", "compile": false, "seed": 1}')
-    args = build_parser().parse_args(["train", "--config", str(tmp_path / "old.json"), "--device", "auto"])
+    # a run's config.json works as a config file; the runtime comes from its flags alone
+    (tmp_path / "run.json").write_text('{"config": {"seed": 1}, "runtime": {"device": "cpu"}}')
+    args = build_parser().parse_args(["train", "--config", str(tmp_path / "run.json"), "--backend", "stacked"])
     cfg, runtime = config_from_args(args)
     assert cfg.seed == 1 and (runtime.device, runtime.backend) == ("auto", "stacked")
 
@@ -110,7 +110,7 @@ def test_flags_override_config_file_which_overrides_the_variant(tmp_path) -> Non
     "argv, message",
     [
         (["train", "--env", "CartPole-v1", "--out", "{tmp}/a"], "action space must be a 1-D Box"),
-        (["train", "--env", "Nope-v0", "--out", "{tmp}/b"], "cannot make environment"),
+        (["train", "--env", "Nope-v0", "--out", "{tmp}/b"], "is not a registered Gymnasium id"),
         (["train", "--env", "InvertedPendulum-v5", "--n-agents", "0", "--out", "{tmp}/c"], "n_agents"),
         (["train", "--env", "InvertedPendulum-v5", "--quantiles", "0.1", "1.5", "--out", "{tmp}/d"], "quantiles"),
         (["train", "--resume", "{tmp}/none"], "no config.json"),

@@ -81,11 +81,3 @@ def test_runtime_is_validated_and_not_part_of_the_config() -> None:
         with pytest.raises(ConfigError, match=match):
             Runtime(**kwargs)
     assert "device" not in Config().to_dict() and "compile" not in Config().to_dict()
-
-
-def test_older_configs_with_runtime_fields_still_load() -> None:
-    """Runs written before the runtime split stored device, fast and compile among the fields."""
-    old = {**Config(seed=4).to_dict(), "device": "cpu", "fast": True, "compile": False}
-    assert Config.from_dict(old) == Config(seed=4)
-    assert Runtime.from_legacy(old) == Runtime(device="cpu", backend="stacked")
-    assert Runtime.from_legacy({}) == Runtime()

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import torch
 
-from qcsane import Config, Model
-from qcsane import evaluation as evaluation_mod
-from qcsane.buffer import ReplayBuffer
+from qcsane import QCSANE, Config, Model
+from qcsane import seeds as seeds_mod
+from qcsane.buffer import ReplayBuffer, RunningNormalizer
 from qcsane.envs import SpaceSpec
 from qcsane.evaluation import epoch_test_episodes, heldout_test_episodes
 from qcsane.files import read_csv
@@ -29,14 +29,14 @@ def test_heldout_seeds_are_disjoint_from_the_selection_seeds() -> None:
 
 
 def test_a_heldout_seed_equal_to_a_selection_seed_is_skipped(monkeypatch) -> None:
-    real = evaluation_mod.derive_seed
+    real = seeds_mod.derive_seed
 
     def colliding(run_seed, stream, *keys):  # the held-out stream's first seed equals selection episode 1's
         if stream == SeedStream.HELDOUT_EPISODE and keys == (0, 0):
             return real(run_seed, SeedStream.TEST_EPISODE, 0, 1)
         return real(run_seed, stream, *keys)
 
-    monkeypatch.setattr(evaluation_mod, "derive_seed", colliding)
+    monkeypatch.setattr(seeds_mod, "derive_seed", colliding)
     selection = {ep.seed for ep in epoch_test_episodes(1, 3, 0, 0)}
     heldout = [ep.seed for ep in heldout_test_episodes(0, 3, 0, 0)]
     assert len(heldout) == 3 and not selection & set(heldout)
@@ -151,7 +151,7 @@ def test_action_gradient_and_diversity_of_hand_built_agents() -> None:
 
 
 def test_diagnostic_states_come_from_their_own_stream() -> None:
-    buf = ReplayBuffer(2, 1, 100)
+    buf = ReplayBuffer(2, 1, 100, RunningNormalizer(2))
     for k in range(100):
         buf.store(np.array([k, -k], dtype=np.float32), np.zeros(1), 0.0, np.zeros(2), False)
     a, b = diagnostics.diagnostic_states(buf, 0, 3), diagnostics.diagnostic_states(buf, 0, 3)
@@ -178,7 +178,7 @@ def test_learned_alpha_moves_toward_its_target(batch, cpu, target, direction) ->
         target_entropy_per_dim=target,
         alpha_lr=1e-2,
     )
-    model = Model(spec, cfg, cpu)
+    model = QCSANE(spec, cfg, cpu)
     alphas = [model.alpha]
     for step in range(20):
         model.update(batch(spec, 16, seed=step))

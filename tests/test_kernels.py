@@ -6,15 +6,16 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from qcsane import Config, Model
+from qcsane import QCSANE, Config
+from qcsane.accelerate import set_mode
 from qcsane.envs import SpaceSpec
 from qcsane.fast import kernels, spiking
 from qcsane.fast.dense import dense_layer
-from qcsane.fast.mode import Mode
+from qcsane.fast.mode import Mode, update_scope
 from qcsane.fast.spiking import encoder_step_weights
 from qcsane.neurons import NEURONS, receptive_fields
 from qcsane.nn.actors import SpikingActor
-from qcsane.reference import PopSANAgent, PseudoEncoderSpike
+from qcsane.reference.update import PopSANAgent, PseudoEncoderSpike
 from qcsane.runtime import Runtime
 
 COMPILE = [False, pytest.param(True, marks=pytest.mark.slow)]
@@ -80,7 +81,7 @@ def reference_agents(actor: SpikingActor) -> list[PopSANAgent]:
 def test_layerwise_mean_path_gradients_match_the_stepwise_reference(compiled) -> None:
     """Every parameter's gradient, 3 agents, firing-heavy weights (float64, so no spike flips)."""
     torch.manual_seed(3)
-    fast = SpikingActor(3, 5, 2, hidden_sizes=(16, 12), mode=Mode(compiled=compiled)).double()
+    fast = set_mode(SpikingActor(3, 5, 2, hidden_sizes=(16, 12)), Mode(compiled=compiled)).double()
     with torch.no_grad():
         for p in fast.snn.parameters():
             p.mul_(3.0)
@@ -106,8 +107,8 @@ def test_receptive_fields_and_encoder_agree_with_the_reference() -> None:
     assert receptive_fields(obs, actor.encoder_mean, actor.encoder_std).shape == (2, 6, 40)
 
 
-def test_fixed_shapes_scope_compiles_passes_without_gradient(monkeypatch) -> None:
-    """Passes without gradient use eager kernels unless inside fixed_shapes (then restored)."""
+def test_update_scope_compiles_passes_without_gradient(monkeypatch) -> None:
+    """Passes without gradient use eager kernels unless inside the update's scope (then restored)."""
     calls: list[tuple[str, bool]] = []
     real = kernels.Kernel.__call__
 
@@ -116,13 +117,13 @@ def test_fixed_shapes_scope_compiles_passes_without_gradient(monkeypatch) -> Non
         return real(self, False, *args)
 
     monkeypatch.setattr(kernels.Kernel, "__call__", spy)
-    actor = SpikingActor(1, 3, 1, hidden_sizes=(8,), mode=Mode(compiled=True))
+    actor = set_mode(SpikingActor(1, 3, 1, hidden_sizes=(8,)), Mode(compiled=True))
     obs = torch.randn(1, 2, 3)
     with torch.no_grad():
         actor(obs)
         assert calls and not any(c for _, c in calls)
         calls.clear()
-        with actor.fixed_shapes():
+        with update_scope():
             actor(obs)
         assert calls and all(c for _, c in calls)
         calls.clear()
@@ -178,7 +179,7 @@ def test_compiled_kernels_serve_many_shapes_without_recompiling_each() -> None:
     counts = []
     for n, hidden, batch in [(2, (12, 10), 8), (3, (16, 11), 12), (4, (9, 7), 6)]:
         config = Config(n_agents=n, hidden_sizes=hidden, batch_size=batch, replay_size=64)
-        agent = Model(spec, config, Runtime(device="cpu", backend="compiled"))
+        agent = QCSANE(spec, config, Runtime(device="cpu", backend="compiled"))
         rng = torch.Generator().manual_seed(n)
         agent.update(
             {

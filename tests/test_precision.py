@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from qcsane import Config, Model, Runtime
+from qcsane import QCSANE, Config, Runtime
 from qcsane.errors import ConfigError
 
 SMALL = dict(hidden_sizes=(64, 64), batch_size=64, replay_size=128, seed=6)
@@ -15,7 +15,7 @@ def parameter_change_error(walker_spec, batch, precision: str, backend: str = "s
     """One update from identical state in fp32 and in ``precision``: |dtheta_p - dtheta_32| / |dtheta_32|."""
     runs = {}
     for p in ("fp32", precision):
-        model = Model(walker_spec, Config(**SMALL), Runtime("cpu", backend if p == precision else "stacked", p))
+        model = QCSANE(walker_spec, Config(**SMALL), Runtime("cpu", backend if p == precision else "stacked", p))
         before = [t.detach().clone() for t in (*model.actor_params, *model.critic_params)]
         torch.manual_seed(0)
         model.update(batch(walker_spec, 64), model.draw_noise(64))
@@ -35,8 +35,8 @@ def test_bf16_update_is_close_to_fp32(walker_spec, batch) -> None:
 
 
 def test_bf16_forward_is_close_and_spikes_mostly_agree(walker_spec) -> None:
-    fp32 = Model(walker_spec, Config(**SMALL), Runtime("cpu", "stacked", "fp32"))
-    bf16 = Model(walker_spec, Config(**SMALL), Runtime("cpu", "stacked", "bf16"))
+    fp32 = QCSANE(walker_spec, Config(**SMALL), Runtime("cpu", "stacked", "fp32"))
+    bf16 = QCSANE(walker_spec, Config(**SMALL), Runtime("cpu", "stacked", "bf16"))
     obs = torch.randn(3, 128, walker_spec.obs_dim).clamp(-3, 3)
     with torch.no_grad():
         a32, _ = fp32.actor(obs, deterministic=True, with_logprob=False)
@@ -61,8 +61,8 @@ def test_tf32_needs_cuda() -> None:
 def test_whole_update_compile_computes_the_same_update(walker_spec, batch, alpha_auto) -> None:
     """compiled-update runs the stacked code under torch.compile: the same update (float64), two agents selected."""
     config = Config(hidden_sizes=(32, 32), batch_size=16, replay_size=64, seed=8, alpha_auto=alpha_auto)
-    plain = Model(walker_spec, config, Runtime("cpu", "stacked")).to(torch.float64)
-    whole = Model(walker_spec, config, Runtime("cpu", "compiled-update")).to(torch.float64)
+    plain = QCSANE(walker_spec, config, Runtime("cpu", "stacked")).to(torch.float64)
+    whole = QCSANE(walker_spec, config, Runtime("cpu", "compiled-update")).to(torch.float64)
     for step in range(3):
         plain.selected = whole.selected = step % 2
         data, noise = batch(walker_spec, 16, seed=step), plain.draw_noise(16)

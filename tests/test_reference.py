@@ -9,7 +9,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from qcsane import Config, Model
+from qcsane import QCSANE, Config, Model
+from qcsane.bench import reference_of
 from qcsane.reference import ReferenceQCSANE
 
 
@@ -51,9 +52,9 @@ def test_stacked_update_equals_reference_update(walker_spec, batch, cpu, preset,
     cfg = Config.preset(
         preset, critic_loss=loss, hidden_sizes=(48, 40), batch_size=24, replay_size=100, seed=2, alpha_auto=auto
     )
-    model = Model(walker_spec, cfg, cpu).to(torch.float64)
+    model = QCSANE(walker_spec, cfg, cpu).to(torch.float64)
     model.selected = cfg.n_agents - 1
-    ref = ReferenceQCSANE(model)
+    ref = reference_of(model)
     train_both(model, ref, batch)
     if auto:  # the learned alpha moved, and both moved it alike
         assert model.alpha != cfg.alpha and ref.log_alpha is not None
@@ -63,8 +64,8 @@ def test_stacked_update_equals_reference_update(walker_spec, batch, cpu, preset,
 @pytest.mark.parametrize("change", [dict(gamma=0.98), dict(alpha=0.1), dict(quantiles=(0.1, 0.5, 0.8))])
 def test_a_wrong_formula_is_caught(walker_spec, batch, cpu, change) -> None:
     """The comparison can fail: a reference computing another target or loss is told apart."""
-    model = Model(walker_spec, Config(hidden_sizes=(16, 16), batch_size=24, replay_size=32), cpu).to(torch.float64)
-    ref = ReferenceQCSANE(model)
+    model = QCSANE(walker_spec, Config(hidden_sizes=(16, 16), batch_size=24, replay_size=32), cpu).to(torch.float64)
+    ref = reference_of(model)
     ref.config = ref.config.replace(**change)
     ref.kappa = torch.tensor(ref.config.quantiles, dtype=torch.float64)
     with pytest.raises(AssertionError):
@@ -73,8 +74,8 @@ def test_a_wrong_formula_is_caught(walker_spec, batch, cpu, change) -> None:
 
 def test_a_wrong_entropy_target_is_caught(walker_spec, batch, cpu) -> None:
     cfg = Config(hidden_sizes=(16, 16), batch_size=24, replay_size=32, alpha_auto=True)
-    model = Model(walker_spec, cfg, cpu).to(torch.float64)
-    ref = ReferenceQCSANE(model)
+    model = QCSANE(walker_spec, cfg, cpu).to(torch.float64)
+    ref = reference_of(model)
     ref.target_entropy += 1.0
     with pytest.raises(AssertionError):
         train_both(model, ref, batch)

@@ -174,7 +174,7 @@ def test_sensitivity_and_compare(runs, tmp_path, capsys) -> None:
 def test_compare_keeps_most_is_the_share_of_the_clean_return(tmp_path) -> None:
     """A run with a high return under noise but a much higher clean one keeps less: the share decides."""
     from qcsane.files import write_csv
-    from qcsane.studies.sensitivity import compare
+    from qcsane.studies.compare import compare
 
     params = rb.grid_params(sigmas=(0.5,), seeds=1, episodes=1, dims="0")
     for name, clean, noisy in (("small", 100.0, 90.0), ("big", 1000.0, 500.0)):

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from qcsane import Model, Runtime, losses
+from qcsane import QCSANE, Model, Runtime, losses
 from qcsane.config import PRESETS, Config
 from qcsane.envs import space_spec
 
@@ -16,7 +16,7 @@ EAGER, COMPILED = Runtime("cpu", "stacked"), Runtime("cpu", "compiled")
 
 
 def make_model(spec, config, runtime=EAGER) -> Model:
-    return Model(spec, config, runtime)
+    return QCSANE(spec, config, runtime)
 
 
 @pytest.mark.parametrize("loss", ["quantile", "quantile_per_head", "tqc", "mse"])
@@ -79,12 +79,12 @@ def test_update_is_deterministic_given_seed_and_noise(walker_spec, batch, runtim
 def test_agents_differ_and_select_switches_the_acting_agent(walker_spec) -> None:
     agent = make_model(walker_spec, Config.preset("qc-sane", **SMALL))
     obs = np.zeros((1, walker_spec.obs_dim), dtype=np.float32) + 0.3
-    acts = [agent.act_normalized(obs, deterministic=True, member=i) for i in range(3)]
+    acts = [agent.act(obs, deterministic=True, agent=i) for i in range(3)]
     assert not np.allclose(acts[0], acts[1]) and not np.allclose(acts[1], acts[2])
     assert agent.selected == 0
-    np.testing.assert_array_equal(agent.act_normalized(obs, True), acts[0])
+    np.testing.assert_array_equal(agent.act(obs, True), acts[0])
     assert agent.select([1.0, 5.0, 2.0]) == 1
-    np.testing.assert_array_equal(agent.act_normalized(obs, True), acts[1])
+    np.testing.assert_array_equal(agent.act(obs, True), acts[1])
     with pytest.raises(ValueError, match="one return per agent"):
         agent.select([1.0, 2.0])
 

@@ -2,7 +2,7 @@
 
 __version__ = "0.1.0"
 
-from qcsane.api import QCSANE  # noqa: E402
+from qcsane.algorithm import QCSANE  # noqa: E402
 from qcsane.config import Config, ConfigError  # noqa: E402
 from qcsane.model import Model, ModelError  # noqa: E402
 from qcsane.runtime import Runtime  # noqa: E402

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from qcsane.accelerate import accelerate
 from qcsane.config import Config
 from qcsane.envs import SpaceSpec
 from qcsane.model import Model
@@ -51,6 +52,21 @@ def update_flops(config: Config, obs_dim: int, act_dim: int, batch: int) -> dict
     }
     parts["total"] = sum(parts.values())
     return parts
+
+
+def reference_of(model: Model) -> ReferenceQCSANE:
+    """A reference QC_SANE holding ``model``'s weights (and selected agent), for equality tests and the bench."""
+    c, s = model.config, model.spec
+    param = next(model.actor.parameters())
+    ref = ReferenceQCSANE(s.obs_dim, s.act_dim, model.actor.act_limit, c, param.dtype, param.device)
+    ref.load_published(
+        [model.actor.member_state(i) for i in range(c.n_agents)],
+        [model.critic.member_state(j) for j in range(c.n_critics)],
+        [model.critic_target.member_state(j) for j in range(c.n_critics)],
+        None if model.log_alpha is None else float(model.log_alpha.detach()[0]),
+    )
+    ref.selected = model.selected
+    return ref
 
 
 def random_batch(spec: SpaceSpec, batch: int, seed: int = 0, done_fraction: float = 0.0) -> dict[str, np.ndarray]:
@@ -106,18 +122,18 @@ def matmul_peak(device: torch.device, size: int = 1024, repeats: int = 5) -> flo
     return 2 * size**3 / seconds / 1e9
 
 
-def acting_latency(agent: Model, repeats: int = 2000) -> float:
+def acting_latency(model: Model, repeats: int = 2000) -> float:
     """Median milliseconds of one deterministic predict() for one raw observation, one thread."""
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        obs = np.zeros(agent.spec.obs_dim)
+        obs = np.zeros(model.spec.obs_dim)
         for _ in range(100):
-            agent.predict(obs, deterministic=True)
+            model.predict(obs, deterministic=True)
         samples = []
         for _ in range(repeats):
             start = time.perf_counter()
-            agent.predict(obs, deterministic=True)
+            model.predict(obs, deterministic=True)
             samples.append(time.perf_counter() - start)
     finally:
         torch.set_num_threads(threads)
@@ -169,17 +185,18 @@ def run_bench(
     for backend in backends:
         for precision in precisions:
             name = f"{backend}/{precision}"
-            model = models[name] = Model(spec, config, Runtime(device=device, backend=backend, precision=precision))
+            runtime = Runtime(device=device, backend=backend, precision=precision)
+            model = models[name] = accelerate(Model(spec, config, runtime.torch_device()), runtime)
             start = time.perf_counter()
             model.update(data)  # compiles, where the backend compiles
             compile_s[name] = time.perf_counter() - start
             timed[name] = (functools.partial(model.update, data), inner)
-    agent = next(iter(models.values()))
-    dev = agent.device
+    first = next(iter(models.values()))
+    dev = first.device
     if reference:
-        ref = ReferenceQCSANE(Model(spec, config, Runtime(device=device, backend="stacked")))
-        tensors = agent.batch_to_tensors(data)
-        timed["reference"] = (lambda: ref.update(tensors, agent.draw_noise(batch)), max(1, inner // 2))
+        ref = reference_of(Model(spec, config, Runtime(device=device).torch_device()))
+        tensors = first.batch_to_tensors(data)
+        timed["reference"] = (lambda: ref.update(tensors, first.draw_noise(batch)), max(1, inner // 2))
     seconds = time_interleaved(timed, dev, repeats)
     default = f"{Runtime().backend}/{precisions[0]}"
     fast = default if default in seconds else f"{backends[0]}/{precisions[0]}"
@@ -198,7 +215,7 @@ def run_bench(
         "achieved_gflops": flops["total"] / 1e9 / seconds[fast],
         "peak_gflops": matmul_peak(dev),
         "updates_per_s": 1.0 / seconds[fast],
-        "acting_latency_ms": acting_latency(agent) if dev.type == "cpu" else None,
+        "acting_latency_ms": acting_latency(first) if dev.type == "cpu" else None,
         "device": cpu_name() if dev.type == "cpu" else torch.cuda.get_device_name(dev),
         "threads": torch.get_num_threads(),
         "torch": torch.__version__,

@@ -1,11 +1,25 @@
-"""Replay buffer with the published running observation normaliser."""
+"""Replay buffer, and the running observation normaliser (owned by the model, which acts with it).
+
+A note on fidelity: the published code keeps these statistics and normalises in float32 with
+float32's eps (1.2e-7) under the square root; here they are float64 with eps = 1e-8. The two
+agree closely except for a dimension of tiny variance (std 1e-4: outputs differ by up to 1.6
+before clipping). qcsane keeps float64, the more accurate; the reference implementation
+follows it, so the equality tests compare like with like.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
 import numpy as np
+import torch
+
+
+def z_score(obs: Any, mean: Any, scale: Any, clip: float) -> Any:
+    """clip((obs - mean) / scale, -clip, clip), for NumPy arrays and torch tensors alike (the ONNX graph's too)."""
+    z = (obs - mean) / scale
+    return z.clamp(-clip, clip) if isinstance(z, torch.Tensor) else np.clip(z, -clip, clip)
 
 
 class RunningNormalizer:
@@ -13,7 +27,7 @@ class RunningNormalizer:
 
     The update merges each block of observations with the parallel-variance formula
     (Chan et al.), as the published code does; the prior count is float32 eps, so the
-    statistics are those of the stored blocks up to a relative 1e-9.
+    statistics are those of the stored blocks up to a relative 1e-9 (float64: see the module's note).
     """
 
     def __init__(self, obs_dim: int, update_every: int = 50, clip: float = 3.0, eps: float = 1e-8) -> None:
@@ -38,10 +52,14 @@ class RunningNormalizer:
             self.var = m2 / total
             self.count = total
 
+    @property
+    def scale(self) -> np.ndarray:
+        """sqrt(var + eps): what an observation is divided by."""
+        return np.sqrt(self.var + self.eps)
+
     def normalize(self, obs: np.ndarray) -> np.ndarray:
         """clip((obs - mean) / sqrt(var + eps), -clip, clip), float32."""
-        out = (np.asarray(obs, dtype=np.float64) - self.mean) / np.sqrt(self.var + self.eps)
-        return np.clip(out, -self.clip, self.clip).astype(np.float32)
+        return z_score(np.asarray(obs, dtype=np.float64), self.mean, self.scale, self.clip).astype(np.float32)
 
     def state_dict(self) -> dict[str, np.ndarray]:
         return {
@@ -59,23 +77,23 @@ class RunningNormalizer:
 
 
 class ReplayBuffer:
-    """Fixed-capacity ring buffer of (s, a, r, s', d); samples come back normalised.
+    """Fixed-capacity ring buffer of (s, a, r, s', d); samples come back normalised by ``normalizer``.
 
-    ``d`` is the terminal flag only: a time-limit truncation is stored with d = 0.
+    ``d`` is the terminal flag only: a time-limit truncation is stored with d = 0. The
+    normaliser is the model's (it acts with the statistics it learns from); the buffer feeds
+    it every stored observation, and it is saved with the model, not with the buffer.
     """
 
     FIELDS = ("obs", "act", "rew", "next_obs", "done")
 
-    def __init__(
-        self, obs_dim: int, act_dim: int, capacity: int, norm_update_every: int = 50, obs_clip: float = 3.0
-    ) -> None:
+    def __init__(self, obs_dim: int, act_dim: int, capacity: int, normalizer: RunningNormalizer) -> None:
         self.capacity, self.ptr, self.size = capacity, 0, 0
         self.obs = np.zeros((capacity, obs_dim), dtype=np.float32)
         self.next_obs = np.zeros((capacity, obs_dim), dtype=np.float32)
         self.act = np.zeros((capacity, act_dim), dtype=np.float32)
         self.rew = np.zeros(capacity, dtype=np.float32)
         self.done = np.zeros(capacity, dtype=np.float32)
-        self.normalizer = RunningNormalizer(obs_dim, norm_update_every, obs_clip)
+        self.normalizer = normalizer
 
     def __len__(self) -> int:
         return self.size
@@ -103,10 +121,9 @@ class ReplayBuffer:
         }
 
     def save(self, fh: BinaryIO) -> None:
-        """Write the filled part and the normaliser as .npz to a binary file (the caller makes it durable)."""
+        """Write the filled part as .npz to a binary file (the caller makes it durable)."""
         n = self.size
         arrays = {k: getattr(self, k)[:n] for k in self.FIELDS}
-        arrays.update({f"norm_{k}": v for k, v in self.normalizer.state_dict().items()})
         np.savez(fh, ptr=np.array(self.ptr), capacity=np.array(self.capacity), **arrays)
 
     def load(self, path: str | Path) -> None:
@@ -118,4 +135,3 @@ class ReplayBuffer:
             for k in self.FIELDS:
                 getattr(self, k)[:n] = data[k]
             self.size, self.ptr = n, int(data["ptr"])
-            self.normalizer.load_state_dict({k[5:]: data[k] for k in data.files if k.startswith("norm_")})

@@ -7,7 +7,6 @@ How the math is executed (device, backend, threads) is not a hyper-parameter: se
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from dataclasses import dataclass, fields
 from typing import Any
@@ -19,8 +18,6 @@ __all__ = ["Config", "ConfigError", "PRESETS", "CHOICES", "field_docs"]
 ACTORS = ("spiking", "mlp")
 ACTIVATIONS = ("selu", "relu")
 CRITIC_LOSSES = ("quantile", "quantile_per_head", "tqc", "mse")
-# Fields that older versions stored in Config; they are runtime choices now (see qcsane.runtime).
-RUNTIME_FIELDS = ("device", "fast", "compile")
 
 
 @dataclass
@@ -179,12 +176,7 @@ class Config:
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> Config:
-        """Build from a mapping (JSON/YAML); unknown keys are refused by name.
-
-        The runtime keys older versions stored here (device, fast, compile) are dropped:
-        read them with :func:`qcsane.runtime.Runtime.from_legacy` where they matter.
-        """
-        values = {k: v for k, v in values.items() if k not in RUNTIME_FIELDS}
+        """Build from a mapping (JSON/YAML); unknown keys are refused by name."""
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:
@@ -203,10 +195,6 @@ class Config:
                 out[key] = list(value)
         return out
 
-    def to_json(self) -> str:
-        """The config as indented JSON."""
-        return json.dumps(self.to_dict(), indent=2)
-
 
 CHOICES: dict[str, tuple[str, ...]] = {
     "actor": ACTORS,
@@ -214,6 +202,11 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "critic_loss": CRITIC_LOSSES,
 }
 """The enumerated fields and their allowed values."""
+
+
+def epochs_for(total_steps: int, steps_per_epoch: int) -> int:
+    """Epochs that cover ``total_steps`` (the last one may be cut short)."""
+    return max(1, -(-total_steps // steps_per_epoch))
 
 
 def field_docs() -> dict[str, str]:

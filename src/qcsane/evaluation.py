@@ -15,7 +15,7 @@ import numpy as np
 
 from qcsane.envs import EnvLike, EnvSource, env_source
 from qcsane.model import Model
-from qcsane.seeds import SeedStream, derive_seed
+from qcsane.seeds import SeedStream, derive_seed, heldout_seeds, test_seeds
 
 # An observation corruption: (raw obs of one env, that episode's noise generator) -> obs.
 Corruption = Callable[[np.ndarray, np.random.Generator], np.ndarray]
@@ -40,25 +40,12 @@ class Episode:
 
 def epoch_test_episodes(n_agents: int, num_episodes: int, run_seed: int, epoch: int) -> list[Episode]:
     """The end-of-epoch test: every agent plays the same num_episodes seeds (common random numbers)."""
-    seeds = [derive_seed(run_seed, SeedStream.TEST_EPISODE, epoch, j) for j in range(num_episodes)]
-    return [Episode(i, s) for i in range(n_agents) for s in seeds]
+    return [Episode(i, s) for i in range(n_agents) for s in test_seeds(run_seed, epoch, num_episodes)]
 
 
 def heldout_test_episodes(agent: int, num_episodes: int, run_seed: int, epoch: int) -> list[Episode]:
-    """After selection, the selected ``agent`` on num_episodes reset seeds that no agent was selected on.
-
-    The seeds come from their own stream; one that happens to equal a selection seed of the
-    same epoch is skipped, so the two sets are disjoint by construction.
-    """
-    selection = {ep.seed for ep in epoch_test_episodes(1, num_episodes, run_seed, epoch)}
-    seeds: list[int] = []
-    key = 0
-    while len(seeds) < num_episodes:
-        seed = derive_seed(run_seed, SeedStream.HELDOUT_EPISODE, epoch, key)
-        key += 1
-        if seed not in selection and seed not in seeds:
-            seeds.append(seed)
-    return [Episode(agent, s) for s in seeds]
+    """After selection, the selected ``agent`` on num_episodes reset seeds that no agent was selected on."""
+    return [Episode(agent, s) for s in heldout_seeds(run_seed, epoch, num_episodes)]
 
 
 def evaluation_episodes(n_agents: int, num_episodes: int, seed: int) -> list[Episode]:
@@ -68,16 +55,16 @@ def evaluation_episodes(n_agents: int, num_episodes: int, seed: int) -> list[Epi
 
 
 def evaluate_agents(
-    agent: Model, env: EnvLike | EnvSource, num_episodes: int, seed: int = 0
+    model: Model, env: EnvLike | EnvSource, num_episodes: int, seed: int = 0
 ) -> tuple[np.ndarray, np.ndarray]:
     """``qcsane evaluate``: returns and lengths of every agent, shaped [n_agents, num_episodes]."""
-    n = agent.config.n_agents
-    returns, lengths = run_episodes(agent, env, evaluation_episodes(n, num_episodes, seed), agent.config.max_ep_len)
+    n = model.config.n_agents
+    returns, lengths = run_episodes(model, env, evaluation_episodes(n, num_episodes, seed), model.config.max_ep_len)
     return returns.reshape(n, num_episodes), lengths.reshape(n, num_episodes)
 
 
 def run_episodes(
-    agent: Model,
+    model: Model,
     env: EnvLike | EnvSource,
     episodes: Sequence[Episode],
     max_ep_len: int,
@@ -97,26 +84,26 @@ def run_episodes(
     if envs is None:
         source = env_source(env)
         envs = [source.test_env(max_ep_len) for _ in range(count)]
-    n_agents = agent.config.n_agents
-    obs_dim = agent.spec.obs_dim
+    n_agents = model.config.n_agents
+    obs_dim = model.spec.obs_dim
     rngs = [np.random.default_rng(ep.noise_seed) for ep in episodes]
     obs = np.zeros((count, obs_dim))
     for k, ep in enumerate(episodes):
         obs[k] = _observe(envs[k].reset(seed=ep.seed)[0], ep, rngs[k])
     returns, lengths = np.zeros(count), np.zeros(count, dtype=np.int64)
     active = np.ones(count, dtype=bool)
-    members = np.array([ep.agent for ep in episodes])
+    agents = np.array([ep.agent for ep in episodes])
     post_norm = {k for k, ep in enumerate(episodes) if ep.space == "normalized" and ep.corruption is not None}
     try:
         while active.any():
             idx = [int(i) for i in np.flatnonzero(active)]
-            z = agent.normalizer.normalize(obs[idx])
+            z = model.normalizer.normalize(obs[idx])
             if post_norm:  # corruptions of the network input, after the normaliser
                 for row, j in enumerate(idx):
                     corruption = episodes[j].corruption
                     if j in post_norm and corruption is not None:
                         z[row] = corruption(z[row], rngs[j])
-            actions = _batched_actions(agent, z, members[idx], n_agents)
+            actions = _batched_actions(model, z, agents[idx], n_agents)
             for row, (a, j) in enumerate(zip(actions, idx)):
                 o, reward, terminated, truncated, _ = envs[j].step(a)
                 if observer is not None:
@@ -138,24 +125,24 @@ def _observe(raw: np.ndarray, ep: Episode, rng: np.random.Generator) -> np.ndarr
     return raw if ep.corruption is None or ep.space != "raw" else ep.corruption(raw, rng)
 
 
-def _batched_actions(agent: Model, obs_norm: np.ndarray, members: np.ndarray, n_agents: int) -> np.ndarray:
-    """Deterministic actions for rows of obs_norm, row r acted on by agent members[r]."""
-    if n_agents == 1 or np.all(members == members[0]):
-        return agent.act_normalized(obs_norm, deterministic=True, member=int(members[0]))
-    groups = [np.flatnonzero(members == i) for i in range(n_agents)]
+def _batched_actions(model: Model, obs_norm: np.ndarray, agents: np.ndarray, n_agents: int) -> np.ndarray:
+    """Deterministic actions for rows of obs_norm, row r acted on by agent agents[r]."""
+    if n_agents == 1 or np.all(agents == agents[0]):
+        return model.act(obs_norm, deterministic=True, agent=int(agents[0]))
+    groups = [np.flatnonzero(agents == i) for i in range(n_agents)]
     width = max(len(g) for g in groups)
     block = np.zeros((n_agents, width, obs_norm.shape[1]), dtype=obs_norm.dtype)
     for i, g in enumerate(groups):
         block[i, : len(g)] = obs_norm[g]
-    acts = agent.act_all(block, deterministic=True)
-    out = np.empty((len(members), acts.shape[-1]), dtype=acts.dtype)
+    acts = model.act_all(block, deterministic=True)
+    out = np.empty((len(agents), acts.shape[-1]), dtype=acts.dtype)
     for i, g in enumerate(groups):
         out[g] = acts[i, : len(g)]
     return out
 
 
 def run_episodes_sequential(
-    agent: Model, env: EnvLike | EnvSource, episodes: Sequence[Episode], max_ep_len: int
+    model: Model, env: EnvLike | EnvSource, episodes: Sequence[Episode], max_ep_len: int
 ) -> tuple[np.ndarray, np.ndarray]:
     """The definition: each episode alone, one observation per forward pass."""
     test_env = env_source(env).test_env(max_ep_len)
@@ -165,10 +152,10 @@ def run_episodes_sequential(
             rng = np.random.default_rng(ep.noise_seed)
             o = _observe(test_env.reset(seed=ep.seed)[0], ep, rng)
             while True:
-                z = agent.normalizer.normalize(o[None])
+                z = model.normalizer.normalize(o[None])
                 if ep.space == "normalized" and ep.corruption is not None:
                     z[0] = ep.corruption(z[0], rng)
-                a = agent.act_normalized(z, deterministic=True, member=ep.agent)[0]
+                a = model.act(z, deterministic=True, agent=ep.agent)[0]
                 o, r, terminated, truncated, _ = test_env.step(a)
                 returns[k] += r
                 lengths[k] += 1

@@ -1,17 +1,17 @@
-"""The QC_SANE model: the ensemble of agents, the critics, one update step, acting, selection, save/load.
+"""The QC_SANE model, the meaning only: the ensemble of agents, the critics, one plain update, acting, selection.
 
 :class:`Model` knows the environment only through its spaces (:class:`~qcsane.envs.SpaceSpec`);
 the training loop drives it from above (:mod:`qcsane.train`, and :class:`qcsane.QCSANE`,
-which adds ``learn``).
+which adds ``learn``). How it runs fast (compiled kernels or the whole update compiled,
+CUDA graphs, bf16 products, NumPy acting on a CPU copy) is applied to it from outside by
+:func:`qcsane.accelerate.accelerate`, which replaces :attr:`Model.step_fn` and
+:attr:`Model.acting`; constructing a model changes no process-wide state.
 """
 
 from __future__ import annotations
 
-import copy
 import io
-import logging
 import math
-import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
@@ -25,7 +25,6 @@ from qcsane.buffer import RunningNormalizer
 from qcsane.config import Config
 from qcsane.envs import EnvLike, SpaceSpec, spec_of
 from qcsane.errors import ModelError
-from qcsane.fast.mode import Mode
 from qcsane.files import atomic_write_bytes
 from qcsane.nn.actors import Actor, MLPActor, SpikingActor
 from qcsane.nn.critics import CriticEnsemble
@@ -35,34 +34,7 @@ MODEL_FORMAT = 1
 M = TypeVar("M", bound="Model")
 
 
-def whole_update(step: Callable[..., dict[str, Tensor]], cuda_graphs: bool = False) -> Callable[..., dict[str, Tensor]]:
-    """``step`` under torch.compile as a whole (critics, agents, optimisers, Polyak: one program).
-
-    Compiled on the first call (30-60 s on a CPU) and once more for each agent that becomes
-    the selected one (its target pass differs); where compilation fails, the first failure
-    is reported once as a warning and ``step`` runs eagerly from then on. ``cuda_graphs``:
-    torch.compile's mode "reduce-overhead", which replays the compiled update as CUDA graphs.
-    """
-    # Adam's step carries profiler annotations that dynamo ignores (harmlessly) and says so once per run
-    logging.getLogger("torch._dynamo.variables.ctx_manager").setLevel(logging.ERROR)
-    compiled = torch.compile(step, mode="reduce-overhead" if cuda_graphs else None)
-    failed = False
-
-    def run(b: dict[str, Tensor], noise: dict[str, Tensor]) -> dict[str, Tensor]:
-        nonlocal failed
-        if failed:
-            return step(b, noise)
-        try:
-            return compiled(b, noise)
-        except Exception as exc:  # noqa: BLE001 - any compiler failure; a real bug re-raises eagerly below
-            warnings.warn(f"torch.compile of the whole update failed, running it eagerly: {exc!r:.300}", stacklevel=2)
-            failed = True
-            return step(b, noise)
-
-    return run
-
-
-def build_actor(config: Config, spec: SpaceSpec, mode: Mode) -> Actor:
+def build_actor(config: Config, spec: SpaceSpec) -> Actor:
     """The actor ensemble the config asks for."""
     act_limit = spec.act_limit
     limit: Any = float(act_limit[0]) if np.all(act_limit == act_limit[0]) else torch.as_tensor(act_limit)
@@ -79,34 +51,35 @@ def build_actor(config: Config, spec: SpaceSpec, mode: Mode) -> Actor:
             config.mean_range,
             config.encoder_std,
             config.activation,
-            mode=mode,
         )
-    return MLPActor(config.n_agents, spec.obs_dim, spec.act_dim, limit, config.hidden_sizes, config.activation, mode)
+    return MLPActor(config.n_agents, spec.obs_dim, spec.act_dim, limit, config.hidden_sizes, config.activation)
 
 
 class Model:
     """Soft actor-critic with an ensemble of (spiking) actors and quantile critics: the networks and their update.
 
-    ``runtime`` says where and how the math runs (device, backend, threads); it is not
-    part of the model and is not saved with it.
+    The initial weights are a function of ``config.seed`` alone (drawn from torch's generator
+    seeded with it, which is then restored): the trainer continues that generator's stream
+    (:attr:`init_rng_state`), so a run is a function of its config. ``runtime`` records how
+    the model runs (what :func:`qcsane.accelerate.accelerate` applied; plain eager torch
+    until then); it is not part of the model and is not saved with it.
     """
 
-    def __init__(self, spec: SpaceSpec, config: Config | None = None, runtime: Runtime | None = None) -> None:
+    def __init__(self, spec: SpaceSpec, config: Config | None = None, device: str | torch.device = "cpu") -> None:
         self.config = config or Config()
-        self.runtime = runtime or Runtime()
         self.spec = spec
         self.env_id = self.spec.env_id
-        self.runtime.apply_threads()
-        self.device = self.runtime.torch_device()
-        self.runtime.apply_precision()
-        torch.manual_seed(self.config.seed)
+        self.device = torch.device(device)
+        self.runtime = Runtime(device=str(self.device), backend="stacked", acting="torch")
         c, s = self.config, self.spec
-        # compiled kernels for the compiled backend; compiled-update traces the eager ones whole
-        mode = Mode(compiled=self.runtime.backend == "compiled", bf16=self.runtime.precision == "bf16")
-        self.actor = build_actor(c, s, mode).to(self.device)
-        critic_args = (c.n_critics, s.obs_dim, s.act_dim, c.hidden_sizes, c.n_heads, c.activation, mode)
-        self.critic = CriticEnsemble(*critic_args).to(self.device)
-        self.critic_target = CriticEnsemble(*critic_args).to(self.device)
+        with torch.random.fork_rng(devices=[]):  # the global generator is left as it was
+            torch.default_generator.manual_seed(c.seed)  # the CPU generator only: the networks start on the CPU
+            self.actor = build_actor(c, s).to(self.device)
+            critic_args = (c.n_critics, s.obs_dim, s.act_dim, c.hidden_sizes, c.n_heads, c.activation)
+            self.critic = CriticEnsemble(*critic_args).to(self.device)
+            self.critic_target = CriticEnsemble(*critic_args).to(self.device)
+            self.init_rng_state: Tensor | None = torch.get_rng_state()
+            """The generator's state after the initialisation: where a fresh run's stream continues."""
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.critic_target.requires_grad_(False)
         self.kappa = torch.tensor(c.quantiles, device=self.device)
@@ -118,14 +91,24 @@ class Model:
             # 0-dim tensor (torch 2.13, CPU); fused Adam as for every other parameter
             self.log_alpha = torch.full((1,), math.log(c.alpha), device=self.device, requires_grad=True)
         self.target_entropy = c.target_entropy_per_dim * s.act_dim
-        self.selected = 0
-        self._policies: dict[int, Any] = {}
-        self._mirror: Actor | None = None  # CPU copy of the actor for acting off a CPU device
-        self._mirror_stale = False
+        # the selected agent as data (a tensor the update reads), so a compiled update serves every agent
+        self._selected_index = torch.zeros(1, dtype=torch.long, device=self.device)
+        self._selected = 0
         self._build_optimizers()
-        self._step = self.update_step
-        if self.runtime.backend == "compiled-update":
-            self._step = whole_update(self.update_step, cuda_graphs=self.device.type == "cuda")
+        self.step_fn: Callable[[dict[str, Tensor], dict[str, Tensor]], dict[str, Tensor]] = self.update_step
+        """What :meth:`update` calls: :meth:`update_step`, or what accelerate() wrapped around it."""
+        self.acting: Any = None
+        """One action at a time (:meth:`act_fast`): None for the torch forward, or accelerate()'s NumPy acting."""
+
+    @property
+    def selected(self) -> int:
+        """The agent that acts and gives a' for the critics' target (follow the winner)."""
+        return self._selected
+
+    @selected.setter
+    def selected(self, agent: int) -> None:
+        self._selected = int(agent)
+        self._selected_index.fill_(self._selected)
 
     def _build_optimizers(self) -> None:
         c = self.config
@@ -159,8 +142,8 @@ class Model:
         if self.log_alpha is not None:
             self.log_alpha = self.log_alpha.detach().to(dtype).requires_grad_(True)
         self._build_optimizers()
-        self._policies.clear()
-        self._mirror = None
+        if self.acting is not None:
+            self.acting.reset()
         return self
 
     @property
@@ -190,19 +173,18 @@ class Model:
         """
         b = self.batch_to_tensors(batch)
         noise = noise if noise is not None else self.draw_noise(b["obs"].shape[0])
-        self._mirror_stale = self._mirror is not None
-        return self._step(b, noise)
+        return self.step_fn(b, noise)
 
     def update_step(self, b: dict[str, Tensor], noise: dict[str, Tensor]) -> dict[str, Tensor]:
-        """The update on tensors: what the ``compiled-update`` backend hands to torch.compile whole."""
+        """The update on tensors, a plain function of the model's state and its inputs (what compile wraps)."""
         c = self.config
         obs, act, next_obs = b["obs"], b["act"], b["next_obs"]
         # fixed: the paper's constant; learned: this update's value, a constant of the losses below
         alpha: float | Tensor = c.alpha if self.log_alpha is None else self.log_alpha.detach().exp()
 
         # Critics: y = r + gamma (1 - d) (min_j mean_k Qbar_j^k(s', a') - alpha log pi(a'|s'))
-        with torch.no_grad(), self.actor.fixed_shapes():
-            next_act, next_logp = self.actor(next_obs.unsqueeze(0), eps=noise["next"], member=self.selected)
+        with torch.no_grad():
+            next_act, next_logp = self.actor(next_obs.unsqueeze(0), eps=noise["next"], member=self._selected_index)
             target_heads = self.critic_target(next_obs, next_act[0])
             y = losses.critic_target(
                 target_heads, b["rew"], b["done"], next_logp[0], c.gamma, alpha, c.critic_loss, c.drop_per_net
@@ -229,8 +211,9 @@ class Model:
             loss_alpha.backward()
             self.alpha_opt.step()
 
-        with torch.no_grad():
-            torch._foreach_lerp_(self.target_params, self.critic_params, c.tau)
+        with torch.no_grad():  # Polyak: targ <- targ + tau (critic - targ)
+            for targ, critic in zip(self.target_params, self.critic_params):
+                targ.lerp_(critic, c.tau)
         stats = {
             "loss_q": loss_q.detach(),
             "loss_pi": loss_pi.detach() / n,
@@ -251,10 +234,10 @@ class Model:
 
     # ------------------------------------------------------------------ acting
     @torch.no_grad()
-    def act_normalized(self, obs: np.ndarray, deterministic: bool, member: int | None = None) -> np.ndarray:
-        """Actions [B, act] of one agent (default: the selected one) for normalised obs [B, obs]."""
+    def act(self, obs: np.ndarray, deterministic: bool, agent: int | None = None) -> np.ndarray:
+        """Actions [B, act] of one agent (default: the selected) for normalised obs [B, obs], in the policy's space."""
         x = torch.as_tensor(obs, device=self.device, dtype=self.dtype).unsqueeze(0)
-        idx = self.selected if member is None else member
+        idx = self.selected if agent is None else agent
         action, _ = self.actor(x, deterministic=deterministic, with_logprob=False, member=idx)
         return action[0].cpu().numpy()
 
@@ -266,41 +249,14 @@ class Model:
         return action.cpu().numpy()
 
     def act_fast(self, obs: np.ndarray, deterministic: bool) -> np.ndarray:
-        """The selected agent's actions for normalised obs [B, obs], for one observation at a time.
+        """The selected agent's actions for normalised obs [B, obs], one observation at a time (training, predict).
 
-        Same function as :meth:`act_normalized` (on a CPU the same noise stream too); used by
-        predict and by the training loop. With ``runtime.acting == 'numpy'`` (default) NumPy
-        runs the agent: on a CPU on views of the live weights, elsewhere on a CPU copy
-        refreshed after each round of updates (one device-to-host copy per round instead of
-        a launch-bound batch-one forward per step).
+        The function of :meth:`act` (the same noise stream too); faster where accelerate()
+        installed NumPy acting (:attr:`acting`).
         """
-        if self.runtime.acting == "torch":
-            return self.act_normalized(obs, deterministic)
-        policy = self._policies.get(self.selected)
-        if policy is None:
-            policy = self._policies[self.selected] = self._acting_actor().numpy_policy(self.selected)
-        if self._mirror_stale:
-            self._refresh_mirror()
-        dtype = np.float64 if self.dtype == torch.float64 else np.float32
-        x = np.asarray(obs, dtype=dtype)
-        eps = None if deterministic else torch.randn(x.shape[0], self.spec.act_dim, dtype=self.dtype).numpy()
-        return policy.act(x, eps)
-
-    def _acting_actor(self) -> Actor:
-        """The live actor on a CPU; elsewhere its CPU mirror (made on first use)."""
-        if self.device.type == "cpu":
-            return self.actor
-        if self._mirror is None:
-            self._mirror = copy.deepcopy(self.actor).to("cpu").requires_grad_(False)
-            self._mirror_stale = False
-        return self._mirror
-
-    @torch.no_grad()
-    def _refresh_mirror(self) -> None:
-        if self._mirror is not None:
-            for mine, live in zip(self._mirror.parameters(), self.actor.parameters()):
-                mine.copy_(live)
-        self._mirror_stale = False
+        if self.acting is None:
+            return self.act(obs, deterministic)
+        return self.acting(obs, deterministic)
 
     def predict(
         self,
@@ -356,7 +312,8 @@ class Model:
                 self.log_alpha.copy_(state["log_alpha"])
             self.alpha_opt.load_state_dict(state["alpha_opt"])
         self.selected = int(state["selected"])
-        self._mirror_stale = self._mirror is not None
+        if self.acting is not None:
+            self.acting.updated()
 
     def save(self, path: str | Path) -> Path:
         """Write the model to ``path`` atomically (a crash leaves the previous file intact)."""
@@ -365,41 +322,43 @@ class Model:
         return atomic_write_bytes(Path(path), buf.getvalue())
 
     @classmethod
-    def load(
-        cls: type[M],
-        path: str | Path,
-        device: str | None = None,
-        env: EnvLike | None = None,
-        runtime: Runtime | None = None,
-    ) -> M:
-        """Load a saved model (a file, or a run directory's best model) onto any device and backend.
+    def load(cls: type[M], path: str | Path, device: str | None = None, env: EnvLike | None = None) -> M:
+        """Load a saved model (a file, or a run directory's best model) onto a device ('auto': CUDA when available).
 
-        With ``env`` (an id, an instance or a factory), refuse one whose spaces differ.
+        A plain model (eager torch): :func:`qcsane.accelerate.accelerate` (or :meth:`qcsane.QCSANE.load`
+        with a runtime) makes it fast. With ``env`` (an id, an instance or a factory), refuse one
+        whose spaces differ.
         """
-        path = Path(path)
-        if path.is_dir():
-            if not (path / "model_best.pt").exists():
-                raise ModelError(f"{path} has no model_best.pt (is it a run directory that finished an epoch?)")
-            path = path / "model_best.pt"
-        if not path.exists():
-            raise ModelError(f"no model at {path}")
-        try:
-            state = torch.load(path, map_location="cpu", weights_only=False)
-            if state.get("format") != MODEL_FORMAT:
-                raise ModelError(f"{path}: unknown model format {state.get('format')!r}")
-            config = Config.from_dict(state["config"])
-            spec = SpaceSpec.from_dict(state["spec"])
-        except ModelError:
-            raise
-        except Exception as exc:  # truncated, not a torch file, wrong structure
-            raise ModelError(f"{path} is not a readable qcsane model: {exc}") from exc
-        if env is not None:
-            other = spec_of(env)
-            if (other.obs_dim, other.act_dim, other.act_high) != (spec.obs_dim, spec.act_dim, spec.act_high):
-                raise ModelError(
-                    f"model {path} was trained on {spec.env_id} (obs {spec.obs_dim}, act {spec.act_dim}); "
-                    f"{other.env_id} has obs {other.obs_dim}, act {other.act_dim}"
-                )
-        model = cls(spec, config, (runtime or Runtime()).replace(device=device))
+        spec, config, state = read_model(path, env)
+        model = cls(spec, config, Runtime(device=device or "auto").torch_device())
         model.load_model_state(state)
         return model
+
+
+def read_model(path: str | Path, env: EnvLike | None = None) -> tuple[SpaceSpec, Config, dict[str, Any]]:
+    """(spaces, config, state) of a saved model; with ``env``, refuse one whose spaces differ."""
+    path = Path(path)
+    if path.is_dir():
+        if not (path / "model_best.pt").exists():
+            raise ModelError(f"{path} has no model_best.pt (is it a run directory that finished an epoch?)")
+        path = path / "model_best.pt"
+    if not path.exists():
+        raise ModelError(f"no model at {path}")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=False)
+        if state.get("format") != MODEL_FORMAT:
+            raise ModelError(f"{path}: unknown model format {state.get('format')!r}")
+        config = Config.from_dict(state["config"])
+        spec = SpaceSpec.from_dict(state["spec"])
+    except ModelError:
+        raise
+    except Exception as exc:  # truncated, not a torch file, wrong structure
+        raise ModelError(f"{path} is not a readable qcsane model: {exc}") from exc
+    if env is not None:
+        other = spec_of(env)
+        if (other.obs_dim, other.act_dim, other.act_high) != (spec.obs_dim, spec.act_dim, spec.act_high):
+            raise ModelError(
+                f"model {path} was trained on {spec.env_id} (obs {spec.obs_dim}, act {spec.act_dim}); "
+                f"{other.env_id} has obs {other.obs_dim}, act {other.act_dim}"
+            )
+    return spec, config, state

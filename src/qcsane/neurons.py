@@ -64,6 +64,15 @@ def encoder_step(volt: Array, act: Array, c: NeuronConstants = NEURONS) -> tuple
     return volt - spike * c.encoder_threshold, spike
 
 
+def population_decode(rates: Array, weight: Array, bias: Array) -> Array:
+    """The population decoder: each action a weighted sum of its neurons' firing rates, plus a bias.
+
+    rates [..., act_dim, pop], weight [..., act_dim, pop], bias [..., act_dim] (broadcasting) -> [..., act_dim];
+    published as a grouped Conv1d with one group per action.
+    """
+    return (rates * weight).sum(-1) + bias
+
+
 def lif_step(
     cur: Array, volt: Array, spike: Array, syn: Array, c: NeuronConstants = NEURONS
 ) -> tuple[Array, Array, Array]:

@@ -91,10 +91,6 @@ class Runtime:
 
     def apply_threads(self) -> None:
         """Set torch's CPU thread count if one was chosen."""
-        if self.precision not in PRECISIONS:
-            raise ConfigError(f"precision must be one of {', '.join(PRECISIONS)}; got {self.precision!r}")
-        if self.acting not in ACTING:
-            raise ConfigError(f"acting must be one of {', '.join(ACTING)}; got {self.acting!r}")
         if self.threads is not None:
             torch.set_num_threads(self.threads)
 
@@ -104,12 +100,3 @@ class Runtime:
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
-
-    @classmethod
-    def from_legacy(cls, values: dict[str, Any]) -> Runtime:
-        """The runtime a mapping of Config fields asked for in older versions (device, fast, compile)."""
-        device = str(values.get("device", "auto"))
-        if "fast" not in values and "compile" not in values:
-            return cls(device=device)
-        compiled = bool(values.get("fast", True)) and bool(values.get("compile", True))
-        return cls(device=device, backend="compiled" if compiled else "stacked")  # what such a run ran

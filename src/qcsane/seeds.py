@@ -33,3 +33,25 @@ class SeedStream(IntEnum):
 def derive_seed(run_seed: int, stream: SeedStream, *keys: int) -> int:
     """A 32-bit seed derived from the run seed, the stream and integer keys."""
     return int(np.random.SeedSequence([int(run_seed), int(stream), *(int(k) for k in keys)]).generate_state(1)[0])
+
+
+def test_seeds(run_seed: int, epoch: int, num_episodes: int) -> list[int]:
+    """The reset seeds of epoch ``epoch``'s test, on which every agent plays and the winner is selected."""
+    return [derive_seed(run_seed, SeedStream.TEST_EPISODE, epoch, j) for j in range(num_episodes)]
+
+
+def heldout_seeds(run_seed: int, epoch: int, num_episodes: int) -> list[int]:
+    """Reset seeds for the selected agent after epoch ``epoch``'s selection, disjoint from its test seeds.
+
+    From their own stream; one that happens to equal a test seed of the epoch is skipped, so
+    the two sets are disjoint by construction.
+    """
+    selection = set(test_seeds(run_seed, epoch, num_episodes))
+    seeds: list[int] = []
+    key = 0
+    while len(seeds) < num_episodes:
+        seed = derive_seed(run_seed, SeedStream.HELDOUT_EPISODE, epoch, key)
+        key += 1
+        if seed not in selection and seed not in seeds:
+            seeds.append(seed)
+    return seeds

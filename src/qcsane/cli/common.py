@@ -8,7 +8,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from qcsane.config import CHOICES, PRESETS, Config, field_docs
+from qcsane.config import CHOICES, PRESETS, Config, epochs_for, field_docs
 from qcsane.errors import QcsaneError
 from qcsane.runtime import ACTING, BACKENDS, DEVICES, PRECISIONS, Runtime
 
@@ -100,20 +100,17 @@ def load_config_file(path: str) -> dict[str, Any]:
 
 
 def config_from_args(args: argparse.Namespace) -> tuple[Config, Runtime]:
-    """Variant preset < --config file < flags; the file's runtime keys (device, ...) < runtime flags."""
+    """Variant preset < --config file < flags; the runtime from its flags."""
     values: dict[str, Any] = dict(PRESETS[args.variant or "qc-sane"])
-    legacy: dict[str, Any] = {}
     if args.config:
         values.update(load_config_file(args.config))
-        legacy = values
     for f in dataclasses.fields(Config):
         v = getattr(args, f.name, None)
         if v is not None:
             values[f.name] = tuple(v) if isinstance(v, list) else v
     if getattr(args, "total_steps", None) is not None:
-        steps = values.get("steps_per_epoch", Config.steps_per_epoch)
-        values["epochs"] = max(1, -(-args.total_steps // steps))
-    return Config.from_dict(values), runtime_from_args(args, Runtime.from_legacy(legacy))
+        values["epochs"] = epochs_for(args.total_steps, values.get("steps_per_epoch", Config.steps_per_epoch))
+    return Config.from_dict(values), runtime_from_args(args)
 
 
 def command_line(args: argparse.Namespace) -> str:

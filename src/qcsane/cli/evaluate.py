@@ -7,13 +7,18 @@ import json
 from pathlib import Path
 
 from qcsane.cli.common import CLIError, add_runtime_flags, runtime_from_args
+from qcsane.studies.defaults import EVALUATE
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("evaluate", help="test every agent of a model or run with deterministic episodes")
     p.add_argument("model", help="model file, or a run directory (its model_best.pt)")
-    p.add_argument("--episodes", type=int, default=10, help="episodes per agent (default 10)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the episodes' resets (default 0)")
+    p.add_argument(
+        "--episodes", type=int, default=EVALUATE["episodes"], help="episodes per agent (default %(default)s)"
+    )
+    p.add_argument(
+        "--seed", type=int, default=EVALUATE["seed"], help="seed of the episodes' resets (default %(default)s)"
+    )
     p.add_argument("--env", help="evaluate on this environment id instead of the training one")
     p.add_argument("--video", help="record the selected agent's first episode to this .mp4")
     p.add_argument("--json", action="store_true", help="also print one JSON object")
@@ -26,17 +31,17 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
+    from qcsane.algorithm import QCSANE
     from qcsane.evaluation import evaluate_agents, evaluation_episodes
-    from qcsane.model import Model
 
     if args.episodes < 1:
         raise CLIError("--episodes must be at least 1")
-    agent = Model.load(args.model, env=args.env, runtime=runtime_from_args(args))
-    env_id = args.env or agent.env_id
-    n = agent.config.n_agents
-    returns, lengths = evaluate_agents(agent, env_id, args.episodes, args.seed)
+    model = QCSANE.load(args.model, env=args.env, runtime=runtime_from_args(args))
+    env_id = args.env or model.env_id
+    n = model.config.n_agents
+    returns, lengths = evaluate_agents(model, env_id, args.episodes, args.seed)
     for i in range(n):
-        mark = " (selected)" if i == agent.selected else ""
+        mark = " (selected)" if i == model.selected else ""
         print(
             f"agent {i}{mark}: return {returns[i].mean():.2f} +- {returns[i].std():.2f} "
             f"over {args.episodes} episodes, mean length {lengths[i].mean():.0f}"
@@ -44,10 +49,10 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     if args.video:
         from qcsane.studies.video import record_video
 
-        ret = record_video(agent, env_id, args.video, seed=evaluation_episodes(1, 1, args.seed)[0].seed)
+        ret = record_video(model, env_id, args.video, seed=evaluation_episodes(1, 1, args.seed)[0].seed)
         print(f"video of the selected agent (return {ret:.2f}) written to {args.video}")
     if args.json:
-        summary = {"env": env_id, "selected": agent.selected, "returns": returns.tolist()}
+        summary = {"env": env_id, "selected": model.selected, "returns": returns.tolist()}
         print(json.dumps({**summary, "mean": returns.mean(1).tolist(), "std": returns.std(1).tolist()}))
     return 0
 

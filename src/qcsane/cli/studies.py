@@ -6,25 +6,40 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from qcsane.studies.robustness import DEFAULT_SIGMAS, grid_params
+from qcsane.studies.defaults import ROBUSTNESS as GRID
+from qcsane.studies.robustness import grid_params
 
 
 def add_grid_flags(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("robustness grid")
+    sigmas = " ".join(f"{s:g}" for s in GRID["sigmas"])
+    g.add_argument("--sigmas", type=float, nargs="+", default=GRID["sigmas"], help=f"noise stds (default {sigmas})")
+    g.add_argument("--seeds", type=int, default=GRID["seeds"], help=f"seeds per cell (default {GRID['seeds']})")
     g.add_argument(
-        "--sigmas", type=float, nargs="+", default=list(DEFAULT_SIGMAS), help="noise stds (default 1 .. 0.2)"
+        "--episodes", type=int, default=GRID["episodes"], help="episodes per seed and cell (default %(default)s)"
     )
-    g.add_argument("--seeds", type=int, default=10, help="seeds per cell (default 10)")
-    g.add_argument("--episodes", type=int, default=5, help="episodes per seed and cell (default 5)")
-    g.add_argument("--dims", default="all", help="'all' or a comma list such as 0,3,5")
-    g.add_argument("--noise-space", choices=["raw", "normalized"], default="raw", help="before or after the normaliser")
-    g.add_argument("--agent", choices=["selected", "all"], default="selected", help="which agents to evaluate")
-    g.add_argument("--model", choices=["best", "last"], default="best", help="which model of a run directory")
+    g.add_argument("--dims", default=GRID["dims"], help="'all' or a comma list such as 0,3,5 (default %(default)s)")
+    g.add_argument(
+        "--noise-space",
+        choices=["raw", "normalized"],
+        default=GRID["noise_space"],
+        help="add the noise to the raw sensor reading or to the normalised network input (default %(default)s)",
+    )
+    g.add_argument("--agent", choices=["selected", "all"], default=GRID["agent"], help="which agents to evaluate")
+    g.add_argument("--model", choices=["best", "last"], default=GRID["model"], help="which model of a run directory")
     g.add_argument("--workers", type=int, help="processes (default: one per core)")
 
 
 def params_from_args(args: argparse.Namespace) -> dict[str, Any]:
-    return grid_params(args.sigmas, args.seeds, args.episodes, args.dims, args.noise_space, args.agent, args.model)
+    return grid_params(
+        sigmas=args.sigmas,
+        seeds=args.seeds,
+        episodes=args.episodes,
+        dims=args.dims,
+        noise_space=args.noise_space,
+        agent=args.agent,
+        model=args.model,
+    )
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -71,7 +86,7 @@ def cmd_sensitivity(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from qcsane.studies.sensitivity import compare
+    from qcsane.studies.compare import compare
 
     compare(args.runs, Path(args.out), params_from_args(args), args.labels, args.workers)
     print(f"wrote compare_heatmap.png and compare_table.md to {args.out}")

@@ -66,12 +66,12 @@ def _resume_settings(args: argparse.Namespace) -> tuple[Config, Runtime, str, Pa
     if not info_file.exists():
         raise CLIError(f"cannot resume: {run} has no config.json")
     info = json.loads(info_file.read_text())
-    recorded = Runtime(**info["runtime"]) if "runtime" in info else Runtime.from_legacy(info["config"])
+    recorded = Runtime(**info.get("runtime", {}))
     return Config.from_dict(info["config"]), runtime_from_args(args, recorded), info["env"]["env_id"], run
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from qcsane.api import QCSANE
+    from qcsane.algorithm import QCSANE
     from qcsane.train import Trainer
 
     if args.total_steps is not None and args.total_steps < 1:

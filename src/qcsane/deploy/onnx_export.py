@@ -25,7 +25,7 @@ from torch import Tensor, nn
 from qcsane.errors import StudyError
 from qcsane.fast.numpy_policy import SpikingArrays
 from qcsane.model import Model
-from qcsane.neurons import encoder_step, lif_step, receptive_fields
+from qcsane.neurons import encoder_step, lif_step, population_decode, receptive_fields
 
 OPSET = 18
 
@@ -89,7 +89,7 @@ class ActingGraph(nn.Module):
                 out.append(spike)
             x = out
         rates = torch.stack(x).mean(0).reshape(z.shape[0], *self.dec_w.shape)
-        return (rates * self.dec_w).sum(-1) + self.dec_b
+        return population_decode(rates, self.dec_w, self.dec_b)
 
     def _mlp_mu(self, z: Tensor) -> Tensor:
         act = F.selu if self.activation == "selu" else F.relu

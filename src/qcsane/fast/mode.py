@@ -5,15 +5,36 @@ log-probabilities, targets, losses and Polyak averaging stay float32; only the o
 of the matrix products are rounded to bfloat16 (spikes, 0 or 1, lose nothing), the
 products accumulate in float32 on the matrix units (AMX on Intel CPUs, tensor cores on
 GPUs), and their results come back as float32.
+
+Compiled kernels serve the passes whose shapes are fixed: those with gradient (only the
+update has them) and every pass inside :func:`update_scope` (the update's target pass).
+Other passes (acting, test episodes) come in many batch shapes, each of which would cost
+another compilation, and run eagerly. The networks hold a :class:`Mode` (``stacked`` and
+fp32 until :func:`qcsane.accelerate.accelerate` sets another) and ask it for each pass.
 """
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import dataclasses
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import torch
 from torch import Tensor
+
+_IN_UPDATE = contextvars.ContextVar("qcsane_in_update", default=False)
+
+
+@contextlib.contextmanager
+def update_scope() -> Iterator[None]:
+    """Inside, every pass has the update's fixed shapes: compiled kernels serve passes without gradient too."""
+    token = _IN_UPDATE.set(True)
+    try:
+        yield
+    finally:
+        _IN_UPDATE.reset(token)
 
 
 @dataclass(frozen=True)
@@ -21,7 +42,7 @@ class Mode:
     """Execution of the fast path; the function computed is the same in every mode (up to rounding in bf16)."""
 
     compiled: bool = False
-    """Call the torch.compile'd kernels."""
+    """Call the torch.compile'd kernels (where shapes are fixed: :meth:`active`)."""
     bf16: bool = False
     """Matrix products with bfloat16 operands and float32 results."""
 
@@ -29,6 +50,12 @@ class Mode:
     def operand_dtype(self) -> torch.dtype | None:
         """The dtype kernels may emit products' operands in (spikes, gradients), or None: as computed."""
         return torch.bfloat16 if self.bf16 else None
+
+    def active(self) -> Mode:
+        """This pass's mode: compiled kernels only with gradient or inside :func:`update_scope`."""
+        if self.compiled and not (torch.is_grad_enabled() or _IN_UPDATE.get()):
+            return dataclasses.replace(self, compiled=False)
+        return self
 
     def bmm(self, a: Tensor, b: Tensor) -> Tensor:
         """a @ b per member, [n, M, K] x [n, K, N] -> [n, M, N].
@@ -45,10 +72,6 @@ class Mode:
         if not self.bf16:
             return torch.baddbmm(bias.unsqueeze(1), x, weight.transpose(1, 2))
         return self.bmm(x, weight.transpose(1, 2)) + bias.unsqueeze(1)  # bf16 + float32 bias: float32
-
-    def eager(self) -> Mode:
-        """The same products with eager kernels."""
-        return dataclasses.replace(self, compiled=False)
 
 
 EAGER = Mode()

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from qcsane.functional import LOG_STD_MAX, LOG_STD_MIN, NUMPY_ACTIVATIONS
-from qcsane.neurons import NeuronConstants, encoder_step, lif_step, receptive_fields
+from qcsane.neurons import NeuronConstants, encoder_step, lif_step, population_decode, receptive_fields
 
 Layer = tuple[np.ndarray, np.ndarray]  # weight [out, in], bias [out]
 
@@ -82,7 +82,7 @@ class NumpyPolicy:
     def _decoder_mu(p: SpikingArrays, output_spikes: np.ndarray, batch: int) -> np.ndarray:
         """The population decoder: each action a weighted sum of its neurons' firing rates, plus bias."""
         rates = output_spikes.mean(1).T.reshape(batch, *p.decoder_weight.shape)
-        return (rates * p.decoder_weight).sum(-1) + p.decoder_bias
+        return population_decode(rates, p.decoder_weight, p.decoder_bias)
 
     def decode(self, output_spikes: np.ndarray, batch: int) -> np.ndarray:
         """Deterministic actions from the output population's spikes [N_out, T, B] (e.g. another simulator's)."""

@@ -6,9 +6,8 @@ every agent (:func:`qcsane.functional.squashed_gaussian`).
 
 from __future__ import annotations
 
-import contextlib
 import math
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Iterable, Sequence
 from typing import cast
 
 import torch
@@ -18,8 +17,8 @@ from qcsane.fast.mode import EAGER, Mode
 from qcsane.fast.numpy_policy import MLPArrays, NumpyPolicy, SpikingArrays
 from qcsane.fast.spiking import encoder_forward, layerwise_mean_path
 from qcsane.functional import squashed_gaussian
-from qcsane.neurons import NEURONS, NeuronConstants
-from qcsane.nn.stacked import Layout, Stacked, StackedLinear, StackedMLP, pick
+from qcsane.neurons import NEURONS, NeuronConstants, population_decode
+from qcsane.nn.stacked import Layout, Member, Stacked, StackedLinear, StackedMLP, pick
 
 
 class Actor(Stacked):
@@ -27,8 +26,7 @@ class Actor(Stacked):
 
     act_limit: float | Tensor
     mode: Mode = EAGER
-    """How the actor executes; its compiled kernels serve passes with gradient (and :meth:`fixed_shapes`)."""
-    _compile_no_grad: bool = False
+    """How the actor executes (set from above: :func:`qcsane.accelerate.accelerate`)."""
     activation: str
 
     def set_act_limit(self, act_limit: float | Tensor) -> None:
@@ -38,27 +36,8 @@ class Actor(Stacked):
         else:
             self.act_limit = float(act_limit)
 
-    def mean_and_log_std(self, obs: Tensor, member: int | None = None) -> tuple[Tensor, Tensor]:
+    def mean_and_log_std(self, obs: Tensor, member: Member = None) -> tuple[Tensor, Tensor]:
         raise NotImplementedError
-
-    @contextlib.contextmanager
-    def fixed_shapes(self) -> Iterator[None]:
-        """Inside, passes without gradient use the compiled kernels too (the update's target action).
-
-        Outside, they run eagerly: acting and test episodes come in many batch shapes, each
-        of which would cost another compilation.
-        """
-        previous, self._compile_no_grad = self._compile_no_grad, self.mode.compiled
-        try:
-            yield
-        finally:
-            self._compile_no_grad = previous
-
-    def _mode(self) -> Mode:
-        """This pass's mode: compiled kernels only where shapes are fixed (with gradient, or in fixed_shapes)."""
-        if torch.is_grad_enabled() or self._compile_no_grad:
-            return self.mode
-        return self.mode.eager()
 
     def forward(
         self,
@@ -66,7 +45,7 @@ class Actor(Stacked):
         eps: Tensor | None = None,
         deterministic: bool = False,
         with_logprob: bool = True,
-        member: int | None = None,
+        member: Member = None,
     ) -> tuple[Tensor, Tensor | None]:
         """obs [members, B, obs_dim] (or [B, obs_dim], shared) -> action [members, B, act], logp [members, B].
 
@@ -131,13 +110,12 @@ class SpikingActor(Actor):
         encoder_std: float = math.sqrt(0.15),
         activation: str = "selu",
         neurons: NeuronConstants = NEURONS,
-        mode: Mode = EAGER,
     ) -> None:
         super().__init__()
         self.members, self.obs_dim, self.act_dim = members, obs_dim, act_dim
         self.set_act_limit(act_limit)
         self.decoder_pop_dim, self.spike_ts, self.neurons = decoder_pop_dim, spike_ts, neurons
-        self.activation, self.mode = activation, mode
+        self.activation = activation
         means = torch.linspace(mean_range[0], mean_range[1], encoder_pop_dim) if encoder_pop_dim > 1 else None
         if means is None:
             means = torch.tensor([float(mean_range[0])])
@@ -156,30 +134,30 @@ class SpikingActor(Actor):
         """The spiking network's synapses, input to output population."""
         return [cast(StackedLinear, layer) for layer in self.snn]
 
-    def _receptive_fields(self, member: int | None) -> tuple[Tensor, Tensor]:
+    def _receptive_fields(self, member: Member) -> tuple[Tensor, Tensor]:
         return pick(self.encoder_mean, member), pick(self.encoder_std, member)
 
     @torch.no_grad()
-    def encoder_spikes(self, obs: Tensor, member: int | None = None) -> Tensor:
+    def encoder_spikes(self, obs: Tensor, member: Member = None) -> Tensor:
         """Encoder spike trains [members, T, B, obs_dim * pop] (for inspection; no gradient)."""
         mean, std = self._receptive_fields(member)
         return encoder_forward(False, obs, mean, std, self.spike_ts, self.neurons)
 
-    def output_rates(self, obs: Tensor, member: int | None = None) -> Tensor:
+    def output_rates(self, obs: Tensor, member: Member = None) -> Tensor:
         """Firing rates [members, B, act_dim * pop] of the output population."""
         layers = [(pick(layer.weight, member), pick(layer.bias, member)) for layer in self.snn_layers]
         mean, std = self._receptive_fields(member)
-        out, layer_rates = layerwise_mean_path(obs, mean, std, layers, self.spike_ts, self.neurons, self._mode())
+        out, layer_rates = layerwise_mean_path(obs, mean, std, layers, self.spike_ts, self.neurons, self.mode.active())
         self.last_firing_rates = list(layer_rates.unbind(0))
         return out
 
-    def mean_and_log_std(self, obs: Tensor, member: int | None = None) -> tuple[Tensor, Tensor]:
+    def mean_and_log_std(self, obs: Tensor, member: Member = None) -> tuple[Tensor, Tensor]:
         rates = self.output_rates(obs, member)
         n, B, _ = rates.shape
         pop = rates.view(n, B, self.act_dim, self.decoder_pop_dim)
         weight, bias = pick(self.decoder_weight, member), pick(self.decoder_bias, member)
-        mu = (pop * weight.unsqueeze(1)).sum(-1) + bias.unsqueeze(1)
-        return mu, self.log_std_net(obs, member, self._mode())
+        mu = population_decode(pop, weight.unsqueeze(1), bias.unsqueeze(1))
+        return mu, self.log_std_net(obs, member)
 
     def mean_path_parameters(self) -> list[nn.Parameter]:
         return [self.encoder_mean, self.encoder_std, *self.snn.parameters(), self.decoder_weight, self.decoder_bias]
@@ -224,20 +202,18 @@ class MLPActor(Actor):
         act_limit: float | Tensor = 1.0,
         hidden_sizes: Sequence[int] = (256, 256),
         activation: str = "relu",
-        mode: Mode = EAGER,
     ) -> None:
         super().__init__()
-        self.members, self.mode, self.activation = members, mode, activation
+        self.members, self.activation = members, activation
         self.set_act_limit(act_limit)
         self.trunk = StackedMLP(members, [obs_dim, *hidden_sizes], activation, final_activation=True)
         self.mu_head = StackedLinear(members, hidden_sizes[-1], act_dim)
         self.log_std_head = StackedLinear(members, hidden_sizes[-1], act_dim)
         self.last_firing_rates: list[Tensor] = []
 
-    def mean_and_log_std(self, obs: Tensor, member: int | None = None) -> tuple[Tensor, Tensor]:
-        mode = self._mode()
-        h = self.trunk(obs, member, mode)
-        return self.mu_head(h, member, mode), self.log_std_head(h, member, mode)
+    def mean_and_log_std(self, obs: Tensor, member: Member = None) -> tuple[Tensor, Tensor]:
+        h = self.trunk(obs, member)
+        return self.mu_head(h, member), self.log_std_head(h, member)
 
     def mean_path_parameters(self) -> list[nn.Parameter]:
         return [*self.trunk.parameters(), *self.mu_head.parameters()]

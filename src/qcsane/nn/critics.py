@@ -7,7 +7,6 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
-from qcsane.fast.mode import EAGER, Mode
 from qcsane.nn.stacked import Layout, Stacked, StackedMLP
 
 
@@ -22,12 +21,10 @@ class CriticEnsemble(Stacked):
         hidden_sizes: Sequence[int],
         n_heads: int,
         activation: str,
-        mode: Mode = EAGER,
     ) -> None:
         super().__init__()
         self.members = members
-        # compiled in every pass: critics are evaluated by the update only, at its fixed shapes
-        self.net = StackedMLP(members, [obs_dim + act_dim, *hidden_sizes, n_heads], activation, mode=mode)
+        self.net = StackedMLP(members, [obs_dim + act_dim, *hidden_sizes, n_heads], activation)
 
     def layout(self) -> Layout:
         return {name.removeprefix("q."): v for name, v in self.net.layout("q").items()}

@@ -26,9 +26,18 @@ Layout = dict[str, tuple[Tensor, tuple[int, ...]]]
 """Published parameter name -> (stacked tensor, shape of one member in the published layout)."""
 
 
-def pick(param: Tensor, member: int | None) -> Tensor:
-    """The whole stack, or one member kept as a stack of one (a view: optimiser steps show through)."""
-    return param if member is None else param[member : member + 1]
+Member = int | Tensor | None
+"""Which member of an ensemble: all (None), one by number, or one by a LongTensor [1] (data, not a constant:
+a compiled update that selects by tensor serves every selected agent with one graph)."""
+
+
+def pick(param: Tensor, member: Member) -> Tensor:
+    """The whole stack, or one member kept as a stack of one (by number: a view, so optimiser steps show through)."""
+    if member is None:
+        return param
+    if isinstance(member, Tensor):
+        return param.index_select(0, member)
+    return param[member : member + 1]
 
 
 class Stacked(nn.Module):
@@ -66,6 +75,9 @@ class Stacked(nn.Module):
 class StackedLinear(nn.Module):
     """``members`` independent affine maps, weight [members, out, in] (nn.Linear layout per member)."""
 
+    mode: Mode = EAGER
+    """How its products execute (set from above: :func:`qcsane.accelerate.accelerate`)."""
+
     def __init__(self, members: int, in_features: int, out_features: int) -> None:
         super().__init__()
         # nn.Linear's default initialisation, U(-1/sqrt(in), 1/sqrt(in)), for each member.
@@ -73,9 +85,9 @@ class StackedLinear(nn.Module):
         self.weight = nn.Parameter(torch.empty(members, out_features, in_features).uniform_(-bound, bound))
         self.bias = nn.Parameter(torch.empty(members, out_features).uniform_(-bound, bound))
 
-    def forward(self, x: Tensor, member: int | None = None, mode: Mode = EAGER) -> Tensor:
+    def forward(self, x: Tensor, member: Member = None) -> Tensor:
         """x [members, M, in] -> [members, M, out]; with ``member``, that member alone (x [1, M, in])."""
-        return mode.affine(x, pick(self.weight, member), pick(self.bias, member))
+        return self.mode.active().affine(x, pick(self.weight, member), pick(self.bias, member))
 
     def layout(self, prefix: str) -> Layout:
         return {
@@ -87,23 +99,17 @@ class StackedLinear(nn.Module):
 class StackedMLP(nn.Module):
     """An ensemble of MLPs; hidden layers use ``activation``, the output is linear.
 
-    ``mode`` says how it executes (:class:`~qcsane.fast.mode.Mode`): e.g. each hidden
-    layer's bias and activation fused by torch.compile; the function is the same.
+    ``mode`` says how it executes (:class:`~qcsane.fast.mode.Mode`, set from above): e.g. each
+    hidden layer's bias and activation fused by torch.compile; the function is the same.
     """
 
-    def __init__(
-        self,
-        members: int,
-        sizes: Sequence[int],
-        activation: str,
-        final_activation: bool = False,
-        mode: Mode = EAGER,
-    ) -> None:
+    mode: Mode = EAGER
+
+    def __init__(self, members: int, sizes: Sequence[int], activation: str, final_activation: bool = False) -> None:
         super().__init__()
         self.layers = nn.ModuleList(StackedLinear(members, i, o) for i, o in zip(sizes[:-1], sizes[1:]))
         self.activation = activation
         self.final_activation = final_activation
-        self.mode = mode
 
     @property
     def linear_layers(self) -> list[StackedLinear]:
@@ -116,9 +122,9 @@ class StackedMLP(nn.Module):
             out.update(layer.layout(f"{prefix}.layer{i}"))
         return out
 
-    def forward(self, x: Tensor, member: int | None = None, mode: Mode | None = None, frozen: bool = False) -> Tensor:
-        """``frozen``: treat the weights as constants (gradients flow to x only); ``mode``: instead of own."""
-        mode = self.mode if mode is None else mode
+    def forward(self, x: Tensor, member: Member = None, frozen: bool = False) -> Tensor:
+        """``frozen``: treat the weights as constants (gradients flow to x only)."""
+        mode = self.mode.active()
         last = len(self.layers) - 1
         for i, layer in enumerate(self.linear_layers):
             weight, bias = pick(layer.weight, member), pick(layer.bias, member)

@@ -35,10 +35,10 @@ from qcsane.evaluation import Episode, run_episodes
 from qcsane.files import append_lines, atomic_write_bytes, atomic_write_json, read_csv, repair_lines, write_csv
 from qcsane.model import Model
 from qcsane.seeds import SeedStream, derive_seed
+from qcsane.studies import defaults
 from qcsane.studies.plots import heatmaps
 from qcsane.studies.tables import markdown_table, mean_std
 
-DEFAULT_SIGMAS = (1.0, 0.8, 0.6, 0.4, 0.2)
 CLEAN = -1  # the "dimension" of the clean baseline rows
 
 
@@ -137,12 +137,12 @@ def _worker_init(model_path: str, device: str) -> None:
     import torch
 
     torch.set_num_threads(1)
-    _WORKER["agent"] = Model.load(model_path, device=device)
+    _WORKER["model"] = Model.load(model_path, device=device)
 
 
 def _worker_run(job: tuple[str, list[Episode], int]) -> tuple[np.ndarray, np.ndarray]:
     env_id, episodes, max_ep_len = job
-    return run_episodes(_WORKER["agent"], env_id, episodes, max_ep_len)
+    return run_episodes(_WORKER["model"], env_id, episodes, max_ep_len)
 
 
 def run_grid(
@@ -160,8 +160,8 @@ def run_grid(
     sees each finished chunk ``episodes[a:b]`` as soon as it is done, so a caller can keep
     finished work when the grid is interrupted.
     """
-    agent = Model.load(model_path, device=device)
-    env_id, max_ep_len = agent.env_id, agent.config.max_ep_len
+    model = Model.load(model_path, device=device)
+    env_id, max_ep_len = model.env_id, model.config.max_ep_len
     workers = max(1, min(workers or os.cpu_count() or 1, len(episodes)))
     n_chunks = min(len(episodes), max(workers * chunks_per_worker, -(-len(episodes) // CHUNK_EPISODES)))
     bounds = np.linspace(0, len(episodes), n_chunks + 1).astype(int)
@@ -169,7 +169,7 @@ def run_grid(
     jobs = [(env_id, episodes[a:b], max_ep_len) for a, b in spans]
     returns, lengths = np.zeros(len(episodes)), np.zeros(len(episodes), dtype=np.int64)
     if workers == 1:
-        results: Any = (run_episodes(agent, env_id, eps, max_ep_len) for _, eps, _ in jobs)
+        results: Any = (run_episodes(model, env_id, eps, max_ep_len) for _, eps, _ in jobs)
         _collect(spans, results, returns, lengths, progress, on_chunk)
         return returns, lengths
     ctx = mp.get_context("spawn")  # no torch state shared with a forked parent
@@ -234,25 +234,14 @@ def heatmap_matrix(summary: list[dict[str, Any]], sigmas: Sequence[float], agent
 
 
 # ---------------------------------------------------------------------------- the study
-def grid_params(
-    sigmas: Sequence[float] = DEFAULT_SIGMAS,
-    seeds: int = 10,
-    episodes: int = 5,
-    dims: str = "all",
-    noise_space: str = "raw",
-    agent: str = "selected",
-    model: str = "best",
-) -> dict[str, Any]:
-    """The settings of one robustness grid (what a cached grid is recognised by)."""
-    return {
-        "sigmas": [float(s) for s in sigmas],
-        "seeds": seeds,
-        "episodes": episodes,
-        "dims": dims,
-        "noise_space": noise_space,
-        "agent": agent,
-        "model": model,
-    }
+def grid_params(**settings: Any) -> dict[str, Any]:
+    """The settings of one robustness grid (what a cached grid is recognised by): the defaults, updated."""
+    unknown = sorted(set(settings) - set(defaults.ROBUSTNESS))
+    if unknown:
+        raise StudyError(f"unknown robustness setting(s) {', '.join(unknown)}; known: {', '.join(defaults.ROBUSTNESS)}")
+    out = {**defaults.ROBUSTNESS, **{k: v for k, v in settings.items() if v is not None}}
+    out["sigmas"] = [float(s) for s in out["sigmas"]]
+    return out
 
 
 def resolve_model(target: str | Path, which: str = "best") -> tuple[Path, Path]:
@@ -287,10 +276,10 @@ def run_robustness(
 def _run_locked(
     model_path: Path, out: Path, params: dict[str, Any], workers: int | None, show_progress: bool
 ) -> dict[str, Any]:
-    agent = Model.load(model_path, device="cpu")
-    dims = parse_dims(params["dims"], agent.spec.obs_dim)
+    model = Model.load(model_path, device="cpu")
+    dims = parse_dims(params["dims"], model.spec.obs_dim)
     cells = grid_cells(dims, params["sigmas"], params["seeds"], params["episodes"])
-    members = list(range(agent.config.n_agents)) if params["agent"] == "all" else [agent.selected]
+    members = list(range(model.config.n_agents)) if params["agent"] == "all" else [model.selected]
     episodes = [cell_episode(c, m, params["noise_space"]) for m in members for c in cells]
     start = time.perf_counter()
     returns, lengths = _incremental(out / PARTIAL, model_path, params, episodes, workers, show_progress)
@@ -314,12 +303,12 @@ def _run_locked(
     clean = {r["agent"]: r["mean"] for r in summary if r["dim"] == CLEAN}
     panels = [
         (
-            f"{agent.env_id} agent {m}" + (" (selected)" if m == agent.selected else "") + f", clean {clean[m]:.0f}",
+            f"{model.env_id} agent {m}" + (" (selected)" if m == model.selected else "") + f", clean {clean[m]:.0f}",
             *heatmap_matrix(summary, sigmas, m),
         )
         for m in members
     ]
-    title = f"{agent.env_id}: return with Gaussian noise on one state dimension"
+    title = f"{model.env_id}: return with Gaussian noise on one state dimension"
     heatmaps(panels, sigmas, out / "robustness_heatmap.png", noise_space=params["noise_space"], title=title)
     table = "".join(
         f"### agent {m}\n\n" * (len(members) > 1) + robustness_table(summary, sigmas, m) + "\n" for m in members
@@ -328,11 +317,11 @@ def _run_locked(
     meta = {
         "params": params,
         "model": str(model_path),
-        "env_id": agent.env_id,
+        "env_id": model.env_id,
         "episodes": len(episodes),
         "steps": int(lengths.sum()),
         "seconds": round(seconds, 2),
-        "selected": agent.selected,
+        "selected": model.selected,
     }
     atomic_write_json(out / "robustness.json", {**meta, "summary": summary})  # the commit record, last
     (out / PARTIAL).unlink(missing_ok=True)

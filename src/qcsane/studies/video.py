@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 
-def record_video(agent, env_id: str, path: str | Path, seed: int = 0, fps: int | None = None) -> float:
+def record_video(model, env_id: str, path: str | Path, seed: int = 0, fps: int | None = None) -> float:
     """Play one deterministic episode of the selected agent and write it to ``path``; returns its return."""
     os.environ.setdefault("MUJOCO_GL", "egl")
     import imageio.v2 as imageio
@@ -20,7 +20,7 @@ def record_video(agent, env_id: str, path: str | Path, seed: int = 0, fps: int |
     from qcsane.envs import make_env
 
     # predict answers in the env's own units: the env is not rescaled here
-    env = make_env(env_id, max_episode_steps=agent.config.max_ep_len, rescale=False, render_mode="rgb_array")
+    env = make_env(env_id, max_episode_steps=model.config.max_ep_len, rescale=False, render_mode="rgb_array")
     rate = fps or int(env.metadata.get("render_fps", 30))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -31,7 +31,7 @@ def record_video(agent, env_id: str, path: str | Path, seed: int = 0, fps: int |
             obs, _ = env.reset(seed=seed)
             writer.append_data(np.asarray(env.render()))  # type: ignore[attr-defined]
             while True:
-                action, _ = agent.predict(obs, deterministic=True)
+                action, _ = model.predict(obs, deterministic=True)
                 obs, reward, terminated, truncated, _ = env.step(action)
                 total += float(reward)
                 writer.append_data(np.asarray(env.render()))  # type: ignore[attr-defined]

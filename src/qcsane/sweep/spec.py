@@ -27,36 +27,21 @@ from typing import Any
 
 import yaml
 
-from qcsane.config import PRESETS, Config
+from qcsane.config import PRESETS, Config, epochs_for
 from qcsane.errors import ConfigError
 from qcsane.runtime import Runtime
+from qcsane.studies import defaults
 
 TOP_KEYS = ("extends", "out", "base", "grid", "runtime", "resources", "studies", "retries", "snapshots", "smoke")
 NAMED = ("env", "variant", "seed")  # the grid fields that make the fixed part of a trial's path
 RUNTIME_KEYS = ("device", "backend", "precision", "acting")
 RESOURCE_KEYS = ("cpus", "gpus")
-STUDY_KEYS: dict[str, dict[str, Any]] = {
-    "evaluate": {"episodes": 10, "seed": 0, "model": "best"},
-    "robustness": {
-        "sigmas": [1.0, 0.8, 0.6, 0.4, 0.2],
-        "seeds": 10,
-        "episodes": 5,
-        "dims": "all",
-        "noise_space": "raw",
-        "agent": "selected",
-        "model": "best",
-    },
-}
+STUDY_KEYS: dict[str, dict[str, Any]] = {"evaluate": defaults.EVALUATE, "robustness": defaults.ROBUSTNESS}
 """Every study a trial can run after training, with its settings' defaults (those of its command)."""
 
 
 class SpecError(ConfigError):
     """A sweep spec is invalid; the message names the offending key."""
-
-
-def epochs_for(total_steps: int, steps_per_epoch: int) -> int:
-    """Epochs that cover ``total_steps`` (the last one may be cut short)."""
-    return max(1, -(-total_steps // steps_per_epoch))
 
 
 def _format(value: Any) -> str:

@@ -217,7 +217,7 @@ def run_trial(
 
 
 def _train(spec: Spec, trial: Trial, run_dir: Path, show_progress: bool, stop: threading.Event | None) -> None:
-    from qcsane.api import QCSANE
+    from qcsane.algorithm import QCSANE
     from qcsane.train import Trainer
 
     resume = checkpoint.latest(run_dir) is not None
@@ -225,11 +225,11 @@ def _train(spec: Spec, trial: Trial, run_dir: Path, show_progress: bool, stop: t
         info = json.loads((run_dir / "config.json").read_text())
         if info.get("config", {}).get("epochs") != trial.config["epochs"]:
             atomic_write_json(run_dir / "config.json", {**info, "config": trial.config})
-    agent = QCSANE(trial.env, Config.from_dict(trial.config), spec.runtime)
+    model = QCSANE(trial.env, Config.from_dict(trial.config), spec.runtime)
     # no checkpoint yet means no epoch finished: nothing to keep, start afresh
     trainer = Trainer(
-        agent,
-        agent.env_source,
+        model,
+        model.env_source,
         run_dir=run_dir,
         progress=show_progress,
         resume=resume,
@@ -247,13 +247,13 @@ def _evaluate(run_dir: Path, params: dict[str, Any]) -> None:
     from qcsane.evaluation import evaluate_agents
     from qcsane.model import Model
 
-    agent = Model.load(run_dir / f"model_{params['model']}.pt", device="cpu")
-    returns, lengths = evaluate_agents(agent, agent.env_id, int(params["episodes"]), int(params["seed"]))
+    model = Model.load(run_dir / f"model_{params['model']}.pt", device="cpu")
+    returns, lengths = evaluate_agents(model, model.env_id, int(params["episodes"]), int(params["seed"]))
     atomic_write_json(
         run_dir / "evaluate.json",
         {
             "params": params,
-            "selected": agent.selected,
+            "selected": model.selected,
             "returns": returns.tolist(),
             "lengths": lengths.tolist(),
             "mean": returns.mean(1).tolist(),

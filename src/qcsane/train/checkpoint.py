@@ -73,8 +73,8 @@ def run_info(trainer: Trainer) -> dict[str, Any]:
 
     return {
         "config": trainer.config.to_dict(),
-        "env": trainer.agent.spec.to_dict(),
-        "runtime": trainer.agent.runtime.to_dict(),
+        "env": trainer.model.spec.to_dict(),
+        "runtime": trainer.model.runtime.to_dict(),
         "qcsane_version": __version__,
         "torch_version": torch.__version__,
         "git_commit": git_commit(),
@@ -88,7 +88,7 @@ def _trainer_state(t: Trainer) -> dict[str, Any]:
         "format": STATE_FORMAT,
         "t": t.t,
         "episode": t.episode,
-        "episode_actions": np.array(t.episode_actions, dtype=np.float32).reshape(-1, t.agent.spec.act_dim),
+        "episode_actions": np.array(t.episode_actions, dtype=np.float32).reshape(-1, t.model.spec.act_dim),
         "ep_ret": t.ep_ret,
         "ep_len": t.ep_len,
         "obs": np.asarray(t.obs),
@@ -124,7 +124,7 @@ def save(t: Trainer) -> None:
     if t.lock is not None:
         t.lock.check()
     state = io.BytesIO()
-    torch.save({"model": t.agent.model_state(), "trainer": _trainer_state(t)}, state)
+    torch.save({"model": t.model.model_state(), "trainer": _trainer_state(t)}, state)
     name = _free_name(t.run_dir, t.t)
     atomic_dir(t.run_dir / name, {BUFFER: t.buffer.save, STATE: lambda fh: fh.write(state.getvalue())})
     atomic_write_json(t.run_dir / POINTER, {"folder": name, "step": t.t})
@@ -142,11 +142,10 @@ def load(t: Trainer) -> None:
         raise TrainingError(f"cannot resume: no checkpoint in {t.run_dir}")
     try:
         state = torch.load(where.state, map_location="cpu", weights_only=False)
-        t.agent.load_model_state(state["model"])
+        t.model.load_model_state(state["model"])
         t.buffer.load(where.buffer)
     except Exception as exc:
         raise TrainingError(f"cannot resume from {t.run_dir}: checkpoint unreadable ({exc})") from exc
-    t.buffer.normalizer = t.agent.normalizer
     ts = state["trainer"]
     t.t, t.episode, t.rows = ts["t"], ts["episode"], ts["rows"]
     t.best_return, t.elapsed = ts["best_return"], ts["elapsed"]

@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from qcsane.buffer import ReplayBuffer
 from qcsane.envs import EnvLike, EnvSource, env_source
@@ -57,7 +58,7 @@ class Trainer:
 
     def __init__(
         self,
-        agent: Model,
+        model: Model,
         env: EnvLike | EnvSource | None = None,
         run_dir: str | Path | None = None,
         progress: bool = False,
@@ -68,7 +69,7 @@ class Trainer:
         snapshots: bool = False,
         stop: threading.Event | None = None,
     ) -> None:
-        self.agent, self.config = agent, agent.config
+        self.model, self.config = model, model.config
         self.snapshots = snapshots
         self.stop_event = stop
         self.run_dir = Path(run_dir) if run_dir is not None else None
@@ -94,14 +95,20 @@ class Trainer:
             raise
 
     def _setup(self, env: EnvLike | EnvSource | None, progress: bool, resume: bool, tensorboard: bool) -> None:
-        c, agent = self.config, self.agent
-        self.source = env_source(env if env is not None else agent.env_id)
+        c, model = self.config, self.model
+        self.source = env_source(env if env is not None else model.env_id)
         self.env = self.source.train_env(c.max_ep_len)
         self.test_envs = [self.source.test_env(c.max_ep_len) for _ in range(c.n_agents * c.num_test_episodes)]
-        self.buffer = ReplayBuffer(
-            agent.spec.obs_dim, agent.spec.act_dim, c.replay_size, c.norm_update_every, c.obs_clip
-        )
-        self.buffer.normalizer = agent.normalizer  # the agent acts with the statistics it learns from
+        # the model's normaliser: the selected agent acts with the statistics it learns from
+        self.buffer = ReplayBuffer(model.spec.obs_dim, model.spec.act_dim, c.replay_size, model.normalizer)
+        # The process's state belongs to the run: threads, and every generator seeded from the config
+        # (torch's continues the stream the model's initialisation drew from; a resume restores all).
+        model.runtime.apply_threads()
+        if model.init_rng_state is not None:
+            torch.set_rng_state(model.init_rng_state)
+            if torch.cuda.is_available():
+                torch.cuda.manual_seed_all(c.seed)
+            model.init_rng_state = None  # once: a second learn() continues where the first left off
         self.env.action_space.seed(c.seed)
         self.sample_rng = np.random.default_rng(c.seed)
         np.random.seed(c.seed)
@@ -129,7 +136,7 @@ class Trainer:
     # ------------------------------------------------------------------ main loop
     def run(self, total_steps: int | None = None, callback: Callable[[dict[str, Any]], Any] | None = None) -> None:
         """Train until ``total_steps`` (default epochs * steps_per_epoch) or Ctrl-C (saved, then returns)."""
-        c, agent = self.config, self.agent
+        c, model = self.config, self.model
         total = int(total_steps) if total_steps is not None else c.total_steps
         if total < 1:
             raise TrainingError(f"total_steps must be positive, got {total}")
@@ -158,7 +165,7 @@ class Trainer:
                 if t <= c.start_steps:
                     action = self.env.action_space.sample()
                 else:
-                    action = agent.act_fast(agent.normalizer.normalize(self.obs[None]), deterministic=False)[0]
+                    action = model.act_fast(model.normalizer.normalize(self.obs[None]), deterministic=False)[0]
                 next_obs, raw_reward, terminated, truncated, _ = self.env.step(action)
                 reward = float(raw_reward)
                 self._check_finite(next_obs, reward, t)
@@ -175,7 +182,7 @@ class Trainer:
                     self._new_episode()
                 if t >= c.update_after and t % c.update_every == 0:
                     for _ in range(c.update_every):
-                        stats = agent.update(self.buffer.sample(c.batch_size, self.sample_rng))
+                        stats = model.update(self.buffer.sample(c.batch_size, self.sample_rng))
                         for k, v in stats.items():
                             self.sums[k] = self.sums.get(k, 0.0) + v
                     self.n_updates += c.update_every
@@ -239,20 +246,20 @@ class Trainer:
 
     # ------------------------------------------------------------------ epochs
     def _end_epoch(self, fps: float) -> dict[str, Any]:
-        c, agent = self.config, self.agent
+        c, model = self.config, self.model
         sums, n_updates, train_returns = self.sums, self.n_updates, self.train_returns
         self.sums, self.n_updates, self.train_returns = {}, 0, []
         epoch = (self.t - 1) // c.steps_per_epoch
         episodes = epoch_test_episodes(c.n_agents, c.num_test_episodes, c.seed, epoch)
-        returns, _ = run_episodes(agent, self.source, episodes, c.max_ep_len, envs=self.test_envs)
+        returns, _ = run_episodes(model, self.source, episodes, c.max_ep_len, envs=self.test_envs)
         per_agent = returns.reshape(c.n_agents, c.num_test_episodes).mean(1)
-        selected = agent.select(per_agent)
+        selected = model.select(per_agent)
         # The published metric is the best of n means on the episodes that chose it (optimistic);
         # the held-out return is the chosen agent's on reset seeds no agent was selected on.
         trajectories = diagnostics.Trajectories()
         heldout = heldout_test_episodes(selected, c.num_test_episodes, c.seed, epoch)
         heldout_returns, _ = run_episodes(
-            agent, self.source, heldout, c.max_ep_len, envs=self.test_envs, observer=trajectories.observe
+            model, self.source, heldout, c.max_ep_len, envs=self.test_envs, observer=trajectories.observe
         )
         row: dict[str, Any] = {"step": self.t, "epoch": epoch, "time_s": round(self.elapsed, 3), "fps": round(fps, 2)}
         for i, r in enumerate(per_agent):
@@ -264,8 +271,8 @@ class Trainer:
         row["updates"] = n_updates
         for k, v in sums.items():
             row[k] = float(v) / max(n_updates, 1)
-        row["alpha"] = agent.alpha
-        row.update(diagnostics.epoch_diagnostics(agent, self.buffer, trajectories, epoch))
+        row["alpha"] = model.alpha
+        row.update(diagnostics.epoch_diagnostics(model, self.buffer, trajectories, epoch))
         self.rows.append(row)
         improved = row["eval_return_selected"] > self.best_return
         if improved:
@@ -276,11 +283,11 @@ class Trainer:
         if self.run_dir is not None:
             assert self.lock is not None
             self.lock.check()
-            agent.save(self.run_dir / "model_last.pt")
+            model.save(self.run_dir / "model_last.pt")
             if improved:
-                agent.save(self.run_dir / "model_best.pt")
+                model.save(self.run_dir / "model_best.pt")
             if self.snapshots:
-                agent.save(self.run_dir / SNAPSHOTS / f"model_{self.t:09d}.pt")
+                model.save(self.run_dir / SNAPSHOTS / f"model_{self.t:09d}.pt")
             self._save_checkpoint()
         return row
 

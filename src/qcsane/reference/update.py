@@ -1,17 +1,15 @@
-"""The reference QC_SANE: the published structure, written plainly. The specification of the fast paths.
+"""The reference networks and update: the published structure, written plainly.
 
 One ``nn.Module`` per agent, the spiking network evaluated one time step at a time
 through every layer, one critic at a time, one Adam per agent, a Python Polyak loop;
 eq. (2)-(3) and Algorithm 1's update in a few dozen lines. Every formula is written out
 here again, on purpose, independently of the rest of the package (neurons, surrogate
 gradients, losses): a bug in the shared definitions then shows as a difference.
-``tests/test_reference.py`` holds :meth:`qcsane.model.Model.update` equal to
-:meth:`ReferenceQCSANE.update`; ``tests/test_parity.py`` holds both actors equal to the
-published actor's golden vectors; ``qcsane bench`` times this as the baseline.
 
 Parameter names are the published ones (``encoder.mean``, ``snn.hidden0.weight``,
 ``decoder.weight``, ``log_std.layer0.weight``; critics ``layer0.weight``), which is the
-per-member layout of the stacked networks (:meth:`qcsane.nn.stacked.Stacked.layout`).
+per-member layout of the stacked networks, so weights move between the two as plain
+state dicts (:meth:`ReferenceQCSANE.load_published`).
 """
 
 from __future__ import annotations
@@ -79,12 +77,14 @@ def squash(mu: Tensor, log_std: Tensor, eps: Tensor | None, act_limit: Any) -> t
 
 
 class Encoder(nn.Module):
-    """Learnable Gaussian receptive fields: pop neurons per observation dimension."""
+    """Learnable Gaussian receptive fields: pop neurons per observation dimension, means evenly over mean_range."""
 
-    def __init__(self, obs_dim: int, pop: int) -> None:
+    def __init__(self, obs_dim: int, pop: int, mean_range: tuple[float, float], std: float) -> None:
         super().__init__()
-        self.mean = nn.Parameter(torch.zeros(1, obs_dim, pop))
-        self.std = nn.Parameter(torch.ones(1, obs_dim, pop))
+        low, high = mean_range
+        means = torch.tensor([low + (high - low) * k / (pop - 1) for k in range(pop)] if pop > 1 else [low])
+        self.mean = nn.Parameter(means.repeat(obs_dim, 1).unsqueeze(0))
+        self.std = nn.Parameter(torch.full((1, obs_dim, pop), float(std)))
 
 
 class PopSANAgent(nn.Module):
@@ -94,7 +94,7 @@ class PopSANAgent(nn.Module):
         super().__init__()
         self.obs_dim, self.act_dim, self.act_limit = obs_dim, act_dim, act_limit
         self.pop_out, self.spike_ts, self.activation = config.decoder_pop_dim, config.spike_ts, config.activation
-        self.encoder = Encoder(obs_dim, config.encoder_pop_dim)
+        self.encoder = Encoder(obs_dim, config.encoder_pop_dim, config.mean_range, config.encoder_std)
         sizes = [obs_dim * config.encoder_pop_dim, *config.hidden_sizes, act_dim * config.decoder_pop_dim]
         names = [f"hidden{i}" for i in range(len(sizes) - 2)] + ["out"]
         self.snn = nn.ModuleDict({n: nn.Linear(i, o) for n, i, o in zip(names, sizes[:-1], sizes[1:])})
@@ -167,34 +167,77 @@ class Critic(nn.Module):
 
 
 class ReferenceQCSANE:
-    """QC_SANE's update over separate agent and critic modules, built from a model's weights."""
+    """QC_SANE's agents and critics as separate modules, with the update of Algorithm 1.
 
-    def __init__(self, model: Any) -> None:
-        c, s = model.config, model.spec
-        self.config, self.selected = c, model.selected
-        param = next(model.actor.parameters())
-        dev, dtype = param.device, param.dtype
-        limit = model.actor.act_limit
-        limit = limit.to(dev, dtype) if isinstance(limit, Tensor) else limit
+    Built with its own initial weights (the published initialisation, from torch's global
+    generator); :meth:`load_published` copies in another model's (e.g. the fast path's, for
+    the equality tests).
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        act_limit: Any,
+        config: Any,
+        dtype: torch.dtype = torch.float32,
+        device: str | torch.device = "cpu",
+    ) -> None:
+        c = self.config = config
+        self.obs_dim, self.act_dim, self.selected = obs_dim, act_dim, 0
+        if isinstance(act_limit, Tensor):
+            act_limit = act_limit.to(device, dtype)
         agent_cls: type[PopSANAgent | MLPAgent] = PopSANAgent if c.actor == "spiking" else MLPAgent
-        self.agents = [agent_cls(s.obs_dim, s.act_dim, c, limit).to(dev, dtype) for _ in range(c.n_agents)]
-        self.critics = [Critic(s.obs_dim, s.act_dim, c, c.n_heads).to(dev, dtype) for _ in range(c.n_critics)]
-        self.targets = [Critic(s.obs_dim, s.act_dim, c, c.n_heads).to(dev, dtype) for _ in range(c.n_critics)]
-        for i, agent in enumerate(self.agents):
-            agent.load_state_dict(model.actor.member_state(i))
-        for j, (q, q_targ) in enumerate(zip(self.critics, self.targets)):
-            q.net.load_state_dict(model.critic.member_state(j))
-            q_targ.net.load_state_dict(model.critic_target.member_state(j))
+        self.agents = [agent_cls(obs_dim, act_dim, c, act_limit).to(device, dtype) for _ in range(c.n_agents)]
+        self.critics = [Critic(obs_dim, act_dim, c, self.n_heads).to(device, dtype) for _ in range(c.n_critics)]
+        self.targets = [Critic(obs_dim, act_dim, c, self.n_heads).to(device, dtype) for _ in range(c.n_critics)]
+        for q, q_targ in zip(self.critics, self.targets):
+            q_targ.load_state_dict(q.state_dict())
             q_targ.requires_grad_(False)
+        self.kappa = torch.tensor(c.quantiles, dtype=dtype, device=device)
+        self.target_entropy = c.target_entropy_per_dim * act_dim  # -dim(A) by default
+        self.log_alpha: Tensor | None = None  # SAC's automatic entropy tuning, when alpha_auto
+        if c.alpha_auto:
+            self.log_alpha = torch.tensor(math.log(c.alpha), dtype=dtype, device=device, requires_grad=True)
+        self._build_optimizers()
+
+    @property
+    def n_heads(self) -> int:
+        c = self.config
+        return 1 if c.critic_loss == "mse" else c.tqc_quantiles if c.critic_loss == "tqc" else len(c.quantiles)
+
+    def _build_optimizers(self) -> None:
+        c = self.config
         self.pi_opts = [torch.optim.Adam(self.param_groups(a), foreach=False) for a in self.agents]
         self.q_params = list(itertools.chain(*(q.parameters() for q in self.critics)))
         self.q_opt = torch.optim.Adam(self.q_params, lr=c.critic_lr, foreach=False)
-        self.kappa = torch.tensor(c.quantiles, device=dev, dtype=dtype)
-        self.target_entropy = c.target_entropy_per_dim * s.act_dim  # -dim(A) by default
-        self.log_alpha: Tensor | None = None  # SAC's automatic entropy tuning, when alpha_auto
-        if c.alpha_auto:
-            self.log_alpha = torch.tensor(float(model.log_alpha.detach()), device=dev, dtype=dtype, requires_grad=True)
+        if self.log_alpha is not None:
             self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=c.alpha_lr, foreach=False)
+
+    def load_published(
+        self,
+        agents: list[dict[str, Tensor]],
+        critics: list[dict[str, Tensor]],
+        targets: list[dict[str, Tensor]],
+        log_alpha: float | None = None,
+    ) -> ReferenceQCSANE:
+        """Copy in weights given in the published layout (one state dict per agent, critic, target critic)."""
+        for agent, state in zip(self.agents, agents, strict=True):
+            agent.load_state_dict(state)
+        for nets, states in ((self.critics, critics), (self.targets, targets)):
+            for q, state in zip(nets, states, strict=True):
+                q.net.load_state_dict(state)
+        if log_alpha is not None and self.log_alpha is not None:
+            with torch.no_grad():
+                self.log_alpha.fill_(log_alpha)
+        self._build_optimizers()
+        return self
+
+    @torch.no_grad()
+    def act(self, obs: Tensor, agent: int, deterministic: bool) -> Tensor:
+        """Agent ``agent``'s action for normalised observations [B, obs]: act_limit tanh(mu + std eps) or tanh(mu)."""
+        eps = None if deterministic else torch.randn(obs.shape[0], self.act_dim, dtype=obs.dtype).to(obs.device)
+        return self.agents[agent](obs, eps)[0]
 
     def param_groups(self, agent: PopSANAgent | MLPAgent) -> list[dict[str, Any]]:
         """The mean path at actor_lr, the log-std path at log_std_lr."""
@@ -242,7 +285,8 @@ class ReferenceQCSANE:
         with torch.no_grad():
             a2, logp2 = self.agents[self.selected](next_obs, noise["next"][0])
             y = self.target([q(next_obs, a2) for q in self.targets], rew, done, logp2, alpha)
-        loss_q = sum(self.critic_loss(q(obs, act), y) for q in self.critics)
+        heads = [q(obs, act) for q in self.critics]
+        loss_q = sum(self.critic_loss(h, y) for h in heads)
         self.q_opt.zero_grad()
         loss_q.backward()  # type: ignore[union-attr]
         self.q_opt.step()
@@ -269,4 +313,9 @@ class ReferenceQCSANE:
                 for p, p_targ in zip(q.parameters(), q_targ.parameters()):
                     p_targ.mul_(1 - c.tau)
                     p_targ.add_(c.tau * p)
-        return {"loss_q": torch.as_tensor(loss_q).detach(), "loss_pi": torch.stack(losses_pi).mean()}
+        return {
+            "loss_q": torch.as_tensor(loss_q).detach(),
+            "loss_pi": torch.stack(losses_pi).mean(),
+            "q": torch.stack([h.detach() for h in heads]).mean(),
+            "logp": torch.stack(logps).mean(),
+        }

@@ -7,6 +7,9 @@ import json
 from pathlib import Path
 
 from qcsane.cli.common import CLIError
+from qcsane.deploy.energy import EnergyConstants
+
+ENERGY = EnergyConstants()
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -21,8 +24,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--episodes", type=int, default=5, help="deterministic episodes per agent (default 5)")
     p.add_argument("--seed", type=int, default=0, help="seed of the episodes' resets (default 0)")
     p.add_argument("--agent", choices=["selected", "all"], default="selected", help="which agents (default selected)")
-    p.add_argument("--e-ac", type=float, default=0.9, help="pJ per accumulate (default 0.9: 32-bit float, 45 nm)")
-    p.add_argument("--e-mac", type=float, default=4.6, help="pJ per multiply-accumulate (default 4.6)")
+    p.add_argument(
+        "--e-ac", type=float, default=ENERGY.e_ac, help="pJ per accumulate (default %(default)s: 32-bit float, 45 nm)"
+    )
+    p.add_argument("--e-mac", type=float, default=ENERGY.e_mac, help="pJ per multiply-accumulate (default %(default)s)")
     p.add_argument("--out", help="folder for energy.json and energy_firing_rates.png (default: next to the model)")
     p.add_argument("--raster", help="also draw a spike raster of the first 40 actions to this .png")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")

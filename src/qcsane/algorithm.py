@@ -1,4 +1,10 @@
-"""The user's entry point: :class:`QCSANE`, a :class:`~qcsane.model.Model` bound to an environment, with ``learn``."""
+"""The algorithm as a user meets it: :class:`QCSANE`, a model bound to an environment and a runtime, with ``learn``.
+
+Stable-Baselines3's shape: ``QCSANE(env, config)``, ``learn``, ``predict``, ``save``,
+``QCSANE.load``. It composes the pieces below it: the :class:`~qcsane.model.Model` (the
+meaning), its :class:`~qcsane.runtime.Runtime` applied by :func:`~qcsane.accelerate.accelerate`
+(the speed), and Algorithm 1 (:class:`~qcsane.train.Trainer`).
+"""
 
 from __future__ import annotations
 
@@ -6,9 +12,10 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from qcsane.accelerate import accelerate
 from qcsane.config import Config
 from qcsane.envs import EnvLike, EnvSource, SpaceSpec, env_source
-from qcsane.model import Model
+from qcsane.model import Model, read_model
 from qcsane.runtime import Runtime
 from qcsane.train import Trainer
 
@@ -43,18 +50,22 @@ class QCSANE(Model):
         else:
             self.env_source = EnvSource(env, eval_env) if not isinstance(env, EnvSource) else env
             spec = self.env_source.spec
-        super().__init__(spec, config, (runtime or Runtime()).replace(device=device, backend=backend))
+        runtime = (runtime or Runtime()).replace(device=device, backend=backend)
+        super().__init__(spec, config, runtime.torch_device())
+        accelerate(self, runtime)
 
     @classmethod
-    def load(
+    def load(  # type: ignore[override]
         cls,
         path: str | Path,
         device: str | None = None,
         env: EnvLike | None = None,
         runtime: Runtime | None = None,
     ) -> QCSANE:
-        """Load a saved model (see :meth:`Model.load`); ``env`` also becomes the environment it learns on."""
-        model = super().load(path, device=device, env=env, runtime=runtime)
+        """Load a saved model (:meth:`Model.load`) with a runtime; ``env`` also becomes the environment it learns on."""
+        spec, config, state = read_model(path, env)
+        model = cls(spec, config, (runtime or Runtime()).replace(device=device))
+        model.load_model_state(state)
         if env is not None:
             model.env_source = env_source(env)
         return model

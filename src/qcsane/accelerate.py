@@ -1,0 +1,174 @@
+"""Speed applied from outside: a :class:`~qcsane.runtime.Runtime` put onto a :class:`~qcsane.model.Model`.
+
+The model computes one function; this module changes how it runs, LeanRL's way: the
+networks get a :class:`~qcsane.fast.mode.Mode` (compiled elementwise kernels, bf16
+products), the model's plain :meth:`~qcsane.model.Model.update_step` is wrapped
+(``torch.compile`` as a whole, CUDA graphs on a GPU), and one action at a time runs in NumPy
+on the live weights (on a CPU) or on a CPU copy refreshed after each round of updates. The
+tests hold every runtime equal to the plain model and the plain model to the reference.
+
+Compiled artifacts persist between processes in torch's caches under
+:func:`compile_cache_dir` (``$TORCHINDUCTOR_CACHE_DIR`` when set, else
+``~/.cache/qcsane/torch-compile``), so a second run with the same shapes compiles in a
+fraction of the time; delete the folder to clear them.
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+import os
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from qcsane.fast.mode import Mode, update_scope
+from qcsane.model import Model
+from qcsane.runtime import Runtime
+
+Step = Callable[[dict[str, Tensor], dict[str, Tensor]], dict[str, Tensor]]
+
+
+def compile_cache_dir() -> Path:
+    """Where torch.compile keeps its artifacts for qcsane (created on first use)."""
+    if os.environ.get("TORCHINDUCTOR_CACHE_DIR"):
+        return Path(os.environ["TORCHINDUCTOR_CACHE_DIR"])
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    return base / "qcsane" / "torch-compile"
+
+
+def compile_update(step: Step, cuda_graphs: bool = False) -> Step:
+    """``step`` under torch.compile as a whole (critics, agents, optimisers, Polyak: one program).
+
+    Compiled on the first call (30-120 s on a CPU, a fraction with warm caches); the selected
+    agent is data, so selecting another does not recompile. Where compilation fails, the
+    first failure is reported once as a warning and ``step`` runs eagerly from then on.
+    ``cuda_graphs``: torch.compile's mode "reduce-overhead", which replays the update as CUDA graphs.
+    """
+    os.environ.setdefault("TORCHINDUCTOR_CACHE_DIR", str(compile_cache_dir()))
+    # Adam's step carries profiler annotations that dynamo ignores (harmlessly) and says so once per run
+    logging.getLogger("torch._dynamo.variables.ctx_manager").setLevel(logging.ERROR)
+    compiled = torch.compile(step, mode="reduce-overhead" if cuda_graphs else None)
+    failed = False
+
+    def run(b: dict[str, Tensor], noise: dict[str, Tensor]) -> dict[str, Tensor]:
+        nonlocal failed
+        if failed:
+            return step(b, noise)
+        try:
+            return compiled(b, noise)
+        except Exception as exc:  # noqa: BLE001 - any compiler failure; a real bug re-raises eagerly below
+            warnings.warn(f"torch.compile of the whole update failed, running it eagerly: {exc!r:.300}", stacklevel=2)
+            failed = True
+            return step(b, noise)
+
+    return run
+
+
+class NumpyActing:
+    """The selected agent in NumPy, for one action at a time (training, predict): the function of Model.act.
+
+    At batch size one the torch forward is bound by per-operator overhead; NumPy's is a few
+    times smaller. On a CPU the policy reads zero-copy views of the live weights; off a CPU
+    it reads a CPU copy of the actor, refreshed lazily after each round of updates (one copy
+    per round instead of a launch-bound forward per step). The exploration noise is drawn
+    from torch's generator, as the torch forward draws it.
+    """
+
+    def __init__(self, model: Model) -> None:
+        self.model = model
+        self.reset()
+
+    def reset(self) -> None:
+        self.policies: dict[int, Any] = {}
+        self.mirror: Any = None
+        self.stale = False
+
+    def updated(self) -> None:
+        """The live weights changed: refresh the CPU copy before the next action."""
+        self.stale = self.mirror is not None
+
+    def _actor(self) -> Any:
+        m = self.model
+        if m.device.type == "cpu":
+            return m.actor
+        if self.mirror is None:
+            self.mirror = copy.deepcopy(m.actor).to("cpu").requires_grad_(False)
+            self.stale = False
+        return self.mirror
+
+    @torch.no_grad()
+    def __call__(self, obs: np.ndarray, deterministic: bool) -> np.ndarray:
+        m = self.model
+        policy = self.policies.get(m.selected)
+        if policy is None:
+            policy = self.policies[m.selected] = self._actor().numpy_policy(m.selected)
+        if self.stale:
+            for mine, live in zip(self.mirror.parameters(), m.actor.parameters()):
+                mine.copy_(live)
+            self.stale = False
+        dtype = np.float64 if m.dtype == torch.float64 else np.float32
+        x = np.asarray(obs, dtype=dtype)
+        eps = None if deterministic else torch.randn(x.shape[0], m.spec.act_dim, dtype=m.dtype).numpy()
+        return policy.act(x, eps)
+
+
+def accelerate(model: Model, runtime: Runtime) -> Model:
+    """Make ``model`` run as ``runtime`` says (backend, precision, acting), on the device it lives on; returns it.
+
+    The function is unchanged (bf16: up to the rounding of its products). Threads and seeds
+    are not set here: they belong to the process (the trainer, the CLI).
+    """
+    device = runtime.torch_device()
+    if runtime.device != "auto" and device != model.device:
+        raise ValueError(f"the model lives on {model.device}, the runtime asks for {device}")
+    if runtime.precision == "tf32":  # a process-wide switch of torch's CUDA float32 products
+        torch.backends.cuda.matmul.allow_tf32 = True
+        torch.backends.cudnn.allow_tf32 = True
+    # compiled-update traces the eager kernels whole; compiled calls the per-kernel compiled ones
+    mode = Mode(compiled=runtime.backend == "compiled", bf16=runtime.precision == "bf16")
+    for net in (model.actor, model.critic, model.critic_target):
+        set_mode(net, mode)
+    step: Step = model.update_step
+    if runtime.backend == "compiled":
+        step = _in_update_scope(step)
+    elif runtime.backend == "compiled-update":
+        step = compile_update(step, cuda_graphs=model.device.type == "cuda")
+    model.acting = NumpyActing(model) if runtime.acting == "numpy" else None
+    if model.acting is not None:
+        step = _then(step, model.acting.updated)
+    model.step_fn = step
+    model.runtime = runtime.replace(device=str(model.device))
+    return model
+
+
+def set_mode(net: torch.nn.Module, mode: Mode) -> torch.nn.Module:
+    """How every layer of ``net`` executes (its kernels eager or compiled, its products fp32 or bf16)."""
+    for module in net.modules():
+        if hasattr(module, "mode"):
+            module.mode = mode  # type: ignore[assignment]
+    return net
+
+
+def _in_update_scope(step: Step) -> Step:
+    """The update with compiled kernels for its passes without gradient too (its shapes are fixed)."""
+
+    def run(b: dict[str, Tensor], noise: dict[str, Tensor]) -> dict[str, Tensor]:
+        with update_scope():
+            return step(b, noise)
+
+    return run
+
+
+def _then(step: Step, after: Callable[[], None]) -> Step:
+    def run(b: dict[str, Tensor], noise: dict[str, Tensor]) -> dict[str, Tensor]:
+        out = step(b, noise)
+        after()
+        return out
+
+    return run
