@@ -10,7 +10,7 @@ import torch
 
 from qcsane import QCSANE, Config
 from qcsane.cli import main
-from qcsane.deploy.energy import EnergyConstants, count_operations, energy_report, totals
+from qcsane.deploy.energy import EnergyConstants, count_operations, energy_report, mlp_macs, totals
 from qcsane.errors import StudyError
 from qcsane.nn.actors import SpikingActor
 
@@ -45,15 +45,34 @@ def test_counts_on_a_network_whose_spikes_are_known() -> None:
     assert [r["name"] for r in layers] == ["encoder", "hidden0", "output"]
     assert [r["firing_rate"] for r in layers] == [0.5, 0.5, 0.5]
     assert [r["sops_per_action"] for r in layers] == [10.0, 10.0, 5.0]  # 5 spikes x fan-out
-    assert [r["dense_macs_per_action"] for r in layers] == [4.0, 4.0, 2.0]  # fan-in x fan-out
-    t = totals(layers, host_macs=2.0, constants=EnergyConstants(e_ac=1.0, e_mac=10.0))
+    assert [r["dense_macs_per_step"] for r in layers] == [4.0, 4.0, 2.0]  # fan-in x fan-out
+    t = totals(layers, host_macs=2.0, mlp=3.0, spike_ts=5, constants=EnergyConstants(e_ac=1.0, e_mac=10.0))
+    ratios = t.pop("ratios")
+    assert t.pop("ratio_is").startswith("same-size MLP")
+    # by hand: 2 encoder + 4 LIF neurons, 5 steps; neurons: 2 x 4 x 5 = 40 MACs, (4 + 2) x 5 = 30 ACs = 430 pJ
     assert t == {
         "sops_per_action": 25.0,
-        "dense_macs_per_action": 10.0,
         "host_macs_per_action": 2.0,
+        "neuron_macs_per_action": 40.0,
+        "neuron_acs_per_action": 30.0,
+        "dense_macs_per_step": 10.0,
+        "snn_dense_macs_per_action": 50.0,
+        "mlp_macs_per_action": 3.0,
         "energy_spiking_pj": 25.0 + 20.0,
-        "energy_dense_pj": 120.0,
+        "energy_spiking_with_neurons_pj": 45.0 + 430.0,
+        "energy_snn_dense_pj": 520.0,
+        "energy_snn_dense_with_neurons_pj": 950.0,
+        "energy_mlp_pj": 30.0,
+        "ratio": 30.0 / 475.0,
     }
+    assert ratios == pytest.approx(
+        {"snn_dense": 520 / 45, "snn_dense_with_neurons": 950 / 475, "mlp": 30 / 45, "mlp_with_neurons": 30 / 475}
+    )
+
+
+def test_the_mlp_baseline_of_the_issues_pendulum_actor() -> None:
+    """3 observations, hidden (32, 32), 1 action: 3*32 + 32*32 + 32*1 = 1,152 MACs (against 2,314 counted once)."""
+    assert mlp_macs(3, (32, 32), 1) == 1152.0
 
 
 def test_report_on_real_episodes_and_refusals(tiny_agent) -> None:
@@ -63,8 +82,13 @@ def test_report_on_real_episodes_and_refusals(tiny_agent) -> None:
     layers, t = report["layers"], report["totals"]
     assert [r["neurons"] for r in layers] == [40, 24, 24, 10]  # 4 obs x 10, hidden (24, 24), 1 action x 10
     assert all(0.0 <= r["firing_rate"] <= 1.0 for r in layers)
-    assert t["dense_macs_per_action"] == 40 * 24 + 24 * 24 + 24 * 10 + 10
+    assert t["dense_macs_per_step"] == 40 * 24 + 24 * 24 + 24 * 10 + 10
+    assert (
+        t["snn_dense_macs_per_action"] == 5 * t["dense_macs_per_step"]
+        and t["mlp_macs_per_action"] == 4 * 24 + 24 * 24 + 24
+    )
     assert t["energy_spiking_pj"] == pytest.approx(t["sops_per_action"] * 0.9 + 40 * 4.6)
+    assert t["ratio"] == t["ratios"]["mlp_with_neurons"] < t["ratios"]["mlp"] < t["ratios"]["snn_dense"]
     assert report["episodes"]["count"] == 2 and report["episodes"]["actions"] >= 2
     with pytest.raises(StudyError, match="need a spiking actor"):
         energy_report(tiny_agent("sac"))
@@ -80,12 +104,8 @@ def test_energy_command_writes_the_documented_json(tmp_path, capsys, tiny, cpu) 
     printed = json.loads(capsys.readouterr().out)
     written = json.loads((tmp_path / "run" / "energy.json").read_text())
     assert printed == written and raster.stat().st_size > 0
-    assert set(written["totals"]) >= {
-        "sops_per_action",
-        "dense_macs_per_action",
-        "energy_spiking_pj",
-        "energy_dense_pj",
-    }
-    assert set(written["layers"][0]) >= {"name", "neurons", "firing_rate", "sops_per_action", "dense_macs_per_action"}
+    assert set(written["totals"]) >= {"sops_per_action", "energy_spiking_pj", "energy_mlp_pj", "ratio", "ratios"}
+    assert set(written["totals"]["ratios"]) == {"snn_dense", "snn_dense_with_neurons", "mlp", "mlp_with_neurons"}
+    assert set(written["layers"][0]) >= {"name", "neurons", "firing_rate", "sops_per_action", "dense_macs_per_step"}
     assert {"constants", "episodes"} <= set(written)
     assert (tmp_path / "run" / "energy_firing_rates.png").exists()

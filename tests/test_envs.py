@@ -47,14 +47,14 @@ class CountSteps(gym.Wrapper):
         return obs, r, term, trunc, info
 
 
-def test_unregistered_wrapped_env_trains_with_its_wrapper(tiny_agent, tmp_path) -> None:
+def test_unregistered_wrapped_env_trains_with_its_wrapper(tiny_agent, cpu, tmp_path) -> None:
     env = CountSteps(gym.wrappers.TimeLimit(PointMass(), 40))
     agent = tiny_agent("popsan", env=env)
     assert agent.env_id == "PointMass" and agent.spec.obs_dim == 3
     agent.learn(total_steps=300, run_dir=tmp_path / "run", tensorboard=False)
     assert env.steps == 300  # the user's wrapper saw every training step; test episodes ran on copies
     agent.save(tmp_path / "m.pt")
-    loaded = QCSANE.load(tmp_path / "m.pt", env=PointMass)  # a factory: the class itself
+    loaded = QCSANE.load(tmp_path / "m.pt", env=PointMass, runtime=cpu)  # a factory: the class itself
     obs = np.zeros((4, 3))
     np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], agent.predict(obs, deterministic=True)[0])
     loaded.learn(total_steps=150, tensorboard=False)  # and it can go on learning there

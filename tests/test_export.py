@@ -38,16 +38,68 @@ def test_onnx_graph_acts_like_predict(tmp_path, tiny_agent, preset) -> None:
     assert result["onnx_latency_ms"] > 0 and result["predict_latency_ms"] > 0
 
 
-def test_nir_graph_maps_the_neuron_and_snntorch_reproduces_it(tmp_path, tiny_agent) -> None:
+def onnx_session(path):
+    ort = require("onnxruntime")
+    return ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+
+
+@pytest.mark.parametrize("preset", ["qc-sane", "sac"])
+def test_an_onnx_file_copied_alone_loads_says_what_it_is_and_answers_nan_to_nan(tmp_path, tiny_agent, preset) -> None:
+    import shutil
+
+    import onnx
+
+    from qcsane import __version__
+    from qcsane.deploy.onnx_export import export_onnx
+
+    agent = with_statistics(tiny_agent(preset, max_ep_len=60))
+    agent.select([0.0, 2.0, 1.0][: agent.config.n_agents])
+    agent.steps_trained = 1234
+    export_onnx(agent, tmp_path / "out" / "policy.onnx")
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["policy.onnx"]  # no sidecar, no temporary
+    (tmp_path / "alone").mkdir()
+    copy = shutil.copy(tmp_path / "out" / "policy.onnx", tmp_path / "alone" / "robot.onnx")
+    meta = {p.key: p.value for p in onnx.load(copy).metadata_props}
+    assert meta["qcsane_version"] == __version__ and meta["env_id"] == "InvertedPendulum-v5"
+    assert (meta["obs_dim"], meta["act_dim"], meta["agent"], meta["steps_trained"]) == (
+        "4",
+        "1",
+        str(agent.selected),
+        "1234",
+    )
+    assert json.loads(meta["action_low"]) == [-3.0] and json.loads(meta["action_high"]) == [3.0]
+    obs = np.random.default_rng(1).normal(0, 2, (64, 4)).astype(np.float32)
+    got = onnx_session(copy).run(["action"], {"obs": obs})[0]
+    np.testing.assert_allclose(got, agent.predict(obs.astype(np.float64), deterministic=True)[0], atol=1e-5)
+    broken = obs[:4].copy()
+    broken[0, 2], broken[1, 0], broken[2, 3] = np.nan, np.inf, -np.inf
+    out = onnx_session(copy).run(["action"], {"obs": broken})[0]
+    assert np.isnan(out[:3]).all() and np.isfinite(out[3]).all()
+    np.testing.assert_allclose(out[3], got[3], atol=1e-6)  # a broken row leaves the others alone
+
+
+def test_onnx_answers_in_the_envs_own_units_on_an_asymmetric_box(tmp_path, user_envs, tiny_agent) -> None:
+    from qcsane.deploy.onnx_export import export_onnx
+
+    agent = with_statistics(tiny_agent("sac", env=f"{user_envs}:Asymmetric-v0", max_ep_len=40))
+    obs = np.random.default_rng(0).standard_normal((128, 2)).astype(np.float32) * 3
+    got = onnx_session(export_onnx(agent, tmp_path / "p.onnx")).run(["action"], {"obs": obs})[0]
+    want = agent.predict(obs.astype(np.float64), deterministic=True)[0]
+    assert got[:, 1].min() >= 0.0 and got[:, 0].min() >= -2.0 and got.max() <= 2.0
+    np.testing.assert_allclose(got, want, atol=1e-5)
+
+
+def test_nir_graph_maps_the_neuron_states_its_conventions_and_snntorch_reproduces_it(tmp_path, tiny_agent) -> None:
     import nir
 
     from qcsane.deploy.nir_export import DT, export_nir, verify_nir
 
     agent = with_statistics(tiny_agent(max_ep_len=60))
     path = export_nir(agent, tmp_path / "actor.nir", member=1)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["actor.host.json", "actor.nir"]
     graph = nir.read(str(path))
     lifs = [n for n in graph.nodes.values() if isinstance(n, nir.CubaLIF)]
-    assert len(lifs) == 3 and sum(isinstance(n, nir.Affine) for n in graph.nodes.values()) == 3
+    assert len(lifs) == 3 and sum(isinstance(n, nir.Affine) for n in graph.nodes.values()) == 4  # + the decoder
     lif = lifs[0]
     np.testing.assert_allclose(1 - DT / lif.tau_syn, 0.5)  # current decay
     np.testing.assert_allclose(1 - DT / lif.tau_mem, 0.75)  # voltage decay
@@ -55,15 +107,44 @@ def test_nir_graph_maps_the_neuron_and_snntorch_reproduces_it(tmp_path, tiny_age
     np.testing.assert_allclose(lif.r * DT / lif.tau_mem, 1.0)
     np.testing.assert_allclose(lif.v_threshold, 0.5)
     np.testing.assert_allclose(lif.v_reset, 0.0)
+    meta = graph.metadata
+    assert float(meta["dt"]) == DT and int(meta["spike_ts"]) == 5 and int(meta["agent"]) == 1
+    assert "[4 * 10]" in meta["input_layout"] and "[1]" in meta["output_layout"]
+    assert {"update_order", "reset_per_action", "spike_amplitude", "host_part"} <= set(meta)
     obs, _ = record_observations(agent, agent.env_id, 1, 2, 0)
     result = verify_nir(agent, path, obs, member=1)
-    assert result["output_spike_agreement"] == 1.0 and result["max_abs_action_error"] < 1e-6, result
+    assert result["actions_within_1e-5"] == 1.0 and result["max_abs_action_error"] < 1e-6, result
     # the check can fail: another threshold in the file changes the consumer's spikes
     for node in graph.nodes.values():
         if isinstance(node, nir.CubaLIF):
             node.v_threshold = node.v_threshold * 1.5
     nir.write(str(tmp_path / "tampered.nir"), graph)
-    assert verify_nir(agent, tmp_path / "tampered.nir", obs, member=1)["output_spike_agreement"] < 1.0
+    assert verify_nir(agent, tmp_path / "tampered.nir", obs, member=1)["actions_within_1e-5"] < 1.0
+
+
+def test_the_documented_host_loop_runs_the_exported_files_as_predict_does(tmp_path, tiny_agent, monkeypatch) -> None:
+    """docs/deploy.md's host loop, executed as written on the two exported files alone (NumPy and nir)."""
+    import re
+    from pathlib import Path
+
+    from qcsane.deploy.nir_export import export_nir
+
+    agent = with_statistics(tiny_agent(max_ep_len=60))
+    agent.select([0.0, 2.0, 1.0])
+    export_nir(agent, tmp_path / "actor.nir")
+    doc = (Path(__file__).parents[1] / "docs" / "deploy.md").read_text()
+    code = re.search(r"<!-- host-loop -->\n```python\n(.*?)```", doc, re.S)
+    assert code is not None, "docs/deploy.md lost its host loop"
+    monkeypatch.chdir(tmp_path)
+    scope: dict = {}
+    exec(code.group(1), scope)
+    raw, _ = record_observations(agent, agent.env_id, agent.selected, 2, 0, raw=True)
+    want = agent.predict(raw, deterministic=True)[0]
+    got = np.array([scope["act"](o) for o in raw])
+    assert np.abs(got - want).max() < 1e-5
+    # and it is the selected agent's function, not any agent's
+    other = agent.act(agent.normalizer.normalize(raw), deterministic=True, agent=0)
+    assert np.abs(got - other).max() > 1e-3
 
 
 def test_a_missing_consumer_says_how_to_install_it() -> None:
@@ -82,7 +163,7 @@ def test_export_command_verifies_both_formats(tmp_path, capsys, tiny_agent) -> N
         result = json.loads(capsys.readouterr().out)
         assert result["max_abs_action_error"] < 1e-5 and result["consumer"], result
         if fmt == "nir":
-            assert result["output_spike_agreement"] == 1.0
+            assert result["actions_within_1e-5"] == 1.0
         else:
             assert {"onnx_latency_ms", "predict_latency_ms"} <= set(result)
     assert (

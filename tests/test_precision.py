@@ -59,15 +59,24 @@ def test_tf32_needs_cuda() -> None:
 @pytest.mark.slow
 @pytest.mark.parametrize("alpha_auto", [False, True])
 def test_whole_update_compile_computes_the_same_update(walker_spec, batch, alpha_auto) -> None:
-    """compiled-update runs the stacked code under torch.compile: the same update (float64), two agents selected."""
+    """compiled-update runs the stacked code under torch.compile: the same update (float64), every agent selected.
+
+    Compiled once: after the first update, neither the next calls nor selecting another agent
+    (data, not a constant of the graph) compile a new graph (dynamo's count of unique graphs).
+    """
+    from torch._dynamo.utils import counters
+
     config = Config(hidden_sizes=(32, 32), batch_size=16, replay_size=64, seed=8, alpha_auto=alpha_auto)
     plain = QCSANE(walker_spec, config, Runtime("cpu", "stacked")).to(torch.float64)
     whole = QCSANE(walker_spec, config, Runtime("cpu", "compiled-update")).to(torch.float64)
-    for step in range(3):
-        plain.selected = whole.selected = step % 2
+    graphs = []
+    for step in range(5):
+        plain.selected = whole.selected = step % 3
         data, noise = batch(walker_spec, 16, seed=step), plain.draw_noise(16)
         a, b = plain.update(data, noise), whole.update(data, noise)
         torch.testing.assert_close(a["loss_q"], b["loss_q"], rtol=1e-9, atol=1e-12)
+        graphs.append(counters["stats"]["unique_graphs"])
+    assert graphs[0] > 0 and graphs[1:] == [graphs[0]] * 4, graphs
     for net in ("actor", "critic", "critic_target"):
         for (name, p), q in zip(getattr(plain, net).named_parameters(), getattr(whole, net).parameters()):
             torch.testing.assert_close(p, q, rtol=1e-7, atol=1e-9, msg=f"{net}.{name}")

@@ -79,3 +79,72 @@ def test_a_wrong_entropy_target_is_caught(walker_spec, batch, cpu) -> None:
     ref.target_entropy += 1.0
     with pytest.raises(AssertionError):
         train_both(model, ref, batch)
+
+
+# ---------------------------------------------------------------- the whole loop
+LOOP = dict(
+    hidden_sizes=(16, 16), batch_size=32, replay_size=1000, steps_per_epoch=150, start_steps=100,
+    update_after=100, update_every=50, num_test_episodes=2, max_ep_len=60, seed=5,
+)  # fmt: skip
+# What both loops log, compared to rtol 1e-9 (float64): returns, selection, training-episode
+# means, update counts and the mean losses, Q, log-probability of every epoch.
+COMPARED = (
+    "step", "epoch", "eval_return_agent0", "eval_return_agent1", "eval_return_agent2", "eval_return_selected",
+    "eval_return_heldout", "selected_agent", "train_episode_return", "updates", "loss_q", "loss_pi", "q", "logp",
+)  # fmt: skip
+
+
+def both_loops(cpu, tmp_path, total: int, change=None) -> tuple[list[dict], list[dict]]:
+    """The reference loop and ``qcsane train --backend stacked``'s Trainer from the same weights and generator."""
+    from qcsane.reference.loop import train
+
+    cfg = Config.preset("qc-sane", **LOOP)
+    model = QCSANE("InvertedPendulum-v5", cfg, cpu).to(torch.float64)
+    ref = reference_of(model)
+    if change is not None:
+        change(ref)
+    state = torch.get_rng_state()
+    torch.set_rng_state(model.init_rng_state)
+    ref_rows = train("InvertedPendulum-v5", cfg, total_steps=total, dtype=torch.float64, ref=ref)
+    torch.set_rng_state(state)
+    rows: list[dict] = []
+    model.learn(total_steps=total, callback=rows.append, run_dir=tmp_path / "run", tensorboard=False)
+    return ref_rows, rows
+
+
+def assert_same_rows(ref_rows: list[dict], rows: list[dict]) -> None:
+    assert len(ref_rows) == len(rows)
+    for ref_row, row in zip(ref_rows, rows):
+        for key in COMPARED:
+            assert row[key] == pytest.approx(ref_row[key], rel=1e-9, abs=1e-12), (row["step"], key)
+
+
+@pytest.mark.slow
+def test_reference_loop_logs_the_metrics_of_the_stacked_trainer(cpu, tmp_path) -> None:
+    assert_same_rows(*both_loops(cpu, tmp_path, 450))  # three epochs, 350 updates, selections
+
+
+@pytest.mark.slow
+def test_a_changed_reference_loop_is_caught(cpu, tmp_path) -> None:
+    """Negative control: the reference with a different discount logs other metrics, and the comparison fails."""
+    import dataclasses
+
+    def discount(ref: ReferenceQCSANE) -> None:
+        ref.config = dataclasses.replace(ref.config, gamma=0.98)
+
+    with pytest.raises(AssertionError):
+        assert_same_rows(*both_loops(cpu, tmp_path, 150, discount))  # one epoch, 50 updates
+
+
+@pytest.mark.slow
+def test_the_reference_trains_on_its_own_from_the_command_line(tmp_path, capsys) -> None:
+    from qcsane.cli.reference import main
+
+    argv = ["--env", "InvertedPendulum-v5", "--total-steps", "120", "--steps-per-epoch", "60", "--start-steps", "40"]
+    argv += ["--update-after", "40", "--update-every", "40", "--batch-size", "16", "--hidden-sizes", "8", "8"]
+    argv += ["--num-test-episodes", "1", "--max-ep-len", "30", "--out", str(tmp_path / "ref")]
+    assert main(argv) == 0
+    rows = (tmp_path / "ref" / "metrics.csv").read_text().splitlines()
+    assert rows[0].startswith("step,epoch,time_s,eval_return_agent0") and len(rows) == 3
+    assert "done: step 120" in capsys.readouterr().out
+    assert main(["--env", "InvertedPendulum-v5", "--total-steps", "0"]) == 2

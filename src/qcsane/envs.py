@@ -41,18 +41,24 @@ class SpaceSpec:
         """Per-dimension bound of the actor's tanh output (published: act_limit = high)."""
         return np.asarray(self.act_high if self.symmetric else (1.0,) * self.act_dim, dtype=np.float32)
 
-    def to_env_units(self, action: np.ndarray) -> np.ndarray:
-        """An action of the policy's space in the environment's own box.
+    def env_affine(self) -> tuple[np.ndarray, np.ndarray]:
+        """(offset, scale) with env action = clip(offset + scale * policy action, low, high).
 
-        Symmetric box: the policy acts in it already. Asymmetric: the policy acts in [-1, 1],
-        mapped affinely onto [low, high] (what Gymnasium's RescaleAction does for training).
+        Symmetric box: (0, 1), the policy acts in it already. Asymmetric: the policy acts in
+        [-1, 1], mapped affinely onto [low, high] (what Gymnasium's RescaleAction does for training).
         """
         if self.symmetric:
+            return np.zeros(self.act_dim), np.ones(self.act_dim)
+        low, high = np.asarray(self.act_low, dtype=np.float64), np.asarray(self.act_high, dtype=np.float64)
+        return (high + low) / 2, (high - low) / 2
+
+    def to_env_units(self, action: np.ndarray) -> np.ndarray:
+        """An action of the policy's space in the environment's own box (:meth:`env_affine`)."""
+        if self.symmetric:
             return action
-        low, high = np.asarray(self.act_low), np.asarray(self.act_high)
-        return np.clip(low + (np.asarray(action, dtype=np.float64) + 1.0) * (high - low) / 2, low, high).astype(
-            np.asarray(action).dtype
-        )
+        offset, scale = self.env_affine()
+        env = np.clip(offset + scale * np.asarray(action, dtype=np.float64), self.act_low, self.act_high)
+        return env.astype(np.asarray(action).dtype)
 
     def to_dict(self) -> dict[str, Any]:
         return {

@@ -94,6 +94,9 @@ class Model:
         # the selected agent as data (a tensor the update reads), so a compiled update serves every agent
         self._selected_index = torch.zeros(1, dtype=torch.long, device=self.device)
         self._selected = 0
+        self.steps_trained: int | None = 0
+        """Environment steps of training behind these weights (the trainer sets it; saved, shown by
+        exports); None for a model saved before qcsane recorded it."""
         self._build_optimizers()
         self.step_fn: Callable[[dict[str, Tensor], dict[str, Tensor]], dict[str, Tensor]] = self.update_step
         """What :meth:`update` calls: :meth:`update_step`, or what accelerate() wrapped around it."""
@@ -298,6 +301,7 @@ class Model:
             "normalizer": self.normalizer.state_dict(),
             "log_alpha": None if self.log_alpha is None else self.log_alpha.detach().clone(),
             "alpha_opt": None if self.alpha_opt is None else self.alpha_opt.state_dict(),
+            "steps_trained": self.steps_trained,
         }
 
     def load_model_state(self, state: dict[str, Any]) -> None:
@@ -312,6 +316,7 @@ class Model:
                 self.log_alpha.copy_(state["log_alpha"])
             self.alpha_opt.load_state_dict(state["alpha_opt"])
         self.selected = int(state["selected"])
+        self.steps_trained = state.get("steps_trained")
         if self.acting is not None:
             self.acting.updated()
 

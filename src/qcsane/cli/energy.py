@@ -49,29 +49,36 @@ def cmd_energy(args: argparse.Namespace) -> int:
     report = energy_report(model, None, agents, args.episodes, args.seed, EnergyConstants(args.e_ac, args.e_mac))
     out = Path(args.out) if args.out else folder
     atomic_write_json(out / "energy.json", report)
-    title = f"{model.env_id}, agent {report['agents'][0]['agent']}, {args.episodes} episodes"
-    firing_rate_bars(report["layers"], title, out / "energy_firing_rates.png")
+    title = f"{model.env_id}, agent {report['agent']}, {args.episodes} episodes"
+    firing_rate_bars(report["layers"], report["totals"], report["spike_ts"], title, out / "energy_firing_rates.png")
     if args.raster:
-        obs, _ = record_observations(model, model.env_id, agents[0], 1, args.seed)
-        trains = [t[:, :, :40] for t in model.actor.numpy_policy(agents[0]).spike_trains(obs[:40])]
+        obs, _ = record_observations(model, model.env_id, report["agent"], 1, args.seed)
+        trains = [t[:, :, :40] for t in model.actor.numpy_policy(report["agent"]).spike_trains(obs[:40])]
         spike_raster(trains, population_names(len(trains) - 2), title + ": first 40 actions", args.raster)
     if args.json:
         print(json.dumps(report))
         return 0
     for entry in report["agents"]:
         print(f"agent {entry['agent']}: {entry['episodes']['actions']} actions over {args.episodes} episodes")
-        print(f"  {'population':<10} {'neurons':>8} {'rate':>7} {'SOPs/action':>12} {'dense MACs/action':>18}")
+        print(f"  {'population':<10} {'neurons':>8} {'rate':>7} {'SOPs/action':>12} {'dense MACs/step':>16}")
         for r in entry["layers"]:
             print(
                 f"  {r['name']:<10} {r['neurons']:>8} {r['firing_rate']:>7.3f} "
-                f"{r['sops_per_action']:>12.0f} {r['dense_macs_per_action']:>18.0f}"
+                f"{r['sops_per_action']:>12.0f} {r['dense_macs_per_step']:>16.0f}"
             )
-        t = entry["totals"]
+        t, x = entry["totals"], entry["totals"]["ratios"]
         print(
-            f"  total: {t['sops_per_action']:.0f} SOPs + {t['host_macs_per_action']:.0f} host MACs per action = "
-            f"{t['energy_spiking_pj'] / 1e3:.1f} nJ; dense: {t['dense_macs_per_action']:.0f} MACs "
-            f"= {t['energy_dense_pj'] / 1e3:.1f} nJ ({t['energy_dense_pj'] / t['energy_spiking_pj']:.1f}x)"
+            f"  spiking: {t['sops_per_action']:.0f} SOPs + {t['host_macs_per_action']:.0f} host MACs = "
+            f"{t['energy_spiking_pj'] / 1e3:.1f} nJ per action; with neuron updates "
+            f"({t['neuron_macs_per_action']:.0f} MACs + {t['neuron_acs_per_action']:.0f} ACs) "
+            f"{t['energy_spiking_with_neurons_pj'] / 1e3:.1f} nJ"
         )
+        print(
+            f"  dense baselines: this network run densely {t['energy_snn_dense_pj'] / 1e3:.1f} nJ "
+            f"({x['snn_dense']:.1f}x; {x['snn_dense_with_neurons']:.1f}x with neuron updates on both), "
+            f"same-size MLP actor {t['energy_mlp_pj'] / 1e3:.1f} nJ ({x['mlp']:.2f}x; {x['mlp_with_neurons']:.2f}x)"
+        )
+        print(f"  headline: {t['ratio']:.2f}x ({t['ratio_is']})")
     written = "energy.json, energy_firing_rates.png" + (f" and {args.raster}" if args.raster else "")
     print(f"constants: {args.e_ac} pJ per accumulate, {args.e_mac} pJ per MAC; wrote {written} to {out}")
     return 0

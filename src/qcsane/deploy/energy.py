@@ -9,15 +9,26 @@ counts, per action (one action = ``spike_ts`` time steps):
 * ``firing_rate``: spikes per neuron per time step;
 * ``sops_per_action``: spikes times fan-out (the output population's fan-out is the
   decoder's one weight per neuron);
-* ``dense_macs_per_action``: the MACs of the same synapses in a dense network evaluated
-  once per action (fan-in times fan-out).
+* ``dense_macs_per_step``: the MACs of the same synapses evaluated densely once (fan-in
+  times fan-out).
 
-The Gaussian receptive fields that feed the encoder are not spiking: they count as
-``host_macs_per_action`` (one MAC per receptive field) on both sides. The log-std network is
-not evaluated for deterministic actions and is not counted. Energy: SOPs x ``e_ac`` +
-host MACs x ``e_mac`` (spiking), dense MACs x ``e_mac`` + host MACs x ``e_mac`` (dense);
-defaults 0.9 pJ per accumulate and 4.6 pJ per multiply-accumulate (32-bit float, 45 nm,
-Horowitz 2014).
+The totals compare the spiking actor with two dense baselines, with and without the
+neurons' own per-step work (four ratios; :func:`totals`):
+
+* **this network run densely**: ``spike_ts`` x the dense MACs per step (what ``predict``
+  and the ONNX graph execute);
+* **the same-size MLP actor** (SAC's: obs -> hidden sizes -> action, one MAC per weight),
+  the ANN a user would deploy instead;
+* **neuron updates**: per step, every LIF neuron's two leaky multiply-adds (current, voltage)
+  and its bias addition, and every encoder neuron's accumulation; they run on the spiking
+  side and on the densely run network alike, not in the MLP.
+
+The headline (``ratio``) is the fairest: against the same-size MLP, neuron updates counted.
+The Gaussian receptive fields that feed the encoder are not spiking: ``host_macs_per_action``
+(one MAC per receptive field) on the spiking network's sides. The log-std network is not
+evaluated for deterministic actions and is not counted. Defaults 0.9 pJ per accumulate and
+4.6 pJ per multiply-accumulate (32-bit float, 45 nm, Horowitz 2014); arithmetic only (no
+memory access, routing or static power).
 """
 
 from __future__ import annotations
@@ -61,21 +72,53 @@ def count_operations(trains: list[np.ndarray], fan_outs: list[int]) -> list[dict
                 "firing_rate": per_action / (neurons * T),
                 "spikes_per_action": per_action,
                 "sops_per_action": per_action * fan_out,
-                "dense_macs_per_action": float(neurons * fan_out),
+                "dense_macs_per_step": float(neurons * fan_out),
             }
         )
     return rows
 
 
-def totals(layers: list[dict[str, Any]], host_macs: float, constants: EnergyConstants) -> dict[str, float]:
+def mlp_macs(obs_dim: int, hidden_sizes: tuple[int, ...] | list[int], act_dim: int) -> float:
+    """MACs of one action of the same-size MLP actor's mean path (one per weight)."""
+    sizes = [obs_dim, *hidden_sizes, act_dim]
+    return float(sum(a * b for a, b in zip(sizes[:-1], sizes[1:])))
+
+
+def totals(
+    layers: list[dict[str, Any]], host_macs: float, mlp: float, spike_ts: int, constants: EnergyConstants
+) -> dict[str, Any]:
+    """Operations and energy per action of the spiking actor and of both dense baselines; the four ratios."""
+    e_ac, e_mac = constants.e_ac, constants.e_mac
     sops = sum(r["sops_per_action"] for r in layers)
-    macs = sum(r["dense_macs_per_action"] for r in layers)
+    dense_step = sum(r["dense_macs_per_step"] for r in layers)
+    encoder, lif = layers[0]["neurons"], sum(r["neurons"] for r in layers[1:])
+    neuron_macs = float(2 * lif * spike_ts)  # current and voltage leaks of every LIF neuron, every step
+    neuron_acs = float((lif + encoder) * spike_ts)  # LIF bias additions, encoder accumulations
+    neurons_pj = neuron_macs * e_mac + neuron_acs * e_ac
+    spiking = sops * e_ac + host_macs * e_mac
+    snn_dense = (spike_ts * dense_step + host_macs) * e_mac
+    mlp_pj = mlp * e_mac
     return {
         "sops_per_action": sops,
-        "dense_macs_per_action": macs,
         "host_macs_per_action": host_macs,
-        "energy_spiking_pj": sops * constants.e_ac + host_macs * constants.e_mac,
-        "energy_dense_pj": (macs + host_macs) * constants.e_mac,
+        "neuron_macs_per_action": neuron_macs,
+        "neuron_acs_per_action": neuron_acs,
+        "dense_macs_per_step": dense_step,
+        "snn_dense_macs_per_action": spike_ts * dense_step,
+        "mlp_macs_per_action": mlp,
+        "energy_spiking_pj": spiking,
+        "energy_spiking_with_neurons_pj": spiking + neurons_pj,
+        "energy_snn_dense_pj": snn_dense,
+        "energy_snn_dense_with_neurons_pj": snn_dense + neurons_pj,
+        "energy_mlp_pj": mlp_pj,
+        "ratios": {
+            "snn_dense": snn_dense / spiking,
+            "snn_dense_with_neurons": (snn_dense + neurons_pj) / (spiking + neurons_pj),
+            "mlp": mlp_pj / spiking,
+            "mlp_with_neurons": mlp_pj / (spiking + neurons_pj),
+        },
+        "ratio": mlp_pj / (spiking + neurons_pj),
+        "ratio_is": "same-size MLP actor's energy / the spiking actor's, neuron updates counted",
     }
 
 
@@ -126,18 +169,21 @@ def energy_report(
         obs, returns = record_observations(model, env if env is not None else model.env_id, agent, episodes, seed)
         trains = model.actor.numpy_policy(agent).spike_trains(obs)
         layers = count_operations(trains, fan_outs)
+        mlp = mlp_macs(s.obs_dim, c.hidden_sizes, s.act_dim)
         per_agent.append(
             {
                 "agent": agent,
                 "layers": layers,
-                "totals": totals(layers, host_macs, constants),
+                "totals": totals(layers, host_macs, mlp, c.spike_ts, constants),
                 "episodes": {"count": episodes, "returns": returns, "actions": int(obs.shape[0])},
             }
         )
-    first = per_agent[0]
+    # the headline is the acting agent's, when it was counted
+    first = next((entry for entry in per_agent if entry["agent"] == model.selected), per_agent[0])
     return {
         "env_id": model.env_id,
         "selected": model.selected,
+        "agent": first["agent"],
         "spike_ts": c.spike_ts,
         "layers": first["layers"],
         "totals": first["totals"],

@@ -1,22 +1,32 @@
-"""NIR export of the spiking mean path, and its verification by an independent consumer (snnTorch).
+"""NIR export of the spiking actor: the graph states its conventions, its host part is exported beside it.
 
-What the graph holds (input: the encoder's spike trains; output: the output population's
-spikes), per spiking layer an ``Affine`` (weight, bias) into a ``CubaLIF``. The neuron here,
+The graph (input: the encoder's spike trains; output: the decoder's contribution of one
+time step) holds per spiking layer an ``Affine`` (weight, bias) into a ``CubaLIF``, then
+the population decoder as an ``Affine`` (block-diagonal: each action reads its own
+population, weights and bias divided by ``spike_ts``, so the outputs of one action's
+``spike_ts`` steps sum to the decoder's mean). The neuron,
 
     c_t = 0.5 c_{t-1} + (W x_t + b);   v_t = 0.75 v_{t-1} (1 - s_{t-1}) + c_t;   s_t = [v_t > 0.5]
 
 is NIR's current-based LIF (tau_syn dI/dt = -I + w_in S, tau_mem dv/dt = v_leak - v + r I,
 spike when v > v_threshold, then v = v_reset) discretised by forward Euler at step ``dt``
-(snnTorch's import uses dt = 1e-4) with
+with the current updated before the voltage within a step:
 
     tau_syn = dt / (1 - 0.5) = 2 dt,  w_in = tau_syn / dt = 2   (so I_t = 0.5 I_{t-1} + input_t)
     tau_mem = dt / (1 - 0.75) = 4 dt, r = tau_mem / dt = 4      (so v_t = 0.75 v_{t-1} + I_t)
     v_leak = 0, v_threshold = 0.5, v_reset = 0                   (reset by multiplication with 1 - s = to zero)
 
-What stays on the host, because NIR has no node for it: the Gaussian receptive fields
-(exp of a squared distance), the regular-spike encoder (an integrate-and-fire neuron with a
-*subtractive* reset by 0.999, where NIR's reset sets v to v_reset), and the decoder (the
-output population's firing rate over ``spike_ts`` steps, a weighted sum per action, tanh).
+Those conventions are in the file (:func:`graph_metadata`): ``dt`` (1e-4; at 1e-3 the decay
+factors of a simulator that derives them from the taus turn negative), the update order,
+``spike_ts`` steps per action with every state reset before each action, a spike of
+amplitude 1 lasting one step, and the input and output layouts.
+
+What NIR has no node for stays on the host and is written beside the graph as plain JSON
+(:func:`host_part`): the observation normaliser, the Gaussian receptive fields (exp of a
+squared distance), the regular-spike encoder (an integrate-and-fire neuron with a
+*subtractive* reset by 0.999, where NIR's reset sets v to v_reset), the sum over steps, the
+action limit with tanh and the map onto the environment's action box. docs/deploy.md holds
+a host loop of a few dozen NumPy lines that runs both files (tested).
 """
 
 from __future__ import annotations
@@ -28,6 +38,7 @@ import numpy as np
 
 from qcsane.errors import StudyError
 from qcsane.fast.numpy_policy import SpikingArrays
+from qcsane.files import atomic_write_json
 from qcsane.model import Model
 
 DT = 1e-4
@@ -44,8 +55,78 @@ def _spiking_arrays(model: Model, member: int) -> SpikingArrays:
     return params
 
 
+def host_path(path: str | Path) -> Path:
+    """The host part's file beside a graph: ``actor.nir`` -> ``actor.host.json``."""
+    path = Path(path)
+    return path.with_name(f"{path.stem}.host.json")
+
+
+def graph_metadata(model: Model, member: int) -> dict[str, Any]:
+    """The conventions a simulator needs to reproduce the graph, as the graph's metadata."""
+    from qcsane import __version__
+
+    c, s = model.config, model.spec
+    return {
+        "producer": f"qcsane {__version__}",
+        "env_id": s.env_id,
+        "agent": member,
+        "steps_trained": "unknown" if model.steps_trained is None else model.steps_trained,
+        "dt": DT,
+        "spike_ts": c.spike_ts,
+        "reset_per_action": "every state (current, voltage, spike) is zero before each action's spike_ts steps",
+        "update_order": "within a step: current first, then voltage from the new current, then the spike",
+        "reset": "after a spike the voltage is v_reset = 0 (the published v_t = 0.75 v_{t-1} (1 - s_{t-1}) + c_t)",
+        "spike_amplitude": 1.0,
+        "spike_duration_steps": 1,
+        "input_layout": f"encoder spikes of one step, [obs_dim * encoder_pop] = [{s.obs_dim} * {c.encoder_pop_dim}], "
+        "index o * encoder_pop + k (observation o, receptive field k)",
+        "output_layout": f"the decoder's contribution of one step, [act_dim] = [{s.act_dim}]; the sum over the "
+        "action's spike_ts steps is the mean action before tanh",
+        "host_part": "receptive fields, encoder, sum over steps, tanh: the .host.json file beside this one",
+    }
+
+
+def host_part(model: Model, member: int) -> dict[str, Any]:
+    """What runs on the host, as plain data (lists of float64)."""
+    p = _spiking_arrays(model, member)
+    norm, s, c = model.normalizer, model.spec, p.neurons
+    offset, scale = s.env_affine()
+
+    def lst(a: Any) -> Any:
+        return np.asarray(a, dtype=np.float64).tolist()
+
+    return {
+        "normalizer": {
+            "mean": lst(norm.mean),
+            "var": lst(norm.var),
+            "eps": norm.eps,
+            "clip": norm.clip,
+            "formula": "z = clip((obs - mean) / sqrt(var + eps), -clip, clip)",
+        },
+        "receptive_fields": {
+            "mean": lst(p.encoder_mean),
+            "std": lst(p.encoder_std),
+            "formula": "a[o, k] = exp(-(z[o] - mean[o, k])^2 / (2 std[o, k]^2)), flattened o-major",
+        },
+        "encoder": {
+            "threshold": c.encoder_threshold,
+            "formula": "v += a; s = v > threshold; v -= threshold * s (subtractive reset), every step from v = 0",
+        },
+        "spike_ts": p.spike_ts,
+        "action": {
+            "limit": lst(model.actor.numpy_policy(member).act_limit * np.ones(s.act_dim)),
+            "env_offset": lst(offset),
+            "env_scale": lst(scale),
+            "low": lst(s.act_low),
+            "high": lst(s.act_high),
+            "formula": "mu = sum of the graph's outputs over the spike_ts steps; "
+            "action = clip(env_offset + env_scale * limit * tanh(mu), low, high)",
+        },
+    }
+
+
 def build_graph(model: Model, member: int | None = None) -> Any:
-    """The NIR graph of agent ``member``'s spiking layers (default: the selected agent)."""
+    """The NIR graph of agent ``member``'s spiking layers and decoder (default: the selected agent)."""
     import nir
 
     member = model.selected if member is None else member
@@ -67,23 +148,39 @@ def build_graph(model: Model, member: int | None = None) -> Any:
             v_threshold=c.threshold * one,
             v_reset=0.0 * one,
             w_in=(tau_syn / DT) * one,
+            metadata={"dt": DT, "update_order": "current, voltage, spike"},
         )
         edges += [(previous, f"{name}.synapse"), (f"{name}.synapse", f"{name}.lif")]
         previous = f"{name}.lif"
-    nodes["output"] = nir.Output(output_type=np.array([p.snn[-1][0].shape[0]]))
-    edges.append((previous, "output"))
-    return nir.NIRGraph(nodes=nodes, edges=edges)
+    act_dim, pop = p.decoder_weight.shape
+    blocks = np.zeros((act_dim, act_dim * pop), dtype=np.float32)
+    for a in range(act_dim):  # action a reads neurons a * pop .. (a + 1) * pop - 1
+        blocks[a, a * pop : (a + 1) * pop] = p.decoder_weight[a] / p.spike_ts
+    nodes["decoder"] = nir.Affine(
+        weight=blocks,
+        bias=np.asarray(p.decoder_bias, dtype=np.float32) / p.spike_ts,
+        metadata={"role": "population decoder, per step: its outputs summed over spike_ts steps give mu"},
+    )
+    edges += [(previous, "decoder"), ("decoder", "output")]
+    nodes["output"] = nir.Output(output_type=np.array([act_dim]))
+    return nir.NIRGraph(nodes=nodes, edges=edges, metadata=graph_metadata(model, member))
 
 
 def export_nir(model: Model, path: str | Path, member: int | None = None) -> Path:
-    """Write agent ``member``'s spiking layers as a NIR file (HDF5)."""
+    """Write agent ``member``'s graph as a NIR file (HDF5) and its host part beside it (``<stem>.host.json``)."""
     import nir
 
+    member = model.selected if member is None else member
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    host = host_part(model, member)
     tmp = path.with_name(f".{path.name}.tmp")
-    nir.write(str(tmp), build_graph(model, member))
-    tmp.replace(path)
+    try:
+        nir.write(str(tmp), build_graph(model, member))
+        atomic_write_json(host_path(path), host)
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)
     return path
 
 
@@ -91,7 +188,8 @@ def verify_nir(model: Model, path: str | Path, observations: np.ndarray, member:
     """Read the file back with ``nir``, simulate it with snnTorch's NIR import, compare with the model.
 
     ``observations`` are normalised observations; the host computes the encoder's spikes and,
-    from the consumer's output spikes, the decoded deterministic actions.
+    from the sum of the consumer's outputs over the steps, the deterministic actions (the
+    policy's units, as the model's NumPy policy gives them).
     """
     import contextlib
     import io
@@ -106,27 +204,24 @@ def verify_nir(model: Model, path: str | Path, observations: np.ndarray, member:
     p = _spiking_arrays(model, member)
     policy = model.actor.numpy_policy(member)
     obs = np.asarray(observations, dtype=np.float32)
-    trains = policy.spike_trains(obs)  # the model's own spikes: encoder first, output last
+    trains = policy.spike_trains(obs)  # the model's own spikes: encoder first
+    graph = nir.read(str(path))
     with contextlib.redirect_stdout(io.StringIO()):  # the importer prints its graph rewrites
-        net = import_from_nir(nir.read(str(path)))
+        net = import_from_nir(graph)
     for module in net.modules():
         if hasattr(module, "reset_mem"):
             module.reset_mem()  # every observation is one action: spike_ts steps from rest
-    out = []
+    mu = np.zeros((obs.shape[0], p.decoder_weight.shape[0]))
     with torch.no_grad():
-        for t in range(p.spike_ts):
+        for t in range(int(graph.metadata.get("spike_ts", p.spike_ts))):
             result = net(torch.from_numpy(np.ascontiguousarray(trains[0][:, t].T)))[0]
-            spikes = result[0] if isinstance(result, tuple) else result
-            out.append(spikes.numpy())
-    consumer_spikes = np.ascontiguousarray(np.stack(out, 1).transpose(2, 1, 0))  # [N_out, T, B] like the model's
-    model_spikes = trains[-1]
-    actions = policy.decode(consumer_spikes, obs.shape[0])
+            mu += (result[0] if isinstance(result, tuple) else result).numpy()
+    actions = policy.act_limit * np.tanh(mu)
     want = policy.act(obs)
     return {
         "consumer": f"snnTorch {snntorch.__version__} (snntorch.import_nir), nir {metadata.version('nir')}",
         "observations": int(obs.shape[0]),
-        "output_spike_agreement": float((consumer_spikes == model_spikes).mean()),
-        "actions_identical": float((np.abs(actions - want).max(-1) == 0).mean()),
+        "actions_within_1e-5": float((np.abs(actions - want).max(-1) <= 1e-5).mean()),
         "max_abs_action_error": float(np.abs(actions - want).max()),
         "dt": DT,
     }

@@ -4,16 +4,27 @@ The graph holds one agent (default: the selected one): the observation normalise
 clipping (in float64, as :meth:`qcsane.model.Model.predict` computes them), then the
 network in float32 with the ``spike_ts`` steps unrolled: the receptive fields, the
 regular-spike encoder and the LIF layers step by step (the definitions of
-:mod:`qcsane.neurons`), the population decoder and ``act_limit * tanh``. Input ``obs``
-[batch, obs_dim] float32, output ``action`` [batch, act_dim] float32.
+:mod:`qcsane.neurons`), the population decoder, ``act_limit * tanh`` and the map onto the
+environment's own action box. Input ``obs`` [batch, obs_dim] float32, output ``action``
+[batch, act_dim] float32: what ``predict(obs, deterministic=True)`` returns. An observation
+with a NaN or an infinity gives an action of NaNs (``predict`` raises): a failed sensor
+never becomes a plausible command.
+
+One self-contained file: the weights are inside (no external-data sidecar), and the model's
+metadata (``metadata_props``: qcsane version, env id, sizes, action bounds, agent, training
+step, normaliser constants) travel with it.
 """
 
 from __future__ import annotations
 
 import contextlib
 import io
+import json
+import logging
 import statistics
+import tempfile
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -22,8 +33,10 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from qcsane.buffer import z_score
 from qcsane.errors import StudyError
 from qcsane.fast.numpy_policy import SpikingArrays
+from qcsane.files import atomic_write_bytes
 from qcsane.model import Model
 from qcsane.neurons import encoder_step, lif_step, population_decode, receptive_fields
 
@@ -44,12 +57,21 @@ class ActingGraph(nn.Module):
     rf_std: Tensor
     dec_w: Tensor
     dec_b: Tensor
+    env_offset: Tensor
+    env_scale: Tensor
+    env_low: Tensor
+    env_high: Tensor
 
     def __init__(self, model: Model, member: int) -> None:
         super().__init__()
         norm = model.normalizer
         self.register_buffer("norm_mean", _t(norm.mean, torch.float64))
-        self.register_buffer("norm_std", _t(np.sqrt(norm.var + norm.eps), torch.float64))
+        self.register_buffer("norm_std", _t(norm.scale, torch.float64))
+        offset, scale = model.spec.env_affine()
+        self.register_buffer("env_offset", _t(offset, torch.float64))
+        self.register_buffer("env_scale", _t(scale, torch.float64))
+        self.register_buffer("env_low", _t(model.spec.act_low, torch.float64))
+        self.register_buffer("env_high", _t(model.spec.act_high, torch.float64))
         self.clip = float(norm.clip)
         policy = model.actor.numpy_policy(member)
         self.activation = model.config.activation
@@ -71,8 +93,14 @@ class ActingGraph(nn.Module):
             self.biases = nn.ParameterList([nn.Parameter(_t(b), requires_grad=False) for _, b in layers])
 
     def forward(self, obs: Tensor) -> Tensor:
-        z = ((obs.to(torch.float64) - self.norm_mean) / self.norm_std).clamp(-self.clip, self.clip).to(torch.float32)
-        return self.act_limit * torch.tanh(self._spiking_mu(z) if self.spiking else self._mlp_mu(z))
+        finite = torch.isfinite(obs).all(-1, keepdim=True)
+        x = torch.where(finite, obs, torch.zeros_like(obs)).to(torch.float64)  # the network never sees NaN
+        z = z_score(x, self.norm_mean, self.norm_std, self.clip).to(torch.float32)
+        action = self.act_limit * torch.tanh(self._spiking_mu(z) if self.spiking else self._mlp_mu(z))
+        env = torch.minimum(
+            torch.maximum(self.env_offset + self.env_scale * action.to(torch.float64), self.env_low), self.env_high
+        )
+        return torch.where(finite, env.to(torch.float32), torch.full_like(action, float("nan")))
 
     def _spiking_mu(self, z: Tensor) -> Tensor:
         c = self.neurons
@@ -102,28 +130,56 @@ class ActingGraph(nn.Module):
 
 
 def export_onnx(model: Model, path: str | Path, member: int | None = None) -> Path:
-    """Write the acting graph of agent ``member`` (default: the selected one) to ``path``."""
+    """Write the acting graph of agent ``member`` (default: the selected one) to ``path``: one file, atomically."""
+    import onnx
+
     member = model.selected if member is None else member
     if not 0 <= member < model.config.n_agents:
         raise StudyError(f"--agent must be in 0..{model.config.n_agents - 1}, got {member}")
     graph = ActingGraph(model, member).eval()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
     dummy = torch.zeros(2, model.spec.obs_dim)
-    with contextlib.redirect_stdout(io.StringIO()):  # the exporter reports its passes on stdout
-        torch.onnx.export(
+    with tempfile.TemporaryDirectory() as scratch, contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the exporter's own deprecation notes are not the user's concern
+        logging.getLogger("torch.onnx").setLevel(logging.ERROR)  # e.g. "torchvision is not installed"
+        torch.onnx.export(  # the exporter reports its passes on stdout
             graph,
             (dummy,),
-            str(tmp),
+            str(Path(scratch) / "policy.onnx"),
             input_names=["obs"],
             output_names=["action"],
             dynamic_shapes=({0: torch.export.Dim("batch", min=1)},),
             opset_version=OPSET,
             dynamo=True,
+            external_data=False,
         )
-    tmp.replace(path)
-    return path
+        proto = onnx.load(str(Path(scratch) / "policy.onnx"))
+    for key, value in metadata(model, member).items():
+        entry = proto.metadata_props.add()
+        entry.key, entry.value = key, value
+    proto.doc_string = "qcsane acting graph: raw observation 'obs' -> action 'action' in the environment's units"
+    return atomic_write_bytes(Path(path), proto.SerializeToString())
+
+
+def metadata(model: Model, member: int) -> dict[str, str]:
+    """What the file says of itself (ONNX ``metadata_props``: strings; lists as JSON)."""
+    from qcsane import __version__
+
+    s, c = model.spec, model.config
+    return {
+        "qcsane_version": __version__,
+        "env_id": s.env_id,
+        "obs_dim": str(s.obs_dim),
+        "act_dim": str(s.act_dim),
+        "action_low": json.dumps(list(s.act_low)),
+        "action_high": json.dumps(list(s.act_high)),
+        "agent": str(member),
+        "n_agents": str(c.n_agents),
+        "steps_trained": "unknown" if model.steps_trained is None else str(model.steps_trained),
+        "actor": c.actor,
+        "spike_ts": str(c.spike_ts),
+        "obs_clip": str(model.normalizer.clip),
+        "invalid_input": "an observation with NaN or inf gives an action of NaNs",
+    }
 
 
 def verify_onnx(model: Model, path: str | Path, observations: np.ndarray, member: int | None = None) -> dict[str, Any]:

@@ -52,11 +52,11 @@ def encoder_step_weights(spike_ts: int, threshold: float) -> list[float]:
 def encoder_backward(d_act: Tensor, obs: Tensor, mean: Tensor, std: Tensor) -> tuple[Tensor, Tensor]:
     """Gradients of the receptive-field means and widths given that of their activity d_act [n, B, obs * pop].
 
-    a = exp(-(o - m)^2 / 2 s^2): da/dm = a (o - m) / s^2, da/ds = a (o - m)^2 / s^3.
+    a = :func:`~qcsane.neurons.receptive_fields`: da/dm = a (o - m) / s^2, da/ds = a (o - m)^2 / s^3.
     """
     diff = obs.unsqueeze(-1) - mean.unsqueeze(1)  # [n, B, obs_dim, pop]
     inv_var = 1.0 / std.unsqueeze(1).pow(2)
-    act = torch.exp(-(1.0 / 2.0) * diff.pow(2) * inv_var)
+    act = receptive_fields(obs, mean, std).view_as(diff)
     d_mean = d_act.view_as(act) * act * diff * inv_var
     return d_mean.sum(1), (d_mean * diff / std.unsqueeze(1)).sum(1)
 

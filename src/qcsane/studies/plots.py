@@ -77,24 +77,36 @@ def heatmaps(
     return out
 
 
-def firing_rate_bars(layers: list[dict], title: str, path: str | Path) -> Path:
-    """Firing rate (spikes per neuron per time step) of every population, with SOPs vs dense MACs beside."""
+def firing_rate_bars(layers: list[dict], totals: dict, spike_ts: int, title: str, path: str | Path) -> Path:
+    """Firing rate of every population, its SOPs against dense MACs, and the energy per action of each side."""
     from qcsane.files import atomic_write
 
     plt = _pyplot()
     names = [r["name"] for r in layers]
-    fig, (left, right) = plt.subplots(1, 2, figsize=(9, 3.4), constrained_layout=True)
+    fig, (left, mid, right) = plt.subplots(1, 3, figsize=(13, 3.6), constrained_layout=True)
     left.bar(names, [r["firing_rate"] for r in layers], color="tab:blue")
     left.set_ylabel("firing rate (spikes / neuron / step)")
     left.set_title("firing rate per population", fontsize=10)
     x = np.arange(len(names))
-    right.bar(x - 0.2, [r["sops_per_action"] for r in layers], 0.4, label="SOPs (spiking)")
-    right.bar(x + 0.2, [r["dense_macs_per_action"] for r in layers], 0.4, label="MACs (dense)")
-    right.set_xticks(x, names)
-    right.set_ylabel("operations per action")
-    right.set_yscale("log")
-    right.set_title("outgoing synaptic operations per action", fontsize=10)
-    right.legend(fontsize=8)
+    mid.bar(x - 0.2, [r["sops_per_action"] for r in layers], 0.4, label="SOPs (spiking)")
+    mid.bar(x + 0.2, [spike_ts * r["dense_macs_per_step"] for r in layers], 0.4, label="MACs (run densely)")
+    mid.set_xticks(x, names)
+    mid.set_ylabel("operations per action")
+    mid.set_yscale("log")
+    mid.set_title(f"outgoing synaptic operations per action ({spike_ts} steps)", fontsize=10)
+    mid.legend(fontsize=8)
+    bars = {
+        "spiking": totals["energy_spiking_pj"],
+        "spiking\n+ neurons": totals["energy_spiking_with_neurons_pj"],
+        "run densely": totals["energy_snn_dense_pj"],
+        "run densely\n+ neurons": totals["energy_snn_dense_with_neurons_pj"],
+        "same-size\nMLP": totals["energy_mlp_pj"],
+    }
+    colors = ["tab:blue", "tab:blue", "tab:orange", "tab:orange", "tab:green"]
+    right.bar(list(bars), [v / 1e3 for v in bars.values()], color=colors)
+    right.set_ylabel("nJ per action (arithmetic only)")
+    right.set_title(f"energy per action (MLP / spiking + neurons: {totals['ratio']:.2f}x)", fontsize=10)
+    right.tick_params(axis="x", labelsize=8)
     fig.suptitle(title, fontsize=11)
     out = atomic_write(Path(path), lambda fh: fig.savefig(fh, format="png", dpi=130))
     plt.close(fig)

@@ -187,6 +187,7 @@ class Trainer:
                             self.sums[k] = self.sums.get(k, 0.0) + v
                     self.n_updates += c.update_every
                 self.t = t + 1
+                model.steps_trained = self.t
                 self.logger.advance(self.t)
                 if self.t % c.steps_per_epoch == 0 or self.t == total:
                     now = time.perf_counter()
