@@ -256,3 +256,17 @@ def test_info_shows_the_budget_of_the_last_resume_and_a_cut_epoch_is_not_continu
     assert "cannot continue exactly" in capsys.readouterr().err
     steps = [r["step"] for r in read_csv(run / "metrics.csv")]
     assert steps == ["100", "150"]  # no second row of the cut epoch
+
+
+@pytest.mark.slow
+def test_first_update_is_timed_in_new_processes_with_their_own_cache(tmp_path, monkeypatch) -> None:
+    """The machinery of bench --first-update (stacked: nothing to compile; cold and warm take under a minute)."""
+    from qcsane.bench import first_update_cold_warm
+
+    monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", str(tmp_path / "mine"))
+    problem = {"n_agents": 2, "quantiles": 3, "obs_dim": 4, "act_dim": 1, "batch": 8}
+    times = first_update_cold_warm(problem, "stacked", "fp32", "cpu")
+    assert set(times) == {"cold", "warm"} and all(0 < t < 60 for t in times.values())
+    assert not (tmp_path / "mine").exists()  # the user's cache is not touched
+    with pytest.raises(RuntimeError, match="first-update timing failed"):
+        first_update_cold_warm(problem, "no-such-backend", "fp32", "cpu")

@@ -8,7 +8,12 @@ warm-up, the update variants timed in alternating blocks. The baseline is
 from __future__ import annotations
 
 import functools
+import json
+import os
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
 from collections.abc import Callable
 from typing import Any
@@ -154,6 +159,45 @@ def cpu_name() -> str:
     return f"{name} ({', '.join(units) or 'no bf16 units'})"
 
 
+def bench_problem(n_agents: int, quantiles: int, obs_dim: int, act_dim: int, batch: int) -> tuple[Config, SpaceSpec]:
+    """The configuration and spaces the bench times."""
+    levels = tuple(np.linspace(0.1, 0.9, quantiles)) if quantiles > 1 else (0.5,)
+    config = Config(n_agents=n_agents, quantiles=levels, batch_size=batch, replay_size=max(batch, 1))
+    return config, SpaceSpec("bench", obs_dim, act_dim, (-1.0,) * act_dim, (1.0,) * act_dim)
+
+
+def time_first_update(problem: dict[str, int], backend: str, precision: str, device: str) -> float:
+    """Seconds of a new model's first update in this process (compilation included, where it compiles)."""
+    config, spec = bench_problem(**problem)
+    runtime = Runtime(device=device, backend=backend, precision=precision)
+    model = accelerate(Model(spec, config, runtime.torch_device()), runtime)
+    data = random_batch(spec, config.batch_size)
+    start = time.perf_counter()
+    model.update(data)
+    _sync(model.device)
+    return time.perf_counter() - start
+
+
+def first_update_cold_warm(problem: dict[str, int], backend: str, precision: str, device: str) -> dict[str, float]:
+    """The first update's seconds in a new process with an empty compile cache (cold), then in another (warm).
+
+    The cache is a fresh temporary ``TORCHINDUCTOR_CACHE_DIR``, so the user's own cache is neither
+    used nor touched; warm is what every later run, sweep trial or test with the same shapes pays.
+    """
+    times = {}
+    with tempfile.TemporaryDirectory(prefix="qcsane-bench-cache-") as cache:
+        env = {**os.environ, "TORCHINDUCTOR_CACHE_DIR": cache}
+        args = json.dumps({"problem": problem, "backend": backend, "precision": precision, "device": device})
+        for label in ("cold", "warm"):
+            done = subprocess.run(
+                [sys.executable, "-m", "qcsane.bench", args], env=env, capture_output=True, text=True, check=False
+            )
+            if done.returncode != 0:
+                raise RuntimeError(f"first-update timing failed ({label}): {done.stderr.strip()[-500:]}")
+            times[label] = float(done.stdout.strip().splitlines()[-1])
+    return times
+
+
 def run_bench(
     n_agents: int = 3,
     quantiles: int = 3,
@@ -167,17 +211,20 @@ def run_bench(
     precisions: tuple[str, ...] = ("fp32",),
     reference: bool = True,
     threads: int | None = None,
+    first_update: bool = False,
 ) -> dict[str, Any]:
     """Time every backend x precision and the reference in one interleaved run; JSON-able result.
 
     Variants are named ``backend/precision``; ``speedup`` is the reference's time over each
     variant's. ``fast_path`` is the default backend in the first precision asked for (if timed).
+    ``first_call_s`` is each variant's first update in this process (with the user's compile
+    cache as it is); ``first_update``: also cold and warm first updates in new processes
+    (:func:`first_update_cold_warm`), ``first_update_s``.
     """
     if threads:
         torch.set_num_threads(threads)
-    levels = tuple(np.linspace(0.1, 0.9, quantiles)) if quantiles > 1 else (0.5,)
-    config = Config(n_agents=n_agents, quantiles=levels, batch_size=batch, replay_size=max(batch, 1))
-    spec = SpaceSpec("bench", obs_dim, act_dim, (-1.0,) * act_dim, (1.0,) * act_dim)
+    problem = {"n_agents": n_agents, "quantiles": quantiles, "obs_dim": obs_dim, "act_dim": act_dim, "batch": batch}
+    config, spec = bench_problem(**problem)
     data = random_batch(spec, batch)
     timed: dict[str, tuple[Callable[[], Any], int]] = {}
     compile_s: dict[str, float] = {}
@@ -204,6 +251,11 @@ def run_bench(
     result: dict[str, Any] = {
         "variants_ms_per_update": {name: sec * 1e3 for name, sec in seconds.items() if name != "reference"},
         "first_call_s": compile_s,
+        "first_update_s": {
+            f"{b}/{p}": first_update_cold_warm(problem, b, p, device) for b in backends for p in precisions
+        }
+        if first_update
+        else None,
         "reference_ms_per_update": seconds["reference"] * 1e3 if reference else None,
         "speedup": {name: seconds["reference"] / sec for name, sec in seconds.items() if name != "reference"}
         if reference
@@ -236,6 +288,9 @@ def format_table(r: dict[str, Any]) -> str:
     for name, ms in r["variants_ms_per_update"].items():
         speedup = f", {r['speedup'][name]:.2f}x the reference" if r["speedup"] else ""
         rows.append((f"update, {name} (ms)", f"{ms:.2f}{speedup} (first call {r['first_call_s'][name]:.1f} s)"))
+        if r.get("first_update_s"):
+            cold, warm = r["first_update_s"][name]["cold"], r["first_update_s"][name]["warm"]
+            rows.append((f"first update, {name}, new process (s)", f"{cold:.1f} cold cache, {warm:.1f} warm"))
     rows += [
         ("update, reference (ms)", fmt(r["reference_ms_per_update"], ".2f")),
         (f"updates / s ({r['fast_path']})", fmt(r["updates_per_s"], ".1f")),
@@ -246,3 +301,8 @@ def format_table(r: dict[str, Any]) -> str:
     ]
     width = max(len(k) for k, _ in rows)
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)
+
+
+if __name__ == "__main__":  # one first-update timing in a new process (first_update_cold_warm)
+    _args = json.loads(sys.argv[1])
+    print(time_first_update(_args["problem"], _args["backend"], _args["precision"], _args["device"]))

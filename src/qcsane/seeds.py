@@ -28,6 +28,8 @@ class SeedStream(IntEnum):
     """Reset of the end-of-epoch held-out episode j of epoch e (the selected agent, after selection): keys (e, j)."""
     DIAGNOSTICS = 6
     """Replay states the end-of-epoch diagnostics of epoch e are computed on: keys (e,)."""
+    ATTACK = 7
+    """The attacker's generator in episode j of an attack cell: keys (j, method index, eps in micro-units)."""
 
 
 def derive_seed(run_seed: int, stream: SeedStream, *keys: int) -> int:

@@ -31,6 +31,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--backends", nargs="+", choices=BACKENDS, default=list(BACKENDS), help="backends to time (all)")
     p.add_argument("--precision", nargs="+", choices=PRECISIONS, default=["fp32"], help="precisions to time (fp32)")
     p.add_argument("--skip-reference", action="store_true", help="do not time the reference")
+    p.add_argument(
+        "--first-update",
+        action="store_true",
+        help="also time each variant's first update in new processes, with an empty compile cache and then a warm one",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_bench)
 
@@ -56,6 +61,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         tuple(dict.fromkeys(args.precision)),
         not args.skip_reference,
         args.threads,
+        args.first_update,
     )
     print(json.dumps(result) if args.json else format_table(result))
     return 0

@@ -174,3 +174,29 @@ def curve_panels(rows: list[dict], path: str | Path, ylabel: str, title: str = "
     atomic_write(Path(path), lambda fh: fig.savefig(fh, format="png", dpi=130))
     plt.close(fig)
     return caption
+
+
+def return_lines(rows: list[dict], group: str, x: str, xlabel: str, title: str, path: str | Path) -> Path:
+    """Mean return (+- std over episodes) against ``x`` for each ``group`` (attacks by eps, shifts by factor).
+
+    The row whose group is 'clean' is drawn as a dashed line: the return without attack or shift.
+    """
+    from qcsane.files import atomic_write
+
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6, 3.8), constrained_layout=True)
+    clean = [r for r in rows if r[group] == "clean"]
+    if clean:
+        ax.axhline(clean[0]["mean_return"], color="black", ls="--", lw=1, label="clean")
+    for name in dict.fromkeys(r[group] for r in rows if r[group] != "clean"):
+        mine = sorted((r for r in rows if r[group] == name), key=lambda r: r[x])
+        xs, ys = [r[x] for r in mine], np.array([r["mean_return"] for r in mine])
+        sd = np.array([r["std_return"] for r in mine])
+        ax.errorbar(xs, ys, yerr=sd, marker="o", capsize=3, label=name)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("mean return (+- std over episodes)")
+    ax.set_title(title, fontsize=10)
+    ax.legend(fontsize=8)
+    out = atomic_write(Path(path), lambda fh: fig.savefig(fh, format="png", dpi=130))
+    plt.close(fig)
+    return out

@@ -1,0 +1,329 @@
+"""Adversarial observations: the acting agent's input perturbed within an epsilon-ball, the env's state untouched.
+
+The threat model of SA-MDP (Zhang et al., NeurIPS 2020): at every step the attacker
+replaces the normalised observation z (the network's input, after the normaliser and its
+clipping) by z~ with ||z~ - z||_inf <= eps: eps is in normalised units, per dimension (1 is
+one running standard deviation of that dimension). The environment steps on the true state.
+
+Methods (``METHODS``), each a search for delta in the ball that maximises an objective:
+
+* ``random``: one delta uniform in the ball per step (no objective; the floor any attack must beat);
+* ``mad``: maximal action difference, ||pi(z + delta) - pi(z)||^2, by projected gradient
+  ascent from a random point of the ball (signed steps of 2.5 eps / steps, projection onto
+  the ball, the best iterate kept);
+* ``critic``: the critic-guided attack (Pattanaik et al. 2018): lower the agent's own
+  critics' value at the true state of the action chosen on the perturbed one,
+  -min_j mean_k Q_j^k(z, pi(z + delta)), by the same projected gradient ascent;
+* ``rs``: random search on an objective (``objective``: mad or critic): the best of
+  ``samples`` candidates, random vertices of the ball then coordinate flips from the best, no gradient;
+* ``spsa``: SPSA (Spall 1992) on an objective: the gradient estimated from ``samples``
+  pairs of Rademacher probes, then the same projected steps; no gradient either.
+
+Gradients are those of the published structure (:mod:`qcsane.reference`: the surrogate
+gradient training uses, straight through the encoder's spikes, for the spiking actor; plain
+autograd for the MLP actor). A spiking actor can look robust only because its surrogate
+gradient misleads the attacker (gradient masking), so each gradient attack has a
+gradient-free twin on the same objective (rs, spsa) and :func:`strongest` reports, per
+objective and eps, the lower return of the two. Cost per action: mad and critic ``steps``
+forward and backward passes; rs ``samples`` forward passes; spsa ``steps * 2 * samples``
+forward passes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from qcsane.envs import EnvLike, EnvSource, env_source
+from qcsane.errors import StudyError
+from qcsane.evaluation import Episode, run_episodes
+from qcsane.model import Model
+from qcsane.seeds import SeedStream, derive_seed
+
+METHODS = ("random", "mad", "critic", "rs", "spsa")
+OBJECTIVES = ("mad", "critic")
+GRADIENT_FREE = {"rs", "spsa"}
+
+Policy = Callable[[Tensor], Tensor]  # z [B, obs] -> deterministic action [B, act], differentiable
+Critic = Callable[[Tensor, Tensor], Tensor]  # (z, action) -> value [B]
+Objective = Callable[[Tensor], Tensor]  # z~ [B, obs] -> what the attacker maximises [B]
+
+
+@dataclass(frozen=True)
+class AttackSettings:
+    """How hard each attack searches."""
+
+    steps: int = 10
+    """Projected steps of mad, critic and spsa."""
+    samples: int = 16
+    """Candidates of rs; probe pairs per step of spsa."""
+    objective: str = "mad"
+    """What rs and spsa maximise: mad or critic."""
+
+    def check(self) -> None:
+        if self.steps < 1 or self.samples < 1:
+            raise StudyError(f"--steps and --samples must be at least 1, got {self.steps} and {self.samples}")
+        if self.objective not in OBJECTIVES:
+            raise StudyError(f"--objective must be one of {', '.join(OBJECTIVES)}, got {self.objective!r}")
+
+
+def objective_of(method: str, settings: AttackSettings) -> str | None:
+    """The objective a method maximises (None for random)."""
+    return None if method == "random" else settings.objective if method in GRADIENT_FREE else method
+
+
+def make_objective(name: str, policy: Policy, critic: Critic | None, z: Tensor) -> Objective:
+    with torch.no_grad():
+        clean = policy(z)
+    if name == "mad":
+        return lambda zt: (policy(zt) - clean).pow(2).sum(-1)
+    if critic is None:
+        raise StudyError("the critic attack needs the model's critics")
+    return lambda zt: -critic(z, policy(zt))
+
+
+def project(delta: Tensor, eps: float) -> Tensor:
+    return delta.clamp(-eps, eps)
+
+
+def pgd(
+    objective: Objective, z: Tensor, eps: float, steps: int, grad: Callable[[Tensor], Tensor], gen: torch.Generator
+) -> Tensor:
+    """Projected signed ascent from a random point of the ball (at delta = 0 the MAD objective has no
+    gradient); the best iterate (by the objective) per row, delta = 0 included."""
+    delta, size = eps * (torch.rand(z.shape, generator=gen, dtype=z.dtype) * 2 - 1), 2.5 * eps / steps
+    with torch.no_grad():
+        best, best_value = torch.zeros_like(z), objective(z)
+    for _ in range(steps):
+        delta = project(delta + size * grad(delta).sign(), eps)
+        with torch.no_grad():
+            value = objective(z + delta)
+        better = value > best_value
+        best[better], best_value = delta[better], torch.where(better, value, best_value)
+    return best
+
+
+def autograd(objective: Objective, z: Tensor) -> Callable[[Tensor], Tensor]:
+    def grad(delta: Tensor) -> Tensor:
+        d = delta.detach().requires_grad_(True)
+        with torch.enable_grad():
+            (g,) = torch.autograd.grad(objective(z + d).sum(), d)
+        return g
+
+    return grad
+
+
+def spsa_grad(objective: Objective, z: Tensor, eps: float, samples: int, gen: torch.Generator) -> Callable:
+    """SPSA's estimate of the objective's gradient at delta: Rademacher probes of size eps / 4."""
+    c = eps / 4
+
+    def grad(delta: Tensor) -> Tensor:
+        est = torch.zeros_like(delta)
+        with torch.no_grad():
+            for _ in range(samples):
+                probe = torch.randint(0, 2, delta.shape, generator=gen, dtype=torch.int64).to(delta.dtype) * 2 - 1
+                up, down = objective(z + delta + c * probe), objective(z + delta - c * probe)
+                est += ((up - down) / (2 * c))[:, None] * probe
+        return est / samples
+
+    return grad
+
+
+def random_search(objective: Objective, z: Tensor, eps: float, samples: int, gen: torch.Generator) -> Tensor:
+    """The best of ``samples`` candidates without a gradient: first random vertices eps * sign(u) of the ball,
+    then, from the best so far, one coordinate at a time flipped (kept where it raises the objective)."""
+    with torch.no_grad():
+        best, best_value = torch.zeros_like(z), objective(z)
+        half, order = (samples + 1) // 2, torch.randperm(z.shape[1], generator=gen)
+        for k in range(samples):
+            if k < half:
+                delta = eps * (torch.rand(z.shape, generator=gen, dtype=z.dtype) * 2 - 1).sign()
+            else:  # flip one coordinate of the best vertex, the coordinates in a random order
+                delta = best.clone()
+                dim = order[(k - half) % z.shape[1]]
+                delta[:, dim] = torch.where(delta[:, dim] == 0, eps, -delta[:, dim])
+            value = objective(z + delta)
+            better = value > best_value
+            best[better], best_value = delta[better], torch.where(better, value, best_value)
+    return best
+
+
+def perturb(
+    method: str,
+    z: np.ndarray,
+    eps: float,
+    policy: Policy,
+    critic: Critic | None,
+    settings: AttackSettings,
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """The attacked network input z~ for normalised observations z [B, obs] (eps = 0: z itself)."""
+    if method not in METHODS:
+        raise StudyError(f"unknown attack {method!r}; choose from {', '.join(METHODS)}")
+    if eps < 0:
+        raise StudyError(f"eps must be at least 0, got {eps}")
+    if eps == 0:
+        return z
+    x = torch.as_tensor(np.asarray(z, dtype=np.float64))  # the ball in float64; the networks cast to theirs
+    gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
+    if method == "random":
+        delta = eps * (torch.rand(x.shape, generator=gen, dtype=x.dtype) * 2 - 1)
+    else:
+        name = objective_of(method, settings)
+        assert name is not None
+        objective = make_objective(name, policy, critic, x)
+        if method == "rs":
+            delta = random_search(objective, x, eps, settings.samples, gen)
+        else:
+            grad = autograd(objective, x) if method != "spsa" else spsa_grad(objective, x, eps, settings.samples, gen)
+            delta = pgd(objective, x, eps, settings.steps, grad, gen)
+    return (np.asarray(z, dtype=np.float64) + delta.double().numpy()).astype(np.asarray(z).dtype)
+
+
+def model_functions(model: Model, agent: int) -> tuple[Policy, Critic]:
+    """The agent's deterministic policy and the critics' value, as differentiable torch functions."""
+    from qcsane.bench import reference_of
+
+    ref = reference_of(model)
+    for module in [*ref.agents, *ref.critics]:
+        module.requires_grad_(False)
+    net, dtype = ref.agents[agent], next(ref.agents[agent].parameters()).dtype
+
+    def policy(z: Tensor) -> Tensor:
+        return net(z.to(dtype), None)[0]
+
+    def critic(z: Tensor, action: Tensor) -> Tensor:
+        return ref.actor_value([q(z.to(dtype), action) for q in ref.critics])
+
+    return policy, critic
+
+
+class Attacker:
+    """A corruption of the network input (:class:`qcsane.evaluation.Episode`) that records its largest change."""
+
+    def __init__(self, method: str, eps: float, policy: Policy, critic: Critic, settings: AttackSettings) -> None:
+        self.method, self.eps, self.policy, self.critic, self.settings = method, eps, policy, critic, settings
+        self.largest = 0.0
+
+    def __call__(self, z: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        attacked = perturb(self.method, z[None], self.eps, self.policy, self.critic, self.settings, rng)[0]
+        self.largest = max(self.largest, float(np.abs(attacked.astype(np.float64) - z).max()))
+        return attacked
+
+
+def attack_cell(
+    model: Model,
+    env: EnvLike | EnvSource,
+    method: str,
+    eps: float,
+    episodes: int,
+    seed: int,
+    agent: int,
+    settings: AttackSettings,
+    functions: tuple[Policy, Critic] | None = None,
+) -> dict[str, Any]:
+    """Returns of ``episodes`` deterministic episodes of ``agent`` under one attack at one eps."""
+    policy, critic = functions or model_functions(model, agent)
+    attacker = Attacker(method, eps, policy, critic, settings)
+    micro = int(round(eps * 1e6))
+    eps_of_method = [
+        Episode(
+            agent,
+            derive_seed(seed, SeedStream.EVALUATE, j),
+            corruption=attacker,
+            noise_seed=derive_seed(seed, SeedStream.ATTACK, j, METHODS.index(method), micro),
+            space="normalized",
+        )
+        for j in range(episodes)
+    ]
+    returns, lengths = run_episodes(model, env_source(env), eps_of_method, model.config.max_ep_len)
+    return {
+        "method": method,
+        "eps": eps,
+        "objective": objective_of(method, settings),
+        "mean_return": float(returns.mean()),
+        "std_return": float(returns.std()),
+        "returns": [float(r) for r in returns],
+        "mean_length": float(lengths.mean()),
+        "max_abs_perturbation": attacker.largest,
+    }
+
+
+def attack_grid(
+    model: Model,
+    env: EnvLike | EnvSource,
+    methods: list[str],
+    eps_values: list[float],
+    episodes: int = 5,
+    seed: int = 0,
+    agent: int | None = None,
+    settings: AttackSettings = AttackSettings(),
+    done: list[dict[str, Any]] | None = None,
+    on_cell: Callable[[list[dict[str, Any]]], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Every method at every eps, plus the clean row (eps 0); cells already in ``done`` are kept, not rerun."""
+    check_attack(methods, eps_values, episodes, settings)
+    agent = model.selected if agent is None else agent
+    functions = model_functions(model, agent)
+    cells = {(c["method"], float(c["eps"])): c for c in done or []}
+    wanted = [("clean", 0.0)] + [(m, float(e)) for m in methods for e in eps_values if e > 0]
+    for method, eps in wanted:
+        if (method, eps) in cells:
+            continue
+        cell = attack_cell(
+            model, env, "random" if method == "clean" else method, eps, episodes, seed, agent, settings, functions
+        )
+        cells[(method, eps)] = {**cell, "method": method}
+        if on_cell is not None:
+            on_cell(list(cells.values()))
+    clean = cells[("clean", 0.0)]["mean_return"]
+    rows = [cells[key] for key in wanted]
+    for row in rows:
+        row["kept"] = row["mean_return"] / clean if clean else float("nan")
+    return rows
+
+
+def strongest(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per objective and eps, the stronger of its gradient attack and its gradient-free ones (the lower return)."""
+    out = []
+    for objective in OBJECTIVES:
+        for eps in sorted({r["eps"] for r in rows if r["eps"] > 0}):
+            same = [r for r in rows if r["objective"] == objective and r["eps"] == eps]
+            if not same:
+                continue
+            worst = min(same, key=lambda r: r["mean_return"])
+            gradient = [r for r in same if r["method"] not in GRADIENT_FREE]
+            free = [r for r in same if r["method"] in GRADIENT_FREE]
+            out.append(
+                {
+                    "objective": objective,
+                    "eps": eps,
+                    "method": worst["method"],
+                    "mean_return": worst["mean_return"],
+                    "kept": worst.get("kept"),
+                    "gradient_return": min((r["mean_return"] for r in gradient), default=None),
+                    "gradient_free_return": min((r["mean_return"] for r in free), default=None),
+                }
+            )
+    return out
+
+
+def check_attack(methods: list[str], eps_values: list[float], episodes: int, settings: AttackSettings) -> None:
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        raise StudyError(f"unknown attack {unknown[0]!r}; choose from {', '.join(METHODS)}")
+    if not eps_values or any(e < 0 for e in eps_values):
+        raise StudyError(f"--eps needs values of at least 0, got {eps_values}")
+    if episodes < 1:
+        raise StudyError("--episodes must be at least 1")
+    settings.check()
+
+
+def settings_record(settings: AttackSettings, episodes: int, seed: int, agent: int) -> dict[str, Any]:
+    """What makes two attack grids comparable cell by cell (a rerun reuses cells only when it matches)."""
+    return {**asdict(settings), "episodes": episodes, "seed": seed, "agent": agent, "units": "normalised, l_inf"}

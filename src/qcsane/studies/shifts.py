@@ -1,0 +1,112 @@
+"""Dynamics shifts: the trained policy on a MuJoCo model whose masses, frictions or actuator gains are scaled.
+
+As robust-RL evaluations since RARL (Pinto et al. 2017) report them: every body's mass
+(``mass``: ``model.body_mass``), every geom's friction coefficients (``friction``:
+``model.geom_friction``, sliding, torsional and rolling) or every actuator's gear
+(``gain``: ``model.actuator_gear[:, 0]``, the force per unit of control) multiplied by a
+factor, through MuJoCo's own model fields, for the length of one episode; the fields are
+restored when the episode ends (also on an error). A factor of 1 changes nothing.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from qcsane.envs import EnvLike, EnvSource, env_source
+from qcsane.errors import StudyError
+from qcsane.evaluation import Episode, run_episodes
+from qcsane.model import Model
+from qcsane.seeds import SeedStream, derive_seed
+
+SHIFTS = {"mass": ("body_mass", None), "friction": ("geom_friction", None), "gain": ("actuator_gear", 0)}
+"""Shift name -> (MuJoCo model field, column or None for the whole field)."""
+
+
+def mujoco_model(env: gym.Env, env_id: str = "") -> Any:
+    """The MuJoCo model under ``env``'s wrappers, or a one-line refusal."""
+    model = getattr(env.unwrapped, "model", None)
+    if model is None or type(model).__name__ != "MjModel":
+        raise StudyError(f"a dynamics shift needs a MuJoCo environment; {env_id or env} has no MuJoCo model")
+    return model
+
+
+@contextlib.contextmanager
+def shifted(env: gym.Env, name: str, factor: float) -> Iterator[gym.Env]:
+    """``env`` with one field of its MuJoCo model scaled by ``factor``, restored on exit."""
+    if name not in SHIFTS:
+        raise StudyError(f"unknown shift {name!r}; choose from {', '.join(SHIFTS)}")
+    if factor <= 0:
+        raise StudyError(f"a shift factor must be positive, got {factor}")
+    field, column = SHIFTS[name]
+    values = getattr(mujoco_model(env), field)
+    saved = values.copy()
+    try:
+        if column is None:
+            values *= factor
+        else:
+            values[:, column] *= factor
+        yield env
+    finally:
+        values[...] = saved
+
+
+def shift_cell(
+    model: Model, env: EnvLike | EnvSource, name: str, factor: float, episodes: int, seed: int, agent: int
+) -> dict[str, Any]:
+    """Returns of ``episodes`` deterministic episodes of ``agent`` with one shift applied to every episode."""
+    source = env_source(env)
+    envs = [source.test_env(model.config.max_ep_len) for _ in range(episodes)]
+    try:
+        with contextlib.ExitStack() as stack:
+            for e in envs:
+                stack.enter_context(shifted(e, name, factor))
+            runs = [Episode(agent, derive_seed(seed, SeedStream.EVALUATE, j)) for j in range(episodes)]
+            returns, lengths = run_episodes(model, source, runs, model.config.max_ep_len, envs=envs)
+    finally:
+        for e in envs:
+            e.close()
+    return {
+        "shift": name,
+        "factor": factor,
+        "mean_return": float(returns.mean()),
+        "std_return": float(returns.std()),
+        "returns": [float(r) for r in returns],
+        "mean_length": float(lengths.mean()),
+    }
+
+
+def shift_grid(
+    model: Model,
+    env: EnvLike | EnvSource,
+    shifts: dict[str, list[float]],
+    episodes: int = 5,
+    seed: int = 0,
+    agent: int | None = None,
+) -> list[dict[str, Any]]:
+    """The clean row (every factor 1) and every shift at every factor; ``kept`` = return / clean return."""
+    if episodes < 1:
+        raise StudyError("--episodes must be at least 1")
+    if not shifts:
+        raise StudyError("give at least one shift, e.g. --mass 0.5 1.5")
+    agent = model.selected if agent is None else agent
+    probe = env_source(env).test_env(model.config.max_ep_len)
+    try:
+        mujoco_model(probe, model.env_id)
+    finally:
+        probe.close()
+    for name, factors in shifts.items():
+        if name not in SHIFTS:
+            raise StudyError(f"unknown shift {name!r}; choose from {', '.join(SHIFTS)}")
+        if not factors or any(f <= 0 for f in factors):
+            raise StudyError(f"--{name} needs positive factors, got {factors}")
+    rows = [shift_cell(model, env, "mass", 1.0, episodes, seed, agent) | {"shift": "clean"}]
+    rows += [shift_cell(model, env, n, float(f), episodes, seed, agent) for n, fs in shifts.items() for f in fs]
+    clean = rows[0]["mean_return"]
+    for row in rows:
+        row["kept"] = row["mean_return"] / clean if clean else float(np.nan)
+    return rows

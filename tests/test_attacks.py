@@ -1,0 +1,162 @@
+"""Adversarial observations and dynamics shifts: closed-form worst cases, the eps bound, and clean limits."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from qcsane.cli import main
+from qcsane.errors import StudyError
+from qcsane.evaluation import Episode, run_episodes
+from qcsane.seeds import SeedStream, derive_seed
+from qcsane.studies.attacks import AttackSettings, attack_cell, model_functions, perturb, strongest
+from qcsane.studies.shifts import SHIFTS, shift_cell, shift_grid, shifted
+
+W = torch.tensor([[0.5, -2.0, 1.0, -0.25]], dtype=torch.float64)  # one action, four observation dimensions
+
+
+def linear(z: torch.Tensor) -> torch.Tensor:
+    return z.to(torch.float64) @ W.T
+
+
+def mad(z: np.ndarray, attacked: np.ndarray) -> float:
+    """The MAD objective of the linear policy: (w . delta)^2; its maximum over the ball is (eps ||w||_1)^2."""
+    return float((((attacked - z) @ W.numpy().T) ** 2).item())
+
+
+@pytest.mark.parametrize("method, share", [("mad", 1.0), ("spsa", 0.9), ("rs", 0.9), ("random", None)])
+def test_a_linear_policys_worst_perturbation_is_found_by_the_attacks_and_not_by_chance(method, share) -> None:
+    eps, z = 0.1, np.array([[0.3, -1.0, 0.2, 2.0]])
+    best = (eps * float(W.abs().sum())) ** 2
+    found = [
+        mad(z, perturb(method, z, eps, linear, None, AttackSettings(steps=10, samples=16), np.random.default_rng(s)))
+        for s in range(5)
+    ]
+    if share is None:  # uniform in the ball: far from the corner in expectation
+        assert np.mean(found) < 0.6 * best
+    elif share == 1.0:  # the gradient attack: the corner eps * sign(w), exactly
+        assert min(found) == pytest.approx(best, rel=1e-9), found
+    else:  # gradient-free: to a tolerance
+        assert min(found) >= share * best and max(found) <= best * (1 + 1e-9), found
+
+
+def test_gradient_free_finds_what_the_gradient_attack_finds_on_a_smooth_policy() -> None:
+    gen = torch.Generator().manual_seed(0)
+    w1, w2 = (
+        torch.randn(4, 16, generator=gen, dtype=torch.float64),
+        torch.randn(16, 2, generator=gen, dtype=torch.float64),
+    )
+
+    def smooth(z: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(torch.tanh(z.to(torch.float64) @ w1) @ w2)
+
+    z = np.random.default_rng(3).normal(size=(8, 4))
+    settings, eps = AttackSettings(steps=20, samples=16), 0.1
+
+    def value(attacked: np.ndarray) -> np.ndarray:
+        zt, z0 = torch.as_tensor(attacked), torch.as_tensor(z)
+        return ((smooth(zt) - smooth(z0)) ** 2).sum(-1).numpy()
+
+    gradient = value(perturb("mad", z, eps, smooth, None, settings, np.random.default_rng(0)))
+    free = value(perturb("spsa", z, eps, smooth, None, settings, np.random.default_rng(0)))
+    assert np.all(gradient > 0) and free.sum() >= 0.95 * gradient.sum() and np.all(free >= 0.75 * gradient)
+
+
+@pytest.mark.slow
+def test_eps_bounds_every_attacked_observation_and_eps_zero_is_the_clean_return(tiny_agent) -> None:
+    agent = tiny_agent("qc-sane", max_ep_len=40)
+    settings = AttackSettings(steps=3, samples=4)
+    functions = model_functions(agent, agent.selected)
+    seeds = [derive_seed(1, SeedStream.EVALUATE, j) for j in range(2)]
+    clean, _ = run_episodes(agent, agent.env_id, [Episode(agent.selected, s) for s in seeds], 40)
+    for method in ("critic", "mad", "spsa", "random", "rs"):
+        zero = attack_cell(agent, agent.env_id, method, 0.0, 2, 1, agent.selected, settings, functions)
+        assert zero["returns"] == list(clean) and zero["max_abs_perturbation"] == 0.0
+        cell = attack_cell(agent, agent.env_id, method, 0.05, 2, 1, agent.selected, settings, functions)
+        assert 0 < cell["max_abs_perturbation"] <= 0.05 + 1e-6, (method, cell)  # + float32 rounding of z
+
+
+def test_a_shift_of_one_is_the_clean_return_and_every_field_is_restored() -> None:
+    import gymnasium as gym
+
+    env = gym.make("Hopper-v5")
+    model = env.unwrapped.model
+    before = {name: getattr(model, field).copy() for name, (field, _) in SHIFTS.items()}
+    with shifted(env, "mass", 1.5):
+        assert np.allclose(model.body_mass, 1.5 * before["mass"])
+    with pytest.raises(RuntimeError), shifted(env, "gain", 0.5):
+        assert np.allclose(model.actuator_gear[:, 0], 0.5 * before["gain"][:, 0])
+        raise RuntimeError("an episode fails")
+    for name, (field, _) in SHIFTS.items():
+        np.testing.assert_array_equal(getattr(model, field), before[name])
+
+
+@pytest.mark.slow
+def test_shift_cells_on_hopper(tiny_agent) -> None:
+    agent = tiny_agent("sac", env="Hopper-v5", max_ep_len=60)
+    rows = shift_grid(agent, "Hopper-v5", {"mass": [1.0, 0.5], "friction": [1.5]}, episodes=2, seed=0)
+    assert [(r["shift"], r["factor"]) for r in rows] == [
+        ("clean", 1.0),
+        ("mass", 1.0),
+        ("mass", 0.5),
+        ("friction", 1.5),
+    ]
+    assert rows[1]["returns"] == rows[0]["returns"] and rows[1]["kept"] == 1.0
+    assert rows[2]["returns"] != rows[0]["returns"]
+    again = shift_cell(agent, "Hopper-v5", "mass", 1.0, 2, 0, agent.selected)
+    assert again["returns"] == rows[0]["returns"]
+
+
+def test_bad_input_is_refused_in_one_line(tiny_agent, tmp_path, capsys) -> None:
+    z = np.zeros((1, 4))
+    with pytest.raises(StudyError, match="eps must be at least 0"):
+        perturb("mad", z, -0.1, linear, None, AttackSettings(), np.random.default_rng(0))
+    with pytest.raises(StudyError, match="unknown attack 'fgsm'"):
+        perturb("fgsm", z, 0.1, linear, None, AttackSettings(), np.random.default_rng(0))
+    with pytest.raises(StudyError, match="the critic attack needs the model's critics"):
+        perturb("critic", z, 0.1, linear, None, AttackSettings(), np.random.default_rng(0))
+    agent = tiny_agent("sac", env="Pendulum-v1", max_ep_len=20)
+    with pytest.raises(StudyError, match="needs a MuJoCo environment; Pendulum-v1 has no MuJoCo model"):
+        shift_grid(agent, "Pendulum-v1", {"mass": [0.5]}, episodes=1)
+    agent.save(tmp_path / "m.pt")
+    for argv, message in (
+        (["attack", str(tmp_path / "m.pt"), "--eps", "-0.1"], "--eps needs values of at least 0"),
+        (["attack", str(tmp_path / "m.pt"), "--eps", "0.1", "--steps", "0"], "--steps and --samples must be"),
+        (["shift", str(tmp_path / "m.pt"), "--mass", "0.5"], "needs a MuJoCo environment"),
+        (["shift", str(tmp_path / "m.pt")], "give at least one shift"),
+    ):
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip()
+        assert message in err and len(err.splitlines()) == 1, err
+
+
+@pytest.mark.slow
+def test_attack_command_writes_a_grid_and_a_rerun_computes_only_what_is_missing(tmp_path, capsys, tiny_agent) -> None:
+    agent = tiny_agent("qc-sane", max_ep_len=30)
+    agent.save(tmp_path / "m.pt")
+    base = ["attack", str(tmp_path / "m.pt"), "--episodes", "2", "--steps", "2", "--samples", "2", "--json"]
+    assert main([*base, "--method", "random", "mad", "--eps", "0.05"]) == 0
+    first = json.loads(capsys.readouterr().out)
+    assert [(c["method"], c["eps"]) for c in first["cells"]] == [("clean", 0.0), ("random", 0.05), ("mad", 0.05)]
+    assert first["settings"]["units"] == "normalised, l_inf" and (tmp_path / "attack.png").stat().st_size > 0
+    assert main([*base, "--method", "random", "mad", "spsa", "--eps", "0.05"]) == 0
+    second = json.loads(capsys.readouterr().out)
+    assert second["cells"][:3] == first["cells"]  # kept, not recomputed
+    assert [s["objective"] for s in second["strongest"]] == ["mad"] and second["strongest"][0]["gradient_free_return"]
+
+
+def test_strongest_takes_the_lower_return_of_each_pair() -> None:
+    rows = [
+        {"method": "mad", "objective": "mad", "eps": 0.1, "mean_return": 50.0, "kept": 0.5},
+        {"method": "spsa", "objective": "mad", "eps": 0.1, "mean_return": 30.0, "kept": 0.3},
+        {"method": "critic", "objective": "critic", "eps": 0.1, "mean_return": 70.0, "kept": 0.7},
+    ]
+    out = strongest(rows)
+    assert [(s["objective"], s["method"], s["mean_return"]) for s in out] == [
+        ("mad", "spsa", 30.0),
+        ("critic", "critic", 70.0),
+    ]
+    assert out[0]["gradient_return"] == 50.0 and out[0]["gradient_free_return"] == 30.0
