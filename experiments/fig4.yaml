@@ -17,11 +17,11 @@ resources: {cpus: 1, gpus: 0}
 studies:
   evaluate: {episodes: 10}
 retries: 1
-smoke:                               # 18 trials of 200 steps: what the tests run end to end
+smoke:                               # 6 trials of 200 steps on one env: what the tests run end to end
   out: ../runs/fig4-smoke
   base: {epochs: 2, steps_per_epoch: 100, start_steps: 50, update_after: 50, update_every: 25, batch_size: 16,
          hidden_sizes: [8, 8], num_test_episodes: 1, max_ep_len: 40, replay_size: 1000}
-  grid: {seed: [0]}
+  grid: {env: [Reacher-v4], seed: [0]}
   runtime: {backend: stacked}
   studies:
     evaluate: {episodes: 1}

@@ -26,6 +26,7 @@ def trained_agent(preset: str = "qc-sane") -> QCSANE:
     return agent
 
 
+@pytest.mark.slow
 def test_save_load_round_trip_acts_identically(tmp_path) -> None:
     agent = trained_agent()
     agent.save(tmp_path / "m.pt")

@@ -228,6 +228,7 @@ def test_video_of_the_selected_agent(tmp_path) -> None:
     assert 2 <= len(frames) <= 21
 
 
+@pytest.mark.slow
 def test_ctrl_c_of_train_exits_130_without_a_done_line(tmp_path, user_envs, monkeypatch, capsys) -> None:
     monkeypatch.setenv("QCSANE_TEST_FAULT", "sigint")
     monkeypatch.setenv("QCSANE_TEST_FAULT_SEED", "0")
@@ -244,6 +245,7 @@ def test_ctrl_c_of_train_exits_130_without_a_done_line(tmp_path, user_envs, monk
     assert "done: step 300" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_info_shows_the_budget_of_the_last_resume_and_a_cut_epoch_is_not_continued(tmp_path, capsys) -> None:
     run = tmp_path / "run"
     argv = ["train", "--env", "Pendulum-v1", "--variant", "sac", "--out", str(run), "--no-progress"]

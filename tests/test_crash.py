@@ -180,6 +180,7 @@ def test_a_sweep_trial_killed_at_every_write_point_ends_like_an_uninterrupted_on
 
 
 # ---------------------------------------------------------------------- the failures seen, one by one
+@pytest.mark.slow
 def test_metrics_csv_never_lags_the_checkpoint(tmp_path, tiny_agent) -> None:
     """A crash after the last epoch's checkpoint but before its row reached metrics.csv loses no row."""
     from qcsane.train import Trainer
@@ -192,6 +193,7 @@ def test_metrics_csv_never_lags_the_checkpoint(tmp_path, tiny_agent) -> None:
     assert read_csv(tmp_path / "run" / "metrics.csv") == rows
 
 
+@pytest.mark.slow
 def test_a_stop_during_the_end_of_epoch_test_never_rewrites_the_live_checkpoint(tmp_path, tiny_agent) -> None:
     import signal
 
@@ -227,6 +229,7 @@ def test_a_committed_folder_is_never_modified(tmp_path) -> None:
     assert (tmp_path / "c" / "a.bin").read_bytes() == b"1"
 
 
+@pytest.mark.slow
 def test_writes_are_durable_in_the_right_order(tmp_path, tiny_agent, monkeypatch) -> None:
     """Each file is fsynced before its rename, the directory after it; the old checkpoint goes last."""
     import shutil
@@ -267,6 +270,7 @@ def test_a_torn_last_line_of_the_partial_grid_is_repaired(tmp_path) -> None:
     assert [json.loads(line)["i"] for line in partial.read_text().splitlines()[1:]] == [0, 1]
 
 
+@pytest.mark.slow
 def test_robustness_settings_and_summary_are_one_unit(tmp_path, tiny_agent, monkeypatch) -> None:
     """A crash after a new grid's summary but before its record leaves the old grid whole, and the cache knows."""
     from qcsane.studies import robustness as rb
@@ -291,6 +295,7 @@ def test_robustness_settings_and_summary_are_one_unit(tmp_path, tiny_agent, monk
     assert {r["sigma"] for r in rb.read_csv(run / "robustness_summary.csv")} == {"0.0", "0.9"}  # the torn state
 
 
+@pytest.mark.slow
 def test_a_robustness_grid_beside_a_writer_is_refused(tmp_path, tiny_agent, hold_lock, capsys) -> None:
     from qcsane.cli import main
 

@@ -57,6 +57,7 @@ class ResetLog:
             env.reset = reset  # type: ignore[method-assign]
 
 
+@pytest.mark.slow
 def test_a_run_logs_the_heldout_return_on_unseen_seeds_and_every_diagnostic(tiny_agent) -> None:
     agent = tiny_agent(epochs=2)
     trainer = Trainer(agent, agent.env_source, tensorboard=False)
@@ -75,6 +76,7 @@ def test_a_run_logs_the_heldout_return_on_unseen_seeds_and_every_diagnostic(tiny
         assert row["alpha"] == c.alpha
 
 
+@pytest.mark.slow
 def test_heldout_episodes_and_diagnostics_leave_training_unchanged(tiny_agent, monkeypatch) -> None:
     """They draw on no stream the training uses: with both stubbed out every other column is the same."""
     full = Trainer(tiny_agent(epochs=2, seed=3), tensorboard=False)
@@ -192,6 +194,7 @@ def test_learned_alpha_needs_a_positive_start() -> None:
         Config(alpha_auto=True, alpha=0.0)
 
 
+@pytest.mark.slow
 def test_learned_alpha_is_saved_and_resumed(tmp_path, tiny_agent) -> None:
     agent = tiny_agent(epochs=1, alpha_auto=True)
     agent.learn(run_dir=tmp_path / "run", tensorboard=False)

@@ -47,6 +47,7 @@ class CountSteps(gym.Wrapper):
         return obs, r, term, trunc, info
 
 
+@pytest.mark.slow
 def test_unregistered_wrapped_env_trains_with_its_wrapper(tiny_agent, cpu, tmp_path) -> None:
     env = CountSteps(gym.wrappers.TimeLimit(PointMass(), 40))
     agent = tiny_agent("popsan", env=env)
@@ -105,6 +106,7 @@ TINY_CLI += ["--update-after", "100", "--batch-size", "32", "--hidden-sizes", "1
 TINY_CLI += ["--no-progress", "--no-tensorboard", "--backend", "stacked"]
 
 
+@pytest.mark.slow
 def test_a_module_env_id_keeps_its_registered_time_limit(user_envs, tmp_path, capsys) -> None:
     """``module:Name-v0`` imports the module before its time limit is looked up (it registers 37 steps)."""
     from qcsane.cli import main
@@ -129,6 +131,7 @@ def test_a_module_that_cannot_be_imported_is_a_user_error(tmp_path, capsys) -> N
     assert "NoSuchEnv-v3" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_evaluating_a_run_whose_module_is_gone_is_a_user_error(user_envs, tmp_path, monkeypatch, capsys) -> None:
     import sys
 

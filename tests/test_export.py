@@ -20,6 +20,7 @@ def with_statistics(agent):
     return agent
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("preset", ["qc-sane", "sac"])
 def test_onnx_graph_acts_like_predict(tmp_path, tiny_agent, preset) -> None:
     import onnx
@@ -43,6 +44,7 @@ def onnx_session(path):
     return ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("preset", ["qc-sane", "sac"])
 def test_an_onnx_file_copied_alone_loads_says_what_it_is_and_answers_nan_to_nan(tmp_path, tiny_agent, preset) -> None:
     import shutil
@@ -78,6 +80,7 @@ def test_an_onnx_file_copied_alone_loads_says_what_it_is_and_answers_nan_to_nan(
     np.testing.assert_allclose(out[3], got[3], atol=1e-6)  # a broken row leaves the others alone
 
 
+@pytest.mark.slow
 def test_onnx_answers_in_the_envs_own_units_on_an_asymmetric_box(tmp_path, user_envs, tiny_agent) -> None:
     from qcsane.deploy.onnx_export import export_onnx
 

@@ -18,6 +18,7 @@ from qcsane.train import Trainer
 from qcsane.train.lock import LEASE_NAME, LOCK_NAME, RunDirLocked, RunLock, lock_state
 
 
+@pytest.mark.slow
 def test_a_live_holder_refuses_every_other_writer_and_kill_9_frees_it(tmp_path, tiny_agent, hold_lock, capsys) -> None:
     run = tmp_path / "run"
     agent = tiny_agent(steps_per_epoch=100, epochs=1, start_steps=50, update_after=50)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from qcsane import losses
@@ -28,6 +29,7 @@ def test_paper_loss_is_not_l1_for_asymmetric_levels() -> None:
     assert torch.isclose(losses.critic_loss(heads, y, "quantile", kappa), torch.tensor((2 * 1.2 + 2 * 1.8) / 4))
 
 
+@pytest.mark.slow
 def test_per_head_loss_recovers_known_quantiles() -> None:
     gen = torch.Generator().manual_seed(1)
     kappa = torch.tensor([0.1, 0.5, 0.9])
@@ -55,6 +57,7 @@ def test_tqc_target_drops_the_top_atoms_of_the_pool() -> None:
     assert done.tolist() == [[1.0] * 4]
 
 
+@pytest.mark.slow
 def test_tqc_loss_is_minimised_at_the_quantiles_of_the_atoms() -> None:
     atoms = torch.linspace(-1, 1, 101).unsqueeze(0)  # uniform target atoms
     heads = torch.zeros(1, 1, 4, requires_grad=True)

@@ -57,6 +57,7 @@ def test_statistics_over_seeds(sweep) -> None:
         aggregate.curves(runs, "nope")
 
 
+@pytest.mark.slow
 def test_iqm_is_scipys_trimmed_mean() -> None:
     stats = pytest.importorskip("scipy.stats")
     rng = np.random.default_rng(0)
@@ -65,6 +66,7 @@ def test_iqm_is_scipys_trimmed_mean() -> None:
         assert aggregate.iqm(x) == pytest.approx(stats.trim_mean(x, 0.25), abs=1e-12)
 
 
+@pytest.mark.slow
 def test_report_tables_curves_and_sensitivity(sweep) -> None:
     sigmas = [0.5, 0.2]
     params = {"sigmas": sigmas, "seeds": 1, "episodes": 1, "dims": "all", "noise_space": "raw"}
@@ -91,7 +93,7 @@ def test_report_tables_curves_and_sensitivity(sweep) -> None:
 
 def test_report_and_plot_commands(sweep, tmp_path, capsys) -> None:
     assert main(["plot", "curves", str(sweep), "--out", str(tmp_path / "fig4.png")]) == 0
-    assert (tmp_path / "fig4.png").read_bytes()[:4] == PNG and (tmp_path / "curves.csv").exists()
+    assert (tmp_path / "fig4.png").read_bytes()[:4] == PNG and (tmp_path / "fig4.csv").exists()
     assert main(["report", str(sweep)]) == 0
     assert "qcsane plot curves" in (sweep / "commands.log").read_text()
     assert "qcsane plot curves" in (sweep / "report.md").read_text()
@@ -100,6 +102,7 @@ def test_report_and_plot_commands(sweep, tmp_path, capsys) -> None:
     assert "no sweep directory" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_report_compares_on_the_heldout_return_by_default(sweep) -> None:
     text = build_report(sweep).read_text()
     assert "Compared on: **held-out test return" in text and "`eval_return_heldout`" in text
@@ -151,6 +154,7 @@ def test_curve_caption_claims_a_band_only_where_one_is_drawn(tmp_path) -> None:
     assert (tmp_path / "b.png").read_bytes()[:4] == PNG
 
 
+@pytest.mark.slow
 def test_agents_figure_labels_each_visited_state_with_its_acting_agent(tmp_path, tiny_agent, capsys) -> None:
     agent = tiny_agent(n_agents=2, steps_per_epoch=100, epochs=3, start_steps=50, update_after=50, replay_size=150)
     run = tmp_path / "run"

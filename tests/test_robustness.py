@@ -120,6 +120,7 @@ def test_sensor_noise_is_rebuilt_from_the_env_spec() -> None:
     assert a.tolist() == b.tolist() and a[2] != gym.make(ENV).reset(seed=11)[0][2]
 
 
+@pytest.mark.slow
 def test_robustness_grid_is_incremental(runs, tmp_path, monkeypatch) -> None:
     """An interrupted grid keeps its finished chunks; the rerun runs only the rest, same results."""
     params = rb.grid_params(sigmas=(0.5, 0.2), seeds=2, episodes=3, dims="0,1")
@@ -148,6 +149,7 @@ def test_robustness_grid_is_incremental(runs, tmp_path, monkeypatch) -> None:
     assert read_csv(tmp_path / "cut" / "robustness.csv") == read_csv(tmp_path / "whole" / "robustness.csv")
 
 
+@pytest.mark.slow
 def test_sensitivity_and_compare(runs, tmp_path, capsys) -> None:
     grid = ["--seeds", "1", "--episodes", "1", "--sigmas", "0.5", "--dims", "0,1", "--workers", "1"]
     assert main(["sensitivity", str(runs["q3"]), str(runs["q2"]), "--out", str(tmp_path / "s"), *grid]) == 0

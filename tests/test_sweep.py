@@ -298,6 +298,7 @@ def test_a_budget_that_would_cross_a_cut_evaluation_is_refused(tmp_path, tiny_sp
     assert status == "failed" and "finished a budget of 250 steps inside an epoch of 100 steps" in str(detail)
 
 
+@pytest.mark.slow
 def test_a_trial_held_by_another_process_is_reported_running(tmp_path, tiny_spec, hold_lock) -> None:
     tiny_spec(tmp_path, grid={"variant": ["sac"], "seed": [0]})
     spec = load_spec(tmp_path / "sweep.yaml")

@@ -19,7 +19,7 @@ def comparable(rows):
     return [{k: v for k, v in r.items() if k not in ("time_s", "fps")} for r in rows]
 
 
-@pytest.mark.parametrize("preset", [p if p == "qc-sane" else pytest.param(p, marks=pytest.mark.slow) for p in PRESETS])
+@pytest.mark.parametrize("preset", [p if p == "sac" else pytest.param(p, marks=pytest.mark.slow) for p in PRESETS])
 def test_every_preset_trains_and_writes_a_run_directory(tmp_path, tiny_agent, preset) -> None:
     agent = tiny_agent(preset, epochs=2)
     agent.learn(run_dir=tmp_path / "run")
@@ -107,6 +107,7 @@ def test_existing_run_directory_is_refused(tmp_path, tiny_agent) -> None:
     assert not (tmp_path / "run" / "metrics.csv").exists()
 
 
+@pytest.mark.slow
 def test_resume_without_checkpoint_or_with_corrupt_one_is_refused(tmp_path, tiny_agent) -> None:
     with pytest.raises(TrainingError, match="no checkpoint"):
         Trainer(tiny_agent(), run_dir=tmp_path / "empty", resume=True)
@@ -139,6 +140,7 @@ def test_nan_observation_is_refused_with_the_step_number(tiny_agent) -> None:
     assert len(trainer.buffer) == 41  # nothing poisoned the buffer
 
 
+@pytest.mark.slow
 def test_classic_control_env_with_wider_action_bounds_trains(tmp_path, tiny_agent) -> None:
     """Pendulum-v1: Box spaces, actions in [-2, 2] (act_limit 2), truncation only."""
     agent = tiny_agent("popsan", env="Pendulum-v1", epochs=1, max_ep_len=100)
@@ -188,6 +190,7 @@ def test_terminal_steps_store_done_and_truncations_do_not(tiny_agent) -> None:
     np.testing.assert_array_equal(trainer.buffer.done[:60], terminal.astype(np.float32))
 
 
+@pytest.mark.slow
 def test_snapshots_keep_every_epochs_model(tmp_path, tiny_agent) -> None:
     agent = tiny_agent(epochs=2)
     Trainer(agent, run_dir=tmp_path / "run", tensorboard=False, snapshots=True).run()

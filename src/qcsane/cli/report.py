@@ -31,7 +31,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         default="heldout",
         help="heldout (default), published or any metrics.csv column (e.g. critic_bias, dq_da_norm, logp)",
     )
-    c.add_argument("--out", required=True, help="PNG to write; curves.csv is written beside it")
+    c.add_argument("--out", required=True, help="PNG to write; its data is written beside it (fig.png: fig.csv)")
     c.set_defaults(func=cmd_curves)
     a = kinds.add_parser("agents", help="t-SNE (or PCA) of a run's visited states, coloured by the acting agent")
     a.add_argument("run", help="run directory")
@@ -64,9 +64,9 @@ def cmd_curves(args: argparse.Namespace) -> int:
     rows = curves(find_runs(args.sweep), metric)
     out = Path(args.out)
     caption = curve_panels(rows, out, metric_label(metric))
-    write_csv(out.with_name("curves.csv"), rows)
+    write_csv(out.with_suffix(".csv"), rows)
     record_command(args.sweep, args)
-    print(f"wrote {out} ({metric}: {caption}) and {out.with_name('curves.csv')}")
+    print(f"wrote {out} ({metric}: {caption}) and {out.with_suffix('.csv')}")
     return 0
 
 

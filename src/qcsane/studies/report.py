@@ -48,7 +48,15 @@ COMMANDS = "commands.log"
 
 
 def _pm(s: dict[str, float]) -> str:
-    return f"{s['mean']:.1f} ± {s['std']:.1f}"
+    return _mean_std([s["mean"]] * int(s["n"]), s["std"])
+
+
+def _mean_std(values: Any, std: float | None = None) -> str:
+    """mean ± std over seeds; with one seed there is no spread to state."""
+    x = np.asarray(values, dtype=float)
+    if len(x) < 2:
+        return f"{x.mean():.1f} (1 seed)"
+    return f"{x.mean():.1f} ± {x.std() if std is None else std:.1f}"
 
 
 def _with_interval(s: dict[str, float], key: str) -> str:
@@ -65,7 +73,7 @@ def _evaluated(members: list[Run]) -> str:
         return "—"
     results = [json.loads(f.read_text()) for f in files]
     per_seed = [r["mean"][r["selected"]] for r in results]
-    return f"{np.mean(per_seed):.1f} ± {np.std(per_seed):.1f} ({results[0]['params']['episodes']} ep/seed)"
+    return f"{_mean_std(per_seed)} ({results[0]['params']['episodes']} ep/seed)"
 
 
 def _steps_to(members: list[Run], metric: str, target: float) -> str:
@@ -106,7 +114,10 @@ def returns_table(
             base = [m.rows[-1][metric] for m in groups.get((env, baseline), [])]
             poi = probability_of_improvement(np.array(finals), np.array(base)) if base else float("nan")
             low, high = improvement_interval(np.array(finals), np.array(base)) if base else (math.nan, math.nan)
-            row.append("—" if group == baseline else f"{poi:.2f} [{low:.2f}, {high:.2f}]")
+            if group == baseline:
+                row.append("—")
+            else:
+                row.append(f"{poi:.2f}" + (" (1 pair: no interval)" if math.isnan(low) else f" [{low:.2f}, {high:.2f}]"))
             out.update(poi=poi, poi_low=low, poi_high=high)
         if target is not None:
             row.append(_steps_to(members, metric, target))
@@ -163,8 +174,8 @@ def robustness_section(runs: list[Run], out: Path) -> str:
                 [
                     group,
                     len(found),
-                    f"{clean.mean():.1f} ± {clean.std():.1f}",
-                    f"{noisy.mean():.1f} ± {noisy.std():.1f}",
+                    _mean_std(clean),
+                    _mean_std(noisy),
                     _percent(kept(noisy, clean)),
                     ", ".join(map(str, worst)),
                     f"{params['seeds']} x {params['episodes']}",
