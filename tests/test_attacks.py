@@ -110,6 +110,7 @@ def test_shift_cells_on_hopper(tiny_agent) -> None:
     assert again["returns"] == rows[0]["returns"]
 
 
+@pytest.mark.slow
 def test_bad_input_is_refused_in_one_line(tiny_agent, tmp_path, capsys) -> None:
     z = np.zeros((1, 4))
     with pytest.raises(StudyError, match="eps must be at least 0"):
@@ -160,3 +161,28 @@ def test_strongest_takes_the_lower_return_of_each_pair() -> None:
         ("critic", "critic", 70.0),
     ]
     assert out[0]["gradient_return"] == 50.0 and out[0]["gradient_free_return"] == 30.0
+
+
+@pytest.mark.slow
+def test_a_sweep_runs_attacks_and_shifts_after_training(tmp_path, tiny_spec) -> None:
+    from qcsane.sweep.runner import run_sweep
+    from qcsane.sweep.spec import SpecError, load_spec
+
+    studies = {
+        "attack": {"eps": [0.05], "methods": ["random", "mad"], "episodes": 1, "steps": 2, "samples": 2},
+        "shift": {"mass": [0.5], "friction": [], "gain": [], "episodes": 1},
+    }
+    tiny_spec(tmp_path, base={"env": "InvertedPendulum-v5"}, grid={"variant": ["sac"], "seed": [0]}, studies=studies)
+    spec = load_spec(tmp_path / "sweep.yaml")
+    (outcome,) = run_sweep(spec, workers=1)
+    assert outcome.status == "done", outcome
+    run = spec.out / spec.trials()[0].dir
+    attack = json.loads((run / "attack.json").read_text())
+    assert [(c["method"], c["eps"]) for c in attack["cells"]] == [("clean", 0.0), ("random", 0.05), ("mad", 0.05)]
+    shift = json.loads((run / "shift.json").read_text())
+    assert [(c["shift"], c["factor"]) for c in shift["cells"]] == [("clean", 1.0), ("mass", 0.5)]
+    bad = {"attack": {"eps": [-1.0]}}
+    (tmp_path / "bad").mkdir()
+    tiny_spec(tmp_path / "bad", grid={"variant": ["sac"], "seed": [0]}, studies=bad)
+    with pytest.raises(SpecError, match="studies.attack: --eps needs values of at least 0"):
+        load_spec(tmp_path / "bad" / "sweep.yaml")

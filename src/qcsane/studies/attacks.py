@@ -31,8 +31,10 @@ forward passes.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -42,6 +44,7 @@ from torch import Tensor
 from qcsane.envs import EnvLike, EnvSource, env_source
 from qcsane.errors import StudyError
 from qcsane.evaluation import Episode, run_episodes
+from qcsane.files import atomic_write_json
 from qcsane.model import Model
 from qcsane.seeds import SeedStream, derive_seed
 
@@ -327,3 +330,40 @@ def check_attack(methods: list[str], eps_values: list[float], episodes: int, set
 def settings_record(settings: AttackSettings, episodes: int, seed: int, agent: int) -> dict[str, Any]:
     """What makes two attack grids comparable cell by cell (a rerun reuses cells only when it matches)."""
     return {**asdict(settings), "episodes": episodes, "seed": seed, "agent": agent, "units": "normalised, l_inf"}
+
+
+def run_attack(model: Model, model_path: Path, params: dict[str, Any], out: Path, agent: int | None = None) -> dict:
+    """``qcsane attack`` and the sweep's ``studies.attack``: the grid into ``out/attack.json`` and ``attack.png``.
+
+    ``params`` are :data:`qcsane.studies.defaults.ATTACK`'s keys. The file is rewritten after
+    every cell, so an interrupted grid keeps what it computed; a rerun with the same settings
+    computes only the missing cells.
+    """
+    from qcsane.studies.plots import return_lines
+
+    settings = AttackSettings(int(params["steps"]), int(params["samples"]), str(params["objective"]))
+    eps, methods, episodes, seed = (
+        [float(e) for e in params["eps"]],
+        list(params["methods"]),
+        int(params["episodes"]),
+        int(params["seed"]),
+    )
+    check_attack(methods, eps, episodes, settings)
+    agent = model.selected if agent is None else agent
+    record = {"model": str(model_path), "env_id": model.env_id, **settings_record(settings, episodes, seed, agent)}
+    path = out / "attack.json"
+    done = []
+    if path.exists():
+        previous = json.loads(path.read_text())
+        if previous.get("settings") == record:
+            done = previous["cells"]
+
+    def save(cells: list[dict[str, Any]]) -> None:
+        atomic_write_json(path, {"settings": record, "cells": cells})
+
+    rows = attack_grid(model, model.env_id, methods, eps, episodes, seed, agent, settings, done, save)
+    result = {"settings": record, "cells": rows, "strongest": strongest(rows)}
+    atomic_write_json(path, result)
+    title = f"{model.env_id}, agent {agent}: attacks on the normalised observation (l_inf, eps per dimension)"
+    return_lines(rows, "method", "eps", "eps (normalised units)", title, out / "attack.png")
+    return result

@@ -17,3 +17,25 @@ ROBUSTNESS: dict[str, Any] = {
     "model": "best",
 }
 """``qcsane robustness`` (Fig. 5): the paper's sigmas, 10 seeds x 5 episodes per (dimension, sigma)."""
+
+ATTACK: dict[str, Any] = {
+    "eps": [0.025, 0.05, 0.1],
+    "methods": ["random", "mad", "critic", "rs", "spsa"],
+    "steps": 10,
+    "samples": 16,
+    "objective": "mad",
+    "episodes": 5,
+    "seed": 0,
+    "model": "best",
+}
+"""``qcsane attack`` (and ``studies.attack``): every attack at three radii in normalised units."""
+
+SHIFT: dict[str, Any] = {
+    "mass": [0.5, 0.75, 1.25, 1.5],
+    "friction": [0.5, 0.75, 1.25, 1.5],
+    "gain": [0.5, 0.75, 1.25, 1.5],
+    "episodes": 5,
+    "seed": 0,
+    "model": "best",
+}
+"""``qcsane shift`` (and ``studies.shift``): each MuJoCo field scaled by 0.5-1.5."""

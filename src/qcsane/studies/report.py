@@ -117,7 +117,9 @@ def returns_table(
             if group == baseline:
                 row.append("—")
             else:
-                row.append(f"{poi:.2f}" + (" (1 pair: no interval)" if math.isnan(low) else f" [{low:.2f}, {high:.2f}]"))
+                row.append(
+                    f"{poi:.2f}" + (" (1 pair: no interval)" if math.isnan(low) else f" [{low:.2f}, {high:.2f}]")
+                )
             out.update(poi=poi, poi_low=low, poi_high=high)
         if target is not None:
             row.append(_steps_to(members, metric, target))

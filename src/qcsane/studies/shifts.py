@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -20,6 +21,7 @@ import numpy as np
 from qcsane.envs import EnvLike, EnvSource, env_source
 from qcsane.errors import StudyError
 from qcsane.evaluation import Episode, run_episodes
+from qcsane.files import atomic_write_json
 from qcsane.model import Model
 from qcsane.seeds import SeedStream, derive_seed
 
@@ -110,3 +112,17 @@ def shift_grid(
     for row in rows:
         row["kept"] = row["mean_return"] / clean if clean else float(np.nan)
     return rows
+
+
+def run_shift(model: Model, model_path: Path, params: dict[str, Any], out: Path, agent: int | None = None) -> dict:
+    """``qcsane shift`` and the sweep's ``studies.shift``: the grid into ``out/shift.json`` and ``shift.png``."""
+    from qcsane.studies.plots import return_lines
+
+    agent = model.selected if agent is None else agent
+    shifts = {name: [float(f) for f in params[name]] for name in SHIFTS if params.get(name)}
+    rows = shift_grid(model, model.env_id, shifts, int(params["episodes"]), int(params["seed"]), agent)
+    result = {"model": str(model_path), "env_id": model.env_id, "agent": agent, "params": params, "cells": rows}
+    atomic_write_json(out / "shift.json", result)
+    title = f"{model.env_id}, agent {agent}: dynamics shifts (field x factor, for whole episodes)"
+    return_lines(rows, "shift", "factor", "factor", title, out / "shift.png")
+    return result

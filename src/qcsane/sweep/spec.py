@@ -36,7 +36,12 @@ TOP_KEYS = ("extends", "out", "base", "grid", "runtime", "resources", "studies",
 NAMED = ("env", "variant", "seed")  # the grid fields that make the fixed part of a trial's path
 RUNTIME_KEYS = ("device", "backend", "precision", "acting")
 RESOURCE_KEYS = ("cpus", "gpus")
-STUDY_KEYS: dict[str, dict[str, Any]] = {"evaluate": defaults.EVALUATE, "robustness": defaults.ROBUSTNESS}
+STUDY_KEYS: dict[str, dict[str, Any]] = {
+    "evaluate": defaults.EVALUATE,
+    "robustness": defaults.ROBUSTNESS,
+    "attack": defaults.ATTACK,
+    "shift": defaults.SHIFT,
+}
 """Every study a trial can run after training, with its settings' defaults (those of its command)."""
 
 
@@ -231,6 +236,21 @@ def _check_studies(spec: Spec) -> None:
             grid_cells([], [float(s) for s in p["sigmas"]], int(p["seeds"]), int(p["episodes"]))
         except (TypeError, ValueError) as exc:
             raise SpecError(f"studies.robustness: {exc}") from None
+    if "attack" in spec.studies:
+        from qcsane.errors import StudyError
+        from qcsane.studies.attacks import AttackSettings, check_attack
+
+        p = spec.studies["attack"]
+        try:
+            settings = AttackSettings(int(p["steps"]), int(p["samples"]), str(p["objective"]))
+            check_attack(list(p["methods"]), [float(e) for e in p["eps"]], int(p["episodes"]), settings)
+        except (TypeError, ValueError, StudyError) as exc:
+            raise SpecError(f"studies.attack: {exc}") from None
+    if "shift" in spec.studies:
+        p = spec.studies["shift"]
+        for key in ("mass", "friction", "gain"):
+            if not isinstance(p[key], list) or any(not isinstance(f, (int, float)) or f <= 0 for f in p[key]):
+                raise SpecError(f"studies.shift.{key}: a list of positive factors, got {p[key]!r}")
     for name, p in spec.studies.items():
         if p.get("model") not in ("best", "last"):
             raise SpecError(f"studies.{name}.model: must be best or last, got {p.get('model')!r}")

@@ -268,4 +268,20 @@ def _robustness(run_dir: Path, params: dict[str, Any]) -> None:
     run_robustness(run_dir, grid_params(**params), workers=1, show_progress=False)
 
 
-STUDIES = {"evaluate": _evaluate, "robustness": _robustness}
+def _attack(run_dir: Path, params: dict[str, Any]) -> None:
+    from qcsane.model import Model
+    from qcsane.studies.attacks import run_attack
+
+    path = run_dir / f"model_{params['model']}.pt"
+    run_attack(Model.load(path, device="cpu"), path, params, run_dir)
+
+
+def _shift(run_dir: Path, params: dict[str, Any]) -> None:
+    from qcsane.model import Model
+    from qcsane.studies.shifts import run_shift
+
+    path = run_dir / f"model_{params['model']}.pt"
+    run_shift(Model.load(path, device="cpu"), path, params, run_dir)
+
+
+STUDIES = {"evaluate": _evaluate, "robustness": _robustness, "attack": _attack, "shift": _shift}
