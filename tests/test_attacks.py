@@ -181,6 +181,12 @@ def test_a_sweep_runs_attacks_and_shifts_after_training(tmp_path, tiny_spec) -> 
     assert [(c["method"], c["eps"]) for c in attack["cells"]] == [("clean", 0.0), ("random", 0.05), ("mad", 0.05)]
     shift = json.loads((run / "shift.json").read_text())
     assert [(c["shift"], c["factor"]) for c in shift["cells"]] == [("clean", 1.0), ("mass", 0.5)]
+    from qcsane.studies.report import build_report
+
+    report = build_report(spec.out).read_text()
+    assert "## Adversarial observations" in report and "eps 0.05: strongest" in report
+    assert "## Dynamics shifts" in report and "mass x0.5" in report
+    assert (spec.out / "attack_invertedpendulum_v5.png").stat().st_size > 0
     bad = {"attack": {"eps": [-1.0]}}
     (tmp_path / "bad").mkdir()
     tiny_spec(tmp_path / "bad", grid={"variant": ["sac"], "seed": [0]}, studies=bad)

@@ -286,6 +286,14 @@ def build_report(
     robust = robustness_section(runs, folder)
     if robust:
         parts += ["## Robustness (Gaussian noise in one state dimension at a time)\n", robust]
+    from qcsane.studies.attack_report import attack_section, shift_section
+
+    attacks = attack_section(runs, folder)
+    if attacks:
+        parts += ["## Adversarial observations\n", attacks]
+    shifts = shift_section(runs)
+    if shifts:
+        parts += ["## Dynamics shifts\n", shifts]
     sens = sensitivity_section(runs, folder)
     if sens:
         parts += ["## Sensitivity\n", sens]

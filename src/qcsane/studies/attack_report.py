@@ -1,0 +1,103 @@
+"""The report's sections on adversarial observations and dynamics shifts (the runs' ``attack.json``, ``shift.json``).
+
+Per variant, over its seeds: the clean return, and per eps the strongest attack's return
+(the lowest over every method; which method, and whether a gradient-free one was
+stronger than every gradient one); per shift and factor the mean return. One figure per
+environment draws every variant's strongest-attack return against eps on one scale.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from qcsane.studies.aggregate import Run, grouped
+from qcsane.studies.attacks import GRADIENT_FREE
+from qcsane.studies.tables import markdown_table
+
+
+def _strongest_by_eps(cells: list[dict[str, Any]]) -> dict[float, dict[str, Any]]:
+    out = {}
+    for eps in sorted({c["eps"] for c in cells if c["eps"] > 0}):
+        at = [c for c in cells if c["eps"] == eps]
+        worst = min(at, key=lambda c: c["mean_return"])
+        gradient = min((c["mean_return"] for c in at if c["method"] not in GRADIENT_FREE | {"random"}), default=None)
+        free = min((c["mean_return"] for c in at if c["method"] in GRADIENT_FREE), default=None)
+        out[eps] = {"return": worst["mean_return"], "method": worst["method"], "masking": None}
+        if gradient is not None and free is not None:
+            out[eps]["masking"] = free < gradient
+    return out
+
+
+def attack_section(runs: list[Run], folder: Path) -> str:
+    """Markdown for the runs that have an ``attack.json`` ('' if none)."""
+    from qcsane.studies.plots import return_lines
+
+    found = {k: [r for r in v if (r.path / "attack.json").exists()] for k, v in grouped(runs).items()}
+    found = {k: v for k, v in found.items() if v}
+    if not found:
+        return ""
+    rows, text = [], ""
+    for env in dict.fromkeys(env for env, _ in found):
+        lines, eps_all = [], None
+        for (e, group), members in found.items():
+            if e != env:
+                continue
+            results = [json.loads((m.path / "attack.json").read_text()) for m in members]
+            clean = np.array([next(c for c in r["cells"] if c["method"] == "clean")["mean_return"] for r in results])
+            strongest = [_strongest_by_eps(r["cells"]) for r in results]
+            eps_all = sorted(strongest[0])
+            row = [env, group, len(members), f"{clean.mean():.1f}"]
+            lines.append({"variant": group, "eps": 0.0, "mean_return": clean.mean(), "std_return": clean.std()})
+            for eps in eps_all:
+                values = np.array([s[eps]["return"] for s in strongest])
+                methods = ", ".join(sorted({s[eps]["method"] for s in strongest}))
+                masked = sum(bool(s[eps]["masking"]) for s in strongest)
+                kept = values.mean() / clean.mean() if clean.mean() > 0 else float("nan")
+                row.append(
+                    f"{values.mean():.1f} ({100 * kept:.0f}%; {methods}; "
+                    f"gradient-free stronger: {masked}/{len(strongest)})"
+                )
+                lines.append({"variant": group, "eps": eps, "mean_return": values.mean(), "std_return": values.std()})
+            rows.append(row)
+        figure = folder / f"attack_{env.lower().replace('-', '_')}.png"
+        return_lines(
+            lines, "variant", "eps", "eps (normalised units, l_inf)", f"{env}: strongest attack per eps", figure
+        )
+        text += f"![attacks {env}]({figure.name})\n\n"
+    header = ["env", "variant", "seeds", "clean return"] + [
+        f"eps {e:g}: strongest (kept; method; masking)" for e in eps_all or []
+    ]
+    intro = (
+        "The strongest attack per eps: the lowest mean return over every method (random, mad, critic, rs, spsa) "
+        "of each seed's model, averaged over seeds; kept = that return / the clean return; 'gradient-free "
+        "stronger' counts the seeds where a gradient-free attack beat every gradient attack (a sign of "
+        "gradient masking). Settings in each run's attack.json.\n\n"
+    )
+    return intro + markdown_table(header, rows) + "\n" + text
+
+
+def shift_section(runs: list[Run]) -> str:
+    """Markdown for the runs that have a ``shift.json`` ('' if none)."""
+    found = {k: [r for r in v if (r.path / "shift.json").exists()] for k, v in grouped(runs).items()}
+    found = {k: v for k, v in found.items() if v}
+    if not found:
+        return ""
+    rows, keys = [], None
+    for (env, group), members in found.items():
+        results = [json.loads((m.path / "shift.json").read_text()) for m in members]
+        keys = [(c["shift"], c["factor"]) for c in results[0]["cells"]]
+        means = [
+            np.mean([next(c["mean_return"] for c in r["cells"] if (c["shift"], c["factor"]) == k) for r in results])
+            for k in keys
+        ]
+        rows.append([env, group, len(members), *(f"{m:.1f}" for m in means)])
+    header = ["env", "variant", "seeds", *(("clean" if s == "clean" else f"{s} x{f:g}") for s, f in keys or [])]
+    return (
+        "Mean return over seeds with one MuJoCo field scaled for whole episodes (restored after each).\n\n"
+        + markdown_table(header, rows)
+        + "\n"
+    )
