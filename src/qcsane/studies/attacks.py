@@ -364,6 +364,6 @@ def run_attack(model: Model, model_path: Path, params: dict[str, Any], out: Path
     rows = attack_grid(model, model.env_id, methods, eps, episodes, seed, agent, settings, done, save)
     result = {"settings": record, "cells": rows, "strongest": strongest(rows)}
     atomic_write_json(path, result)
-    title = f"{model.env_id}, agent {agent}: attacks on the normalised observation (l_inf, eps per dimension)"
+    title = f"{model.env_id}, agent {agent}: attacks on the observation (l_inf, normalised units)"
     return_lines(rows, "method", "eps", "eps (normalised units)", title, out / "attack.png")
     return result

@@ -123,6 +123,6 @@ def run_shift(model: Model, model_path: Path, params: dict[str, Any], out: Path,
     rows = shift_grid(model, model.env_id, shifts, int(params["episodes"]), int(params["seed"]), agent)
     result = {"model": str(model_path), "env_id": model.env_id, "agent": agent, "params": params, "cells": rows}
     atomic_write_json(out / "shift.json", result)
-    title = f"{model.env_id}, agent {agent}: dynamics shifts (field x factor, for whole episodes)"
+    title = f"{model.env_id}, agent {agent}: dynamics shifts (field x factor)"
     return_lines(rows, "shift", "factor", "factor", title, out / "shift.png")
     return result
