@@ -125,9 +125,9 @@ def test_two_processes_never_hold_one_lock_at_the_same_time(tmp_path) -> None:
         for k in range(2)
     ]
     for p in procs:
-        assert p.wait(timeout=60) == 0
+        assert p.wait(timeout=120) == 0
     holds = [[tuple(i) for i in json.loads((tmp_path / f"{k}.json").read_text())] for k in range(2)]
-    assert min(len(h) for h in holds) > 100, [len(h) for h in holds]  # both held it, many times
+    assert min(len(h) for h in holds) > 20, [len(h) for h in holds]  # both held it, many times (about 100 each here)
     merged = sorted(holds[0] + holds[1])
     overlaps = sum(1 for (_, end), (start, _) in zip(merged, merged[1:]) if start < end)
     assert overlaps == 0

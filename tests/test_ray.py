@@ -47,7 +47,7 @@ def test_ctrl_c_of_a_ray_sweep_reaches_the_trainer_which_checkpoints(tmp_path, t
     )
     _wait_for(run / "checkpoint.json")  # the first epoch is done: the trainer runs inside a Tune actor
     proc.send_signal(signal.SIGINT)
-    out, _ = proc.communicate(timeout=180)
+    out, _ = proc.communicate(timeout=600)
     assert proc.returncode == 130, out
     state = read_state(run)
     assert state["status"] == "interrupted", state

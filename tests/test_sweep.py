@@ -214,28 +214,29 @@ def test_ctrl_c_stops_a_sweep_with_checkpoints_and_a_rerun_finishes_it(tmp_path,
     import signal
     import time
 
-    tiny_spec(tmp_path, grid={"variant": ["qc-sane"], "seed": [0]}, studies={})
+    tiny_spec(tmp_path, grid={"variant": ["sac"], "seed": [0]}, studies={})
     spec = load_spec(tmp_path / "sweep.yaml")
     spec_file = tmp_path / "sweep.yaml"
     data = yaml.safe_load(spec_file.read_text())
-    data["base"].update(epochs=40)  # long enough to be interrupted mid-run
+    data["base"].update(epochs=120)  # long enough to be interrupted mid-run even when this process is starved
     spec_file.write_text(yaml.safe_dump(data))
     cmd = [sys.executable, "-m", "qcsane", "sweep", str(spec_file), "--workers", "1"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     run = spec.out / spec.trials()[0].dir
-    deadline = time.time() + 120
-    while not (run / "checkpoint.json").exists() and time.time() < deadline:
+    deadline = time.time() + 600  # a new process imports torch and trains an epoch first: slow on a busy machine
+    while not (run / "checkpoint.json").exists() and time.time() < deadline and proc.poll() is None:
         time.sleep(0.2)
+    assert (run / "checkpoint.json").exists(), "the trial wrote no checkpoint to interrupt"
     proc.send_signal(signal.SIGINT)
-    out, _ = proc.communicate(timeout=120)
+    out, _ = proc.communicate(timeout=600)
     assert proc.returncode == 130, out
     state = json.loads((run / "trial.json").read_text())
     assert state["status"] == "interrupted" and "interrupted at step" in state["error"], state
     assert not (run / "run.lease").exists() and "interrupted" in out
     stopped_at = json.loads((run / "checkpoint.json").read_text())["step"]
-    assert 0 < stopped_at < 4000
+    assert 0 < stopped_at < 12000
     assert main(["sweep", str(spec_file)]) == 0  # resumed from the checkpoint, then finished
-    assert len(read_csv(run / "metrics.csv")) == 40
+    assert len(read_csv(run / "metrics.csv")) == 120
 
 
 @pytest.mark.slow
