@@ -42,8 +42,13 @@ def test_ctrl_c_of_a_ray_sweep_reaches_the_trainer_which_checkpoints(tmp_path, t
     spec = load_spec(tmp_path / "sweep.yaml")
     run = spec.out / spec.trials()[0].dir
     cmd = [sys.executable, "-m", "qcsane", "sweep", str(tmp_path / "sweep.yaml"), "--backend", "ray", "--workers", "1"]
-    proc = subprocess.Popen(
-        cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env={**os.environ, **LOOPBACK}
+    proc = subprocess.Popen(  # SIGINT by default in the child, as at a terminal (see test_sweep's Ctrl-C test)
+        cmd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env={**os.environ, **LOOPBACK},
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     _wait_for(run / "checkpoint.json")  # the first epoch is done: the trainer runs inside a Tune actor
     proc.send_signal(signal.SIGINT)

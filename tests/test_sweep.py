@@ -221,7 +221,15 @@ def test_ctrl_c_stops_a_sweep_with_checkpoints_and_a_rerun_finishes_it(tmp_path,
     data["base"].update(epochs=120)  # long enough to be interrupted mid-run even when this process is starved
     spec_file.write_text(yaml.safe_dump(data))
     cmd = [sys.executable, "-m", "qcsane", "sweep", str(spec_file), "--workers", "1"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    # Ctrl-C as at a terminal: SIGINT handled by default in the child, whatever an earlier test left in this
+    # process (an ignored SIGINT is inherited across exec, and Python then never raises KeyboardInterrupt)
+    proc = subprocess.Popen(
+        cmd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     run = spec.out / spec.trials()[0].dir
     deadline = time.time() + 600  # a new process imports torch and trains an epoch first: slow on a busy machine
     while not (run / "checkpoint.json").exists() and time.time() < deadline and proc.poll() is None:

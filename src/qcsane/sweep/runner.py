@@ -232,7 +232,8 @@ def run_ray(spec: Spec, trials: list[Trial], workers: int | None, address: str |
                     "~/.ray/auth_token or RAY_AUTH_TOKEN"
                 ) from exc
         else:
-            ray.init(
+            ray.init(  # "local": a new instance here, never silently joining a cluster another process started
+                address="local",
                 _node_ip_address="127.0.0.1",
                 include_dashboard=False,
                 num_cpus=workers or os.cpu_count(),
