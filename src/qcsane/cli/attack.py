@@ -34,9 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--objective", choices=OBJECTIVES, default=ATTACK["objective"], help="rs and spsa's (%(default)s)")
     p.add_argument("--episodes", type=int, default=ATTACK["episodes"], help="episodes per cell (%(default)s)")
     p.add_argument("--seed", type=int, default=ATTACK["seed"], help="reset and attacker seeds (%(default)s)")
-    p.add_argument("--agent", type=int, help="which agent (default: the selected one)")
-    p.add_argument("--out", help="folder for attack.json and attack.png (default: next to the model)")
-    p.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    _add_output_flags(p, "attack")
     p.set_defaults(func=cmd_attack)
 
     s = sub.add_parser(
@@ -51,10 +49,15 @@ def register(sub: argparse._SubParsersAction) -> None:
         s.add_argument(f"--{name}", nargs="+", type=float, help=f"factors of the {name}, e.g. 0.5 0.75 1.25 1.5")
     s.add_argument("--episodes", type=int, default=SHIFT["episodes"], help="episodes per cell (%(default)s)")
     s.add_argument("--seed", type=int, default=SHIFT["seed"], help="reset seeds (%(default)s)")
-    s.add_argument("--agent", type=int, help="which agent (default: the selected one)")
-    s.add_argument("--out", help="folder for shift.json and shift.png (default: next to the model)")
-    s.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    _add_output_flags(s, "shift")
     s.set_defaults(func=cmd_shift)
+
+
+def _add_output_flags(p: argparse.ArgumentParser, name: str) -> None:
+    """--agent, --out, --json: the same for both commands (files NAME.json and NAME.png)."""
+    p.add_argument("--agent", type=int, help="which agent (default: the selected one)")
+    p.add_argument("--out", help=f"folder for {name}.json and {name}.png (default: next to the model)")
+    p.add_argument("--json", action="store_true", help="print the result as one JSON object")
 
 
 def _load(args: argparse.Namespace) -> tuple[Any, Path, Path, int]:
