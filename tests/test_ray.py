@@ -36,9 +36,10 @@ def _wait_for(path: Path, timeout: float = 300) -> None:
         time.sleep(0.2)
 
 
-def test_ctrl_c_of_a_ray_sweep_reaches_the_trainer_which_checkpoints(tmp_path, tiny_spec) -> None:
+def test_ctrl_c_of_a_ray_sweep_reaches_the_trainer_which_checkpoints(tmp_path, tiny_spec, user_envs) -> None:
     pytest.importorskip("ray.tune")
-    tiny_spec(tmp_path, base={"epochs": 40}, grid={"variant": ["sac"], "seed": [0]}, studies={})
+    env = f"{user_envs}:Drift-v0"  # slow (20 ms a step) while interrupted, so the signal arrives mid-run
+    tiny_spec(tmp_path, base={"env": env, "epochs": 6}, grid={"variant": ["sac"], "seed": [0]}, studies={})
     spec = load_spec(tmp_path / "sweep.yaml")
     run = spec.out / spec.trials()[0].dir
     cmd = [sys.executable, "-m", "qcsane", "sweep", str(tmp_path / "sweep.yaml"), "--backend", "ray", "--workers", "1"]
@@ -47,7 +48,7 @@ def test_ctrl_c_of_a_ray_sweep_reaches_the_trainer_which_checkpoints(tmp_path, t
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
-        env={**os.environ, **LOOPBACK},
+        env={**os.environ, **LOOPBACK, "QCSANE_TEST_STEP_SLEEP": "0.02"},
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     _wait_for(run / "checkpoint.json")  # the first epoch is done: the trainer runs inside a Tune actor
@@ -57,9 +58,9 @@ def test_ctrl_c_of_a_ray_sweep_reaches_the_trainer_which_checkpoints(tmp_path, t
     state = read_state(run)
     assert state["status"] == "interrupted", state
     step = json.loads((run / "checkpoint.json").read_text())["step"]
-    assert f"interrupted at step {step}" in state["error"] and 100 <= step < 4000
+    assert f"interrupted at step {step}" in state["error"] and 100 <= step < 600
     assert run_sweep(spec, workers=1)[0].status == "done"  # resumed from the stop's checkpoint
-    assert len(read_csv(run / "metrics.csv")) == 40
+    assert len(read_csv(run / "metrics.csv")) == 6
 
 
 def test_a_node_dying_mid_trial_is_retried_on_another_node_and_resumes(tmp_path, tiny_spec, monkeypatch) -> None:

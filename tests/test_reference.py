@@ -10,7 +10,6 @@ import pytest
 import torch
 
 from qcsane import QCSANE, Config, Model
-from qcsane.bench import reference_of
 from qcsane.reference import ReferenceQCSANE
 
 
@@ -54,7 +53,7 @@ def test_stacked_update_equals_reference_update(walker_spec, batch, cpu, preset,
     )
     model = QCSANE(walker_spec, cfg, cpu).to(torch.float64)
     model.selected = cfg.n_agents - 1
-    ref = reference_of(model)
+    ref = model.to_reference()
     train_both(model, ref, batch)
     if auto:  # the learned alpha moved, and both moved it alike
         assert model.alpha != cfg.alpha and ref.log_alpha is not None
@@ -65,7 +64,7 @@ def test_stacked_update_equals_reference_update(walker_spec, batch, cpu, preset,
 def test_a_wrong_formula_is_caught(walker_spec, batch, cpu, change) -> None:
     """The comparison can fail: a reference computing another target or loss is told apart."""
     model = QCSANE(walker_spec, Config(hidden_sizes=(16, 16), batch_size=24, replay_size=32), cpu).to(torch.float64)
-    ref = reference_of(model)
+    ref = model.to_reference()
     ref.config = ref.config.replace(**change)
     ref.kappa = torch.tensor(ref.config.quantiles, dtype=torch.float64)
     with pytest.raises(AssertionError):
@@ -75,7 +74,7 @@ def test_a_wrong_formula_is_caught(walker_spec, batch, cpu, change) -> None:
 def test_a_wrong_entropy_target_is_caught(walker_spec, batch, cpu) -> None:
     cfg = Config(hidden_sizes=(16, 16), batch_size=24, replay_size=32, alpha_auto=True)
     model = QCSANE(walker_spec, cfg, cpu).to(torch.float64)
-    ref = reference_of(model)
+    ref = model.to_reference()
     ref.target_entropy += 1.0
     with pytest.raises(AssertionError):
         train_both(model, ref, batch)
@@ -100,7 +99,7 @@ def both_loops(cpu, tmp_path, total: int, change=None) -> tuple[list[dict], list
 
     cfg = Config.preset("qc-sane", **LOOP)
     model = QCSANE("InvertedPendulum-v5", cfg, cpu).to(torch.float64)
-    ref = reference_of(model)
+    ref = model.to_reference()
     if change is not None:
         change(ref)
     state = torch.get_rng_state()

@@ -210,16 +210,16 @@ def test_an_interrupted_trial_resumes_exactly(tmp_path, tiny_spec, monkeypatch) 
 
 
 @pytest.mark.slow
-def test_ctrl_c_stops_a_sweep_with_checkpoints_and_a_rerun_finishes_it(tmp_path, tiny_spec) -> None:
+def test_ctrl_c_stops_a_sweep_with_checkpoints_and_a_rerun_finishes_it(tmp_path, tiny_spec, user_envs) -> None:
     import signal
     import time
 
-    tiny_spec(tmp_path, grid={"variant": ["sac"], "seed": [0]}, studies={})
-    spec = load_spec(tmp_path / "sweep.yaml")
+    # a slow environment (20 ms a step, about 3 s an epoch) only while interrupted: the run is still going
+    # when the signal arrives, even on a starved machine, and the rerun finishes fast
+    env = f"{user_envs}:Drift-v0"
+    tiny_spec(tmp_path, base={"env": env, "epochs": 6}, grid={"variant": ["sac"], "seed": [0]}, studies={})
     spec_file = tmp_path / "sweep.yaml"
-    data = yaml.safe_load(spec_file.read_text())
-    data["base"].update(epochs=120)  # long enough to be interrupted mid-run even when this process is starved
-    spec_file.write_text(yaml.safe_dump(data))
+    spec = load_spec(spec_file)
     cmd = [sys.executable, "-m", "qcsane", "sweep", str(spec_file), "--workers", "1"]
     # Ctrl-C as at a terminal: SIGINT handled by default in the child, whatever an earlier test left in this
     # process (an ignored SIGINT is inherited across exec, and Python then never raises KeyboardInterrupt)
@@ -228,12 +228,13 @@ def test_ctrl_c_stops_a_sweep_with_checkpoints_and_a_rerun_finishes_it(tmp_path,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
+        env={**os.environ, "QCSANE_TEST_STEP_SLEEP": "0.02"},
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     run = spec.out / spec.trials()[0].dir
     deadline = time.time() + 600  # a new process imports torch and trains an epoch first: slow on a busy machine
     while not (run / "checkpoint.json").exists() and time.time() < deadline and proc.poll() is None:
-        time.sleep(0.2)
+        time.sleep(0.1)
     assert (run / "checkpoint.json").exists(), "the trial wrote no checkpoint to interrupt"
     proc.send_signal(signal.SIGINT)
     out, _ = proc.communicate(timeout=600)
@@ -242,9 +243,9 @@ def test_ctrl_c_stops_a_sweep_with_checkpoints_and_a_rerun_finishes_it(tmp_path,
     assert state["status"] == "interrupted" and "interrupted at step" in state["error"], state
     assert not (run / "run.lease").exists() and "interrupted" in out
     stopped_at = json.loads((run / "checkpoint.json").read_text())["step"]
-    assert 0 < stopped_at < 12000
+    assert 0 < stopped_at < 600
     assert main(["sweep", str(spec_file)]) == 0  # resumed from the checkpoint, then finished
-    assert len(read_csv(run / "metrics.csv")) == 120
+    assert len(read_csv(run / "metrics.csv")) == 6
 
 
 @pytest.mark.slow

@@ -25,7 +25,6 @@ from qcsane.accelerate import accelerate
 from qcsane.config import Config
 from qcsane.envs import SpaceSpec
 from qcsane.model import Model
-from qcsane.reference import ReferenceQCSANE
 from qcsane.runtime import BACKENDS, Runtime
 
 
@@ -57,21 +56,6 @@ def update_flops(config: Config, obs_dim: int, act_dim: int, batch: int) -> dict
     }
     parts["total"] = sum(parts.values())
     return parts
-
-
-def reference_of(model: Model) -> ReferenceQCSANE:
-    """A reference QC_SANE holding ``model``'s weights (and selected agent), for equality tests and the bench."""
-    c, s = model.config, model.spec
-    param = next(model.actor.parameters())
-    ref = ReferenceQCSANE(s.obs_dim, s.act_dim, model.actor.act_limit, c, param.dtype, param.device)
-    ref.load_published(
-        [model.actor.member_state(i) for i in range(c.n_agents)],
-        [model.critic.member_state(j) for j in range(c.n_critics)],
-        [model.critic_target.member_state(j) for j in range(c.n_critics)],
-        None if model.log_alpha is None else float(model.log_alpha.detach()[0]),
-    )
-    ref.selected = model.selected
-    return ref
 
 
 def random_batch(spec: SpaceSpec, batch: int, seed: int = 0, done_fraction: float = 0.0) -> dict[str, np.ndarray]:
@@ -241,7 +225,7 @@ def run_bench(
     first = next(iter(models.values()))
     dev = first.device
     if reference:
-        ref = reference_of(Model(spec, config, Runtime(device=device).torch_device()))
+        ref = Model(spec, config, Runtime(device=device).torch_device()).to_reference()
         tensors = first.batch_to_tensors(data)
         timed["reference"] = (lambda: ref.update(tensors, first.draw_noise(batch)), max(1, inner // 2))
     seconds = time_interleaved(timed, dev, repeats)

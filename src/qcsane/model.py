@@ -14,7 +14,7 @@ import io
 import math
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 import torch
@@ -29,6 +29,9 @@ from qcsane.files import atomic_write_bytes
 from qcsane.nn.actors import Actor, MLPActor, SpikingActor
 from qcsane.nn.critics import CriticEnsemble
 from qcsane.runtime import Runtime
+
+if TYPE_CHECKING:
+    from qcsane.reference import ReferenceQCSANE
 
 MODEL_FORMAT = 1
 M = TypeVar("M", bound="Model")
@@ -284,6 +287,26 @@ class Model:
         batch = self.normalizer.normalize(obs.reshape(-1, self.spec.obs_dim))
         action = self.spec.to_env_units(self.act_fast(batch, deterministic))
         return (action[0] if single else action), state
+
+    def to_reference(self) -> ReferenceQCSANE:
+        """A :class:`qcsane.reference.ReferenceQCSANE` holding these weights (and the selected agent).
+
+        The published layout of the same networks, for the equality tests, the bench's baseline and
+        the attacks' per-agent functions; the reference imports nothing of this module.
+        """
+        from qcsane.reference import ReferenceQCSANE
+
+        c, s = self.config, self.spec
+        param = next(self.actor.parameters())
+        ref = ReferenceQCSANE(s.obs_dim, s.act_dim, self.actor.act_limit, c, param.dtype, param.device)
+        ref.load_published(
+            [self.actor.member_state(i) for i in range(c.n_agents)],
+            [self.critic.member_state(j) for j in range(c.n_critics)],
+            [self.critic_target.member_state(j) for j in range(c.n_critics)],
+            None if self.log_alpha is None else float(self.log_alpha.detach()[0]),
+        )
+        ref.selected = self.selected
+        return ref
 
     # ------------------------------------------------------------------ persistence
     def model_state(self) -> dict[str, Any]:

@@ -190,9 +190,7 @@ def perturb(
 
 def model_functions(model: Model, agent: int) -> tuple[Policy, Critic]:
     """The agent's deterministic policy and the critics' value, as differentiable torch functions."""
-    from qcsane.bench import reference_of
-
-    ref = reference_of(model)
+    ref = model.to_reference()
     for module in [*ref.agents, *ref.critics]:
         module.requires_grad_(False)
     net, dtype = ref.agents[agent], next(ref.agents[agent].parameters()).dtype

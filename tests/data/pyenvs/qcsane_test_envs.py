@@ -7,12 +7,15 @@ for the crash tests: with ``QCSANE_TEST_FAULT=raise`` (or ``kill``, or ``sigint`
 ``QCSANE_TEST_FAULT_SEED=N``, the training environment of the run with seed N raises (or
 SIGKILLs its own process, or sends it a SIGINT) at its ``QCSANE_TEST_FAULT_STEP``-th step (default 30), once
 per marker file ``QCSANE_TEST_FAULT_ONCE`` when that is set (the retry then succeeds).
+``QCSANE_TEST_STEP_SLEEP=S`` makes every step of these environments take S seconds longer, so
+that a test can interrupt a short run mid-way without training a long one.
 """
 
 from __future__ import annotations
 
 import os
 import signal
+import time
 from pathlib import Path
 
 import gymnasium as gym
@@ -34,6 +37,8 @@ class Drift(gym.Env):
         return np.array([self.x, self.v]), {}
 
     def step(self, action):
+        if os.environ.get("QCSANE_TEST_STEP_SLEEP"):
+            time.sleep(float(os.environ["QCSANE_TEST_STEP_SLEEP"]))
         self.v = 0.9 * self.v + 0.1 * float(np.asarray(action).ravel()[0])
         self.x += self.v
         return np.array([self.x, self.v]), -abs(self.x), False, False, {}
