@@ -210,7 +210,10 @@ def test_an_interrupted_trial_resumes_exactly(tmp_path, tiny_spec, monkeypatch) 
 
 
 @pytest.mark.slow
-def test_ctrl_c_stops_a_sweep_with_checkpoints_and_a_rerun_finishes_it(tmp_path, tiny_spec, user_envs) -> None:
+@pytest.mark.parametrize("stop", ["SIGINT", "SIGTERM"])
+def test_ctrl_c_or_sigterm_stops_a_sweep_with_checkpoints_and_a_rerun_finishes_it(tmp_path, tiny_spec, user_envs, stop):
+    """SIGINT as Ctrl-C at a terminal delivers it; SIGTERM (kill, a scheduler) to a sweep started as a
+    script's ``cmd &`` starts it, with SIGINT ignored. Either stops every trial with a checkpoint."""
     import signal
     import time
 
@@ -221,24 +224,25 @@ def test_ctrl_c_stops_a_sweep_with_checkpoints_and_a_rerun_finishes_it(tmp_path,
     spec_file = tmp_path / "sweep.yaml"
     spec = load_spec(spec_file)
     cmd = [sys.executable, "-m", "qcsane", "sweep", str(spec_file), "--workers", "1"]
-    # Ctrl-C as at a terminal: SIGINT handled by default in the child, whatever an earlier test left in this
-    # process (an ignored SIGINT is inherited across exec, and Python then never raises KeyboardInterrupt)
+    # the child's SIGINT set explicitly, whatever an earlier test left in this process (an ignored SIGINT
+    # is inherited across exec, and Python then never raises KeyboardInterrupt)
+    sigint = signal.SIG_DFL if stop == "SIGINT" else signal.SIG_IGN
     proc = subprocess.Popen(
         cmd,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
         env={**os.environ, "QCSANE_TEST_STEP_SLEEP": "0.02"},
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+        preexec_fn=lambda: signal.signal(signal.SIGINT, sigint),
     )
     run = spec.out / spec.trials()[0].dir
     deadline = time.time() + 600  # a new process imports torch and trains an epoch first: slow on a busy machine
     while not (run / "checkpoint.json").exists() and time.time() < deadline and proc.poll() is None:
         time.sleep(0.1)
     assert (run / "checkpoint.json").exists(), "the trial wrote no checkpoint to interrupt"
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(getattr(signal, stop))
     out, _ = proc.communicate(timeout=600)
-    assert proc.returncode == 130, out
+    assert proc.returncode == 128 + getattr(signal, stop), out
     state = json.loads((run / "trial.json").read_text())
     assert state["status"] == "interrupted" and "interrupted at step" in state["error"], state
     assert not (run / "run.lease").exists() and "interrupted" in out

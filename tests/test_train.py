@@ -66,27 +66,29 @@ def test_resumed_run_equals_uninterrupted_run(tmp_path, tiny_agent) -> None:
 
 
 class InterruptAt(gym.Wrapper):
-    """Delivers a real SIGINT (as Ctrl-C would) during the k-th step."""
+    """Delivers a real signal (SIGINT as Ctrl-C would, SIGTERM as kill or a scheduler would) during the k-th step."""
 
-    def __init__(self, env, k):
+    def __init__(self, env, k, signum=signal.SIGINT):
         super().__init__(env)
-        self.k, self.count = k, 0
+        self.k, self.count, self.signum = k, 0, signum
 
     def step(self, action):
         self.count += 1
         if self.count == self.k:
-            signal.raise_signal(signal.SIGINT)
+            signal.raise_signal(self.signum)
         return self.env.step(action)
 
 
 @pytest.mark.slow
-def test_ctrl_c_mid_epoch_saves_and_resume_continues_identically(tmp_path, tiny_agent) -> None:
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_ctrl_c_mid_epoch_saves_and_resume_continues_identically(tmp_path, tiny_agent, signum) -> None:
     full = Trainer(tiny_agent(epochs=2, seed=1), run_dir=tmp_path / "full", tensorboard=False)
     full.run()
     trainer = Trainer(tiny_agent(epochs=2, seed=1), run_dir=tmp_path / "cut", tensorboard=False)
-    trainer.env = InterruptAt(trainer.env, 237)  # mid-epoch, mid-episode, after some update rounds
+    trainer.env = InterruptAt(trainer.env, 237, signum)  # mid-epoch, mid-episode, after some update rounds
     trainer.run()
     assert trainer.t == 237 and json.loads((tmp_path / "cut" / "checkpoint.json").read_text())["step"] == 237
+    assert trainer.stop_signal == signum and signal.getsignal(signum) is not trainer._request_stop  # restored
     resumed = Trainer(tiny_agent(epochs=2, seed=1), run_dir=tmp_path / "cut", resume=True, tensorboard=False)
     resumed.run()
     assert comparable(resumed.rows) == comparable(full.rows)

@@ -29,3 +29,7 @@ class TrainingError(QcsaneError, RuntimeError):
 
 class StudyError(QcsaneError, ValueError):
     """A study's inputs do not fit (unknown dimension, runs that differ in more than one field, ...)."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM stopped a sweep as Ctrl-C would (its trials checkpointed); the command line exits 143."""

@@ -8,7 +8,7 @@ import traceback
 
 from qcsane import __version__
 from qcsane.cli import attack, bench, energy, evaluate, export, report, studies, sweep, train
-from qcsane.errors import QcsaneError
+from qcsane.errors import QcsaneError, Terminated
 
 DESCRIPTION = (
     "QC_SANE: soft actor-critic with an ensemble of population-coded spiking actors, quantile "
@@ -39,9 +39,9 @@ def main(argv: list[str] | None = None) -> int:
             traceback.print_exc()
         print(f"qcsane {args.command}: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:  # Ctrl-C (130) or, for a sweep, SIGTERM (143), as a shell reports them
         print(f"qcsane {args.command}: interrupted", file=sys.stderr)
-        return 130
+        return 143 if isinstance(exc, Terminated) else 130
     except Exception as exc:  # noqa: BLE001 - anything else is a bug: show where it happened
         traceback.print_exc()
         print(

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 from pathlib import Path
 
@@ -96,11 +97,11 @@ def cmd_train(args: argparse.Namespace) -> int:
     )
     total = args.total_steps if args.total_steps is not None else config.total_steps
     trainer.run(total)
-    if trainer.t < total:  # stopped by Ctrl-C: its checkpoint is saved; the usual status of an interrupt
+    if trainer.t < total:  # stopped by Ctrl-C or SIGTERM: its checkpoint is saved; the shell's status for it
         print(
             f"qcsane train: interrupted at step {trainer.t} of {total}; continue with --resume {out}", file=sys.stderr
         )
-        return 130
+        return 128 + int(trainer.stop_signal or signal.SIGINT)
     if trainer.rows:
         last = trainer.rows[-1]
         print(

@@ -40,6 +40,8 @@ from qcsane.train.lock import LEASE_NAME, LOCK_NAME, RunLock
 from qcsane.train.logger import RunLogger
 
 SNAPSHOTS = "models"
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+"""What stops a run gracefully: the step finishes, the checkpoint is written, run() returns."""
 """The folder of a run directory that holds every epoch's model when the Trainer keeps snapshots."""
 
 
@@ -127,6 +129,8 @@ class Trainer:
         self.elapsed = 0.0
         self.saved_at = -1  # the step of the last checkpoint this trainer wrote or resumed from
         self._stop = False
+        self.stop_signal: int | None = None
+        """The signal (SIGINT or SIGTERM) that stopped the last run(), None when none did."""
         self.logger = RunLogger(self.run_dir, progress=progress, tensorboard=tensorboard)
         if resume:
             checkpoint.load(self)
@@ -146,10 +150,13 @@ class Trainer:
                 f"this run's budget ended inside an epoch, with a test at step {self.t}; a run with a budget of "
                 f"{total} steps would not have tested there, so it cannot continue exactly: start a new run"
             )
-        previous = signal.getsignal(signal.SIGINT)
+        # Ctrl-C and SIGTERM (kill, Slurm preemption, docker stop) both stop after the current step
+        previous = {s: signal.getsignal(s) for s in STOP_SIGNALS}
+        self.stop_signal = None
         in_main = _in_main_thread()
         if in_main:
-            signal.signal(signal.SIGINT, self._request_stop)
+            for s in STOP_SIGNALS:
+                signal.signal(s, self._request_stop)
         if self.lock is not None:
             self.lock.acquire()  # again, if run() is called a second time
         self._record_budget(total)
@@ -204,7 +211,8 @@ class Trainer:
                 self.logger.message(f"interrupted at step {self.t}: checkpoint saved in {self.run_dir}")
         finally:
             if in_main:
-                signal.signal(signal.SIGINT, previous)
+                for s, handler in previous.items():
+                    signal.signal(s, handler)
             self.logger.close()
             self.close()
 
@@ -226,6 +234,7 @@ class Trainer:
         if self._stop:
             raise KeyboardInterrupt
         self._stop = True
+        self.stop_signal = signum
 
     def _reset(self, episode: int) -> np.ndarray:
         """Reset the training env for episode ``episode`` (its seed is a function of it alone)."""
