@@ -132,6 +132,7 @@ def test_probability_of_improvement_and_steps_to_a_target(sweep) -> None:
     qc = next(r for r in read_csv(sweep / "returns.csv") if r["variant"] == "qc-sane")
     # finals 1, 2, 3, 100 against 10, 20: only 100 beats them
     assert float(qc["poi"]) == pytest.approx(2 / 8) and "P(final > sac)" in text
+    assert "| 0.25 (4 x 2 runs: no interval) |" in text  # sac has 2 seeds: too few to resample
     # held-out returns per seed [final / 2, final] at steps 100, 200: only seed 3 reaches 10, at step 100
     assert "| never, never, never, 100 |" in text and "first step >= 10" in text
     with pytest.raises(aggregate.StudyError, match="--baseline 'nope' is not a variant"):

@@ -118,7 +118,12 @@ def returns_table(
                 row.append("—")
             else:
                 row.append(
-                    f"{poi:.2f}" + (" (1 pair: no interval)" if math.isnan(low) else f" [{low:.2f}, {high:.2f}]")
+                    f"{poi:.2f}"
+                    + (
+                        f" ({len(finals)} x {len(base)} runs: no interval)"
+                        if math.isnan(low)
+                        else f" [{low:.2f}, {high:.2f}]"
+                    )
                 )
             out.update(poi=poi, poi_low=low, poi_high=high)
         if target is not None:
