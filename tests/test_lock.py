@@ -96,9 +96,13 @@ def test_the_heartbeat_refreshes_the_lease(tmp_path) -> None:
 
 STRESS = textwrap.dedent(
     """
-    import json, sys, time
+    import json, os, sys, time
     from qcsane.train.lock import RunDirLocked, RunLock
-    run, out, until = sys.argv[1], sys.argv[2], float(sys.argv[3])
+    run, out, go = sys.argv[1], sys.argv[2], sys.argv[3]
+    open(out + ".ready", "w").close()  # imported: a busy machine can take longer than the whole window
+    while not os.path.exists(go) or not open(go).read():
+        time.sleep(0.01)
+    until = float(open(go).read())
     intervals = []
     while time.time() < until:
         lock = RunLock(run, heartbeat_s=3600)
@@ -119,11 +123,17 @@ STRESS = textwrap.dedent(
 @pytest.mark.slow
 def test_two_processes_never_hold_one_lock_at_the_same_time(tmp_path) -> None:
     """Two processes take and release one run lock for 10 s; their hold intervals never overlap."""
-    until = time.time() + 10
+    go = tmp_path / "go"
     procs = [
-        subprocess.Popen([sys.executable, "-c", STRESS, str(tmp_path / "run"), str(tmp_path / f"{k}.json"), str(until)])
+        subprocess.Popen([sys.executable, "-c", STRESS, str(tmp_path / "run"), str(tmp_path / f"{k}.json"), str(go)])
         for k in range(2)
     ]
+    deadline = time.time() + 300
+    while not all((tmp_path / f"{k}.json.ready").exists() for k in range(2)):  # both imported, then the window
+        assert time.time() < deadline and all(p.poll() is None for p in procs), "a stress process did not start"
+        time.sleep(0.05)
+    (tmp_path / "go.tmp").write_text(str(time.time() + 10))
+    (tmp_path / "go.tmp").rename(go)
     for p in procs:
         assert p.wait(timeout=120) == 0
     holds = [[tuple(i) for i in json.loads((tmp_path / f"{k}.json").read_text())] for k in range(2)]
