@@ -89,7 +89,7 @@ def test_batched_test_episodes_equal_sequential_ones() -> None:
     np.testing.assert_array_equal(batched[1], sequential[1])
 
 
-def test_batched_equals_sequential_on_hopper_with_corruption() -> None:
+def test_batched_equals_sequential_on_hopper_with_corruption_and_action_noise() -> None:
     agent = QCSANE("Hopper-v5", Config.preset("qc-sane", **SMALL), CPU)
 
     def corrupt(o, rng):
@@ -97,7 +97,7 @@ def test_batched_equals_sequential_on_hopper_with_corruption() -> None:
         o[2] += rng.normal(0.0, 0.5)
         return o
 
-    episodes = [Episode(i % 3, 100 + i, corrupt, noise_seed=i) for i in range(6)]
+    episodes = [Episode(i % 3, 100 + i, corrupt, noise_seed=i, action_noise=0.2 * (i % 2)) for i in range(6)]
     batched = run_episodes(agent, "Hopper-v5", episodes, max_ep_len=200)
     sequential = run_episodes_sequential(agent, "Hopper-v5", episodes, max_ep_len=200)
     np.testing.assert_array_equal(batched[0], sequential[0])

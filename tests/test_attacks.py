@@ -111,6 +111,23 @@ def test_shift_cells_on_hopper(tiny_agent) -> None:
 
 
 @pytest.mark.slow
+def test_action_noise_on_any_env_is_bounded_and_zero_noise_is_the_clean_return(tiny_agent) -> None:
+    agent = tiny_agent("sac", env="Pendulum-v1", max_ep_len=30)  # not MuJoCo: action noise needs no model fields
+    rows = shift_grid(agent, "Pendulum-v1", {"action_noise": [0.0, 0.5]}, episodes=2, seed=0)
+    assert [(r["shift"], r["factor"]) for r in rows] == [("clean", 1.0), ("action_noise", 0.0), ("action_noise", 0.5)]
+    assert rows[1]["returns"] == rows[0]["returns"] and rows[2]["returns"] != rows[0]["returns"]
+    limit, seen = agent.spec.act_limit, {0.0: [], 0.5: []}
+    for std in seen:
+        episodes = [Episode(agent.selected, 7, noise_seed=3, action_noise=std)]
+        run_episodes(agent, "Pendulum-v1", episodes, 30, observer=lambda j, z, a, *_, s=std: seen[s].append(a.copy()))
+    noisy, clean = np.array(seen[0.5]), np.array(seen[0.0])
+    assert np.all(np.abs(noisy) <= limit) and np.any(np.abs(noisy) == limit)  # clipped to the bound, which it reaches
+    assert not np.allclose(noisy, clean)
+    with pytest.raises(StudyError, match="--action-noise needs standard deviations of at least 0"):
+        shift_grid(agent, "Pendulum-v1", {"action_noise": [-0.1]}, episodes=1)
+
+
+@pytest.mark.slow
 def test_bad_input_is_refused_in_one_line(tiny_agent, tmp_path, capsys) -> None:
     z = np.zeros((1, 4))
     with pytest.raises(StudyError, match="eps must be at least 0"):
@@ -170,7 +187,7 @@ def test_a_sweep_runs_attacks_and_shifts_after_training(tmp_path, tiny_spec) -> 
 
     studies = {
         "attack": {"eps": [0.05], "methods": ["random", "mad"], "episodes": 1, "steps": 2, "samples": 2},
-        "shift": {"mass": [0.5], "friction": [], "gain": [], "episodes": 1},
+        "shift": {"mass": [0.5], "friction": [], "gain": [], "action_noise": [0.2], "episodes": 1},
     }
     tiny_spec(tmp_path, base={"env": "InvertedPendulum-v5"}, grid={"variant": ["sac"], "seed": [0]}, studies=studies)
     spec = load_spec(tmp_path / "sweep.yaml")
@@ -180,12 +197,12 @@ def test_a_sweep_runs_attacks_and_shifts_after_training(tmp_path, tiny_spec) -> 
     attack = json.loads((run / "attack.json").read_text())
     assert [(c["method"], c["eps"]) for c in attack["cells"]] == [("clean", 0.0), ("random", 0.05), ("mad", 0.05)]
     shift = json.loads((run / "shift.json").read_text())
-    assert [(c["shift"], c["factor"]) for c in shift["cells"]] == [("clean", 1.0), ("mass", 0.5)]
+    assert [(c["shift"], c["factor"]) for c in shift["cells"]] == [("clean", 1.0), ("mass", 0.5), ("action_noise", 0.2)]
     from qcsane.studies.report import build_report
 
     report = build_report(spec.out).read_text()
     assert "## Adversarial observations" in report and "eps 0.05: strongest" in report
-    assert "## Dynamics shifts" in report and "mass x0.5" in report
+    assert "## Dynamics shifts" in report and "mass x0.5" in report and "action noise 0.2" in report
     assert (spec.out / "attack_invertedpendulum_v5.png").stat().st_size > 0
     bad = {"attack": {"eps": [-1.0]}}
     (tmp_path / "bad").mkdir()

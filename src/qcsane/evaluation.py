@@ -25,10 +25,13 @@ StepObserver = Callable[[int, np.ndarray, np.ndarray, float, bool, bool], None]
 
 @dataclass(frozen=True)
 class Episode:
-    """One test episode: which agent acts, the reset seed, and an optional sensor fault.
+    """One test episode: which agent acts, the reset seed, and an optional sensor fault or actuator noise.
 
     ``space`` says where the corruption applies: 'raw' (the sensor reading, before the
     normaliser) or 'normalized' (the network's input, after normalisation and clipping).
+    ``action_noise``: the standard deviation of Gaussian noise added to every action, a
+    fraction of the action bound, the noisy action clipped to the bound (drawn after the
+    corruption's draws, from the same generator).
     """
 
     agent: int
@@ -36,6 +39,7 @@ class Episode:
     corruption: Corruption | None = None
     noise_seed: int = 0
     space: str = "raw"
+    action_noise: float = 0.0
 
 
 def epoch_test_episodes(n_agents: int, num_episodes: int, run_seed: int, epoch: int) -> list[Episode]:
@@ -105,6 +109,7 @@ def run_episodes(
                         z[row] = corruption(z[row], rngs[j])
             actions = _batched_actions(model, z, agents[idx], n_agents)
             for row, (a, j) in enumerate(zip(actions, idx)):
+                a = _actuate(a, episodes[j], rngs[j], model)
                 o, reward, terminated, truncated, _ = envs[j].step(a)
                 if observer is not None:
                     observer(j, z[row], a, float(reward), bool(terminated), bool(truncated))
@@ -123,6 +128,15 @@ def run_episodes(
 
 def _observe(raw: np.ndarray, ep: Episode, rng: np.random.Generator) -> np.ndarray:
     return raw if ep.corruption is None or ep.space != "raw" else ep.corruption(raw, rng)
+
+
+def _actuate(action: np.ndarray, ep: Episode, rng: np.random.Generator, model: Model) -> np.ndarray:
+    """The action the environment receives: the policy's, plus the episode's actuator noise (if any)."""
+    if ep.action_noise == 0:
+        return action
+    limit = model.spec.act_limit.astype(np.float64)
+    noisy = action + ep.action_noise * limit * rng.standard_normal(action.shape)
+    return np.clip(noisy, -limit, limit).astype(action.dtype)
 
 
 def _batched_actions(model: Model, obs_norm: np.ndarray, agents: np.ndarray, n_agents: int) -> np.ndarray:
@@ -155,7 +169,7 @@ def run_episodes_sequential(
                 z = model.normalizer.normalize(o[None])
                 if ep.space == "normalized" and ep.corruption is not None:
                     z[0] = ep.corruption(z[0], rng)
-                a = model.act(z, deterministic=True, agent=ep.agent)[0]
+                a = _actuate(model.act(z, deterministic=True, agent=ep.agent)[0], ep, rng, model)
                 o, r, terminated, truncated, _ = test_env.step(a)
                 returns[k] += r
                 lengths[k] += 1

@@ -30,6 +30,10 @@ class SeedStream(IntEnum):
     """Replay states the end-of-epoch diagnostics of epoch e are computed on: keys (e,)."""
     ATTACK = 7
     """The attacker's generator in episode j of an attack cell: keys (j, method index, eps in micro-units)."""
+    SARSA_EPISODE = 8
+    """Reset of episode j of robust Sarsa's training data: keys (j,)."""
+    ACTION_NOISE = 9
+    """Action-noise generator of episode j of a shift cell: keys (j, std in micro-units)."""
 
 
 def derive_seed(run_seed: int, stream: SeedStream, *keys: int) -> int:

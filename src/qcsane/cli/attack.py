@@ -21,7 +21,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Deterministic episodes with the acting agent's normalised observation perturbed within "
         "||delta||_inf <= eps (normalised units, per dimension); the environment's state is untouched. "
         "Methods: random (uniform in the ball), mad (maximal action difference, projected gradient), critic "
-        "(lower the agent's critics' value, projected gradient), rs and spsa (gradient-free, on --objective). "
+        "(lower the agent's critics' value, projected gradient), sarsa (robust Sarsa: the same on the policy's own "
+        "Q, learned first from its clean episodes), rs and spsa (gradient-free, on --objective). "
         "Writes attack.json and attack.png; a rerun with the same settings computes only missing cells.",
     )
     p.add_argument("target", help="run directory (its model_best.pt) or model file")
@@ -34,19 +35,34 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--objective", choices=OBJECTIVES, default=ATTACK["objective"], help="rs and spsa's (%(default)s)")
     p.add_argument("--episodes", type=int, default=ATTACK["episodes"], help="episodes per cell (%(default)s)")
     p.add_argument("--seed", type=int, default=ATTACK["seed"], help="reset and attacker seeds (%(default)s)")
+    sarsa = p.add_argument_group("robust Sarsa (method sarsa, objective sarsa)")
+    sarsa.add_argument(
+        "--sarsa-episodes", type=int, default=ATTACK["sarsa_episodes"], help="episodes Q learns from (%(default)s)"
+    )
+    sarsa.add_argument(
+        "--sarsa-iterations", type=int, default=ATTACK["sarsa_iterations"], help="minibatch steps (%(default)s)"
+    )
+    sarsa.add_argument(
+        "--sarsa-eps", type=float, default=ATTACK["sarsa_eps"], help="regulariser's action ball / bound (%(default)s)"
+    )
+    sarsa.add_argument("--sarsa-reg", type=float, default=ATTACK["sarsa_reg"], help="its weight (%(default)s)")
     _add_output_flags(p, "attack")
     p.set_defaults(func=cmd_attack)
 
     s = sub.add_parser(
         "shift",
-        help="returns under dynamics shifts: scaled masses, frictions, actuator gains (MuJoCo)",
+        help="returns under dynamics shifts: scaled masses, frictions, actuator gains (MuJoCo); actuator noise",
         description="Deterministic episodes on the MuJoCo model with a field scaled for the whole episode "
-        "and restored after it: mass (body_mass), friction (geom_friction), gain (actuator_gear). Writes "
+        "and restored after it: mass (body_mass), friction (geom_friction), gain (actuator_gear); and Gaussian "
+        "actuator noise (--action-noise, any environment). Writes "
         "shift.json and shift.png.",
     )
     s.add_argument("target", help="run directory (its model_best.pt) or model file")
     for name in SHIFTS:
         s.add_argument(f"--{name}", nargs="+", type=float, help=f"factors of the {name}, e.g. 0.5 0.75 1.25 1.5")
+    s.add_argument(
+        "--action-noise", nargs="+", type=float, help="Gaussian actuator noise, std / action bound, e.g. 0.1 0.2 0.3"
+    )
     s.add_argument("--episodes", type=int, default=SHIFT["episodes"], help="episodes per cell (%(default)s)")
     s.add_argument("--seed", type=int, default=SHIFT["seed"], help="reset seeds (%(default)s)")
     _add_output_flags(s, "shift")
@@ -74,6 +90,7 @@ def _load(args: argparse.Namespace) -> tuple[Any, Path, Path, int]:
 
 def cmd_attack(args: argparse.Namespace) -> int:
     from qcsane.studies.attacks import AttackSettings, check_attack, run_attack
+    from qcsane.studies.robust_sarsa import SarsaSettings
 
     params = {
         "eps": args.eps,
@@ -83,8 +100,13 @@ def cmd_attack(args: argparse.Namespace) -> int:
         "objective": args.objective,
         "episodes": args.episodes,
         "seed": args.seed,
+        "sarsa_episodes": args.sarsa_episodes,
+        "sarsa_iterations": args.sarsa_iterations,
+        "sarsa_eps": args.sarsa_eps,
+        "sarsa_reg": args.sarsa_reg,
     }
     check_attack(args.method, args.eps, args.episodes, AttackSettings(args.steps, args.samples, args.objective))
+    SarsaSettings.from_params(params)
     model, model_path, out, agent = _load(args)
     result = run_attack(model, model_path, params, out, agent)
     if args.json:
@@ -105,16 +127,22 @@ def cmd_attack(args: argparse.Namespace) -> int:
             f"  strongest on {s['objective']} at eps {s['eps']:g}: {s['method']} ({s['mean_return']:.1f}; "
             f"gradient {grad}, gradient-free {free})"
         )
+    fit = next((r["sarsa"] for r in rows if "sarsa" in r), None)
+    if fit is not None:
+        print(
+            f"  robust Sarsa's Q: {fit['transitions']:.0f} transitions, TD loss {fit['td_loss']:.3g}; at the episodes' "
+            f"first step Q {fit['q_start']:.1f}, discounted return obtained {fit['discounted_return_start']:.1f}"
+        )
     print(f"wrote {out / 'attack.json'} and {out / 'attack.png'}")
     return 0
 
 
 def cmd_shift(args: argparse.Namespace) -> int:
-    from qcsane.studies.shifts import SHIFTS, run_shift
+    from qcsane.studies.shifts import KINDS, run_shift, shift_label
 
-    shifts = {name: getattr(args, name) for name in SHIFTS if getattr(args, name)}
+    shifts = {name: getattr(args, name) for name in KINDS if getattr(args, name)}
     if not shifts:
-        raise CLIError("give at least one shift: --mass, --friction or --gain with factors")
+        raise CLIError("give at least one shift: --mass, --friction or --gain with factors, or --action-noise")
     model, model_path, out, agent = _load(args)
     result = run_shift(model, model_path, {**shifts, "episodes": args.episodes, "seed": args.seed}, out, agent)
     if args.json:
@@ -122,6 +150,6 @@ def cmd_shift(args: argparse.Namespace) -> int:
         return 0
     print(f"{model.env_id}, agent {agent}, {args.episodes} episodes per cell")
     for r in result["cells"]:
-        print(f"  {r['shift']:<9} x{r['factor']:<5g} return {r['mean_return']:>9.1f}  kept {r['kept']:.2f}")
+        print(f"  {shift_label(r['shift'], r['factor']):<22} return {r['mean_return']:>9.1f}  kept {r['kept']:.2f}")
     print(f"wrote {out / 'shift.json'} and {out / 'shift.png'}")
     return 0

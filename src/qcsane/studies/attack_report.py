@@ -16,6 +16,7 @@ import numpy as np
 
 from qcsane.studies.aggregate import Run, grouped
 from qcsane.studies.attacks import GRADIENT_FREE
+from qcsane.studies.shifts import shift_label
 from qcsane.studies.tables import markdown_table
 
 
@@ -72,7 +73,8 @@ def attack_section(runs: list[Run], folder: Path) -> str:
         f"eps {e:g}: strongest (kept; method; masking)" for e in eps_all or []
     ]
     intro = (
-        "The strongest attack per eps: the lowest mean return over every method (random, mad, critic, rs, spsa) "
+        "The strongest attack per eps: the lowest mean return over every method the run has (random, mad, critic, "
+        "sarsa, rs, spsa) "
         "of each seed's model, averaged over seeds; kept = that return / the clean return; 'gradient-free "
         "stronger' counts the seeds where a gradient-free attack beat every gradient attack (a sign of "
         "gradient masking). Settings in each run's attack.json.\n\n"
@@ -86,18 +88,20 @@ def shift_section(runs: list[Run]) -> str:
     found = {k: v for k, v in found.items() if v}
     if not found:
         return ""
-    rows, keys = [], None
-    for (env, group), members in found.items():
-        results = [json.loads((m.path / "shift.json").read_text()) for m in members]
-        keys = [(c["shift"], c["factor"]) for c in results[0]["cells"]]
+    results = {key: [json.loads((m.path / "shift.json").read_text()) for m in v] for key, v in found.items()}
+    everywhere = [[(c["shift"], c["factor"]) for c in r["cells"]] for rs in results.values() for r in rs]
+    keys = [k for k in everywhere[0] if all(k in cells for cells in everywhere)]  # cells every run has
+    rows = []
+    for (env, group), runs_of in results.items():
         means = [
-            np.mean([next(c["mean_return"] for c in r["cells"] if (c["shift"], c["factor"]) == k) for r in results])
+            np.mean([next(c["mean_return"] for c in r["cells"] if (c["shift"], c["factor"]) == k) for r in runs_of])
             for k in keys
         ]
-        rows.append([env, group, len(members), *(f"{m:.1f}" for m in means)])
-    header = ["env", "variant", "seeds", *(("clean" if s == "clean" else f"{s} x{f:g}") for s, f in keys or [])]
+        rows.append([env, group, len(runs_of), *(f"{m:.1f}" for m in means)])
+    header = ["env", "variant", "seeds", *(shift_label(s, f) for s, f in keys)]
     return (
-        "Mean return over seeds with one MuJoCo field scaled for whole episodes (restored after each).\n\n"
+        "Mean return over seeds with one MuJoCo field scaled for whole episodes (restored after each), or "
+        "Gaussian actuator noise (std / action bound); the cells every run has.\n\n"
         + markdown_table(header, rows)
         + "\n"
     )

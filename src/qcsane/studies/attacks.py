@@ -14,7 +14,10 @@ Methods (``METHODS``), each a search for delta in the ball that maximises an obj
 * ``critic``: the critic-guided attack (Pattanaik et al. 2018): lower the agent's own
   critics' value at the true state of the action chosen on the perturbed one,
   -min_j mean_k Q_j^k(z, pi(z + delta)), by the same projected gradient ascent;
-* ``rs``: random search on an objective (``objective``: mad or critic): the best of
+* ``sarsa``: robust Sarsa (:mod:`qcsane.studies.robust_sarsa`): the critic attack on the
+  deterministic policy's own action value, learned from its clean episodes with a robustness
+  regulariser, instead of the training critics (which value the stochastic policy);
+* ``rs``: random search on an objective (``objective``: mad, critic or sarsa): the best of
   ``samples`` candidates, random vertices of the ball then coordinate flips from the best, no gradient;
 * ``spsa``: SPSA (Spall 1992) on an objective: the gradient estimated from ``samples``
   pairs of Rademacher probes, then the same projected steps; no gradient either.
@@ -47,9 +50,10 @@ from qcsane.evaluation import Episode, run_episodes
 from qcsane.files import atomic_write_json
 from qcsane.model import Model
 from qcsane.seeds import SeedStream, derive_seed
+from qcsane.studies.robust_sarsa import DEFAULT_SARSA, SarsaSettings, robust_sarsa_critic
 
-METHODS = ("random", "mad", "critic", "rs", "spsa")
-OBJECTIVES = ("mad", "critic")
+METHODS = ("random", "mad", "critic", "rs", "spsa", "sarsa")  # append only: the index keys the attacker's seed
+OBJECTIVES = ("mad", "critic", "sarsa")
 GRADIENT_FREE = {"rs", "spsa"}
 
 Policy = Callable[[Tensor], Tensor]  # z [B, obs] -> deterministic action [B, act], differentiable
@@ -66,7 +70,7 @@ class AttackSettings:
     samples: int = 16
     """Candidates of rs; probe pairs per step of spsa."""
     objective: str = "mad"
-    """What rs and spsa maximise: mad or critic."""
+    """What rs and spsa maximise: mad, critic or sarsa."""
 
     def check(self) -> None:
         if self.steps < 1 or self.samples < 1:
@@ -86,8 +90,8 @@ def make_objective(name: str, policy: Policy, critic: Critic | None, z: Tensor) 
     if name == "mad":
         return lambda zt: (policy(zt) - clean).pow(2).sum(-1)
     if critic is None:
-        raise StudyError("the critic attack needs the model's critics")
-    return lambda zt: -critic(z, policy(zt))
+        raise StudyError("the critic attack needs the model's critics" if name == "critic" else "sarsa needs its Q")
+    return lambda zt: -critic(z, policy(zt))  # critic and sarsa: the same objective, two value functions
 
 
 def project(delta: Tensor, eps: float) -> Tensor:
@@ -266,20 +270,39 @@ def attack_grid(
     settings: AttackSettings = AttackSettings(),
     done: list[dict[str, Any]] | None = None,
     on_cell: Callable[[list[dict[str, Any]]], None] | None = None,
+    sarsa: SarsaSettings = DEFAULT_SARSA,
 ) -> list[dict[str, Any]]:
-    """Every method at every eps, plus the clean row (eps 0); cells already in ``done`` are kept, not rerun."""
+    """Every method at every eps, plus the clean row (eps 0); cells already in ``done`` are kept, not rerun.
+
+    Robust Sarsa's Q is fitted once, when the first cell on the sarsa objective needs it; such
+    cells carry the fit's summary and are kept from ``done`` only if it was made with ``sarsa``.
+    """
     check_attack(methods, eps_values, episodes, settings)
+    sarsa.check()
     agent = model.selected if agent is None else agent
-    functions = model_functions(model, agent)
-    cells = {(c["method"], float(c["eps"])): c for c in done or []}
+    policy, critic = model_functions(model, agent)
+    learned: list[tuple[Critic, dict[str, Any]]] = []
+
+    def critic_of(objective: str | None) -> tuple[Critic, dict[str, Any] | None]:
+        if objective != "sarsa":
+            return critic, None
+        if not learned:
+            learned.append(robust_sarsa_critic(model, env, agent, policy, sarsa, seed))
+        return learned[0]
+
+    cells = {
+        (c["method"], float(c["eps"])): c
+        for c in done or []
+        if c.get("objective") != "sarsa" or c.get("sarsa", {}).get("settings") == sarsa.record()
+    }
     wanted = [("clean", 0.0)] + [(m, float(e)) for m in methods for e in eps_values if e > 0]
     for method, eps in wanted:
         if (method, eps) in cells:
             continue
-        cell = attack_cell(
-            model, env, "random" if method == "clean" else method, eps, episodes, seed, agent, settings, functions
-        )
-        cells[(method, eps)] = {**cell, "method": method}
+        name = "random" if method == "clean" else method
+        value, fit = critic_of(objective_of(name, settings))
+        cell = attack_cell(model, env, name, eps, episodes, seed, agent, settings, (policy, value))
+        cells[(method, eps)] = {**cell, "method": method, **({"sarsa": fit} if fit else {})}
         if on_cell is not None:
             on_cell(list(cells.values()))
     clean = cells[("clean", 0.0)]["mean_return"]
@@ -333,7 +356,8 @@ def settings_record(settings: AttackSettings, episodes: int, seed: int, agent: i
 def run_attack(model: Model, model_path: Path, params: dict[str, Any], out: Path, agent: int | None = None) -> dict:
     """``qcsane attack`` and the sweep's ``studies.attack``: the grid into ``out/attack.json`` and ``attack.png``.
 
-    ``params`` are :data:`qcsane.studies.defaults.ATTACK`'s keys. The file is rewritten after
+    ``params`` are :data:`qcsane.studies.defaults.ATTACK`'s keys (the ``sarsa_`` ones may be
+    absent: :class:`SarsaSettings`' defaults). The file is rewritten after
     every cell, so an interrupted grid keeps what it computed; a rerun with the same settings
     computes only the missing cells.
     """
@@ -359,7 +383,8 @@ def run_attack(model: Model, model_path: Path, params: dict[str, Any], out: Path
     def save(cells: list[dict[str, Any]]) -> None:
         atomic_write_json(path, {"settings": record, "cells": cells})
 
-    rows = attack_grid(model, model.env_id, methods, eps, episodes, seed, agent, settings, done, save)
+    sarsa = SarsaSettings.from_params(params)
+    rows = attack_grid(model, model.env_id, methods, eps, episodes, seed, agent, settings, done, save, sarsa)
     result = {"settings": record, "cells": rows, "strongest": strongest(rows)}
     atomic_write_json(path, result)
     title = f"{model.env_id}, agent {agent}: attacks on the observation (l_inf, normalised units)"

@@ -20,22 +20,29 @@ ROBUSTNESS: dict[str, Any] = {
 
 ATTACK: dict[str, Any] = {
     "eps": [0.025, 0.05, 0.1],
-    "methods": ["random", "mad", "critic", "rs", "spsa"],
+    "methods": ["random", "mad", "critic", "rs", "spsa", "sarsa"],
     "steps": 10,
     "samples": 16,
     "objective": "mad",
     "episodes": 5,
     "seed": 0,
+    "sarsa_episodes": 10,
+    "sarsa_iterations": 2000,
+    "sarsa_eps": 0.02,
+    "sarsa_reg": 0.1,
     "model": "best",
 }
-"""``qcsane attack`` (and ``studies.attack``): every attack at three radii in normalised units."""
+"""``qcsane attack`` (and ``studies.attack``): every attack at three radii in normalised units; robust Sarsa's
+Q from 10 clean episodes, 2,000 steps, SA-PPO's regulariser (action ball 0.02 of the bound, weight 0.1)."""
 
 SHIFT: dict[str, Any] = {
     "mass": [0.5, 0.75, 1.25, 1.5],
     "friction": [0.5, 0.75, 1.25, 1.5],
     "gain": [0.5, 0.75, 1.25, 1.5],
+    "action_noise": [0.1, 0.2, 0.3],
     "episodes": 5,
     "seed": 0,
     "model": "best",
 }
-"""``qcsane shift`` (and ``studies.shift``): each MuJoCo field scaled by 0.5-1.5."""
+"""``qcsane shift`` (and ``studies.shift``): each MuJoCo field scaled by 0.5-1.5; Gaussian actuator noise of
+0.1-0.3 of the action bound."""

@@ -6,6 +6,10 @@ As robust-RL evaluations since RARL (Pinto et al. 2017) report them: every body'
 (``gain``: ``model.actuator_gear[:, 0]``, the force per unit of control) multiplied by a
 factor, through MuJoCo's own model fields, for the length of one episode; the fields are
 restored when the episode ends (also on an error). A factor of 1 changes nothing.
+
+And actuator noise (``action_noise``, any environment): Gaussian noise of standard deviation
+``std * act_limit`` added to every action, clipped to the bound
+(:attr:`qcsane.evaluation.Episode.action_noise`); its "factor" is the std, 0 changes nothing.
 """
 
 from __future__ import annotations
@@ -27,6 +31,9 @@ from qcsane.seeds import SeedStream, derive_seed
 
 SHIFTS = {"mass": ("body_mass", None), "friction": ("geom_friction", None), "gain": ("actuator_gear", 0)}
 """Shift name -> (MuJoCo model field, column or None for the whole field)."""
+ACTION_NOISE = "action_noise"
+KINDS = (*SHIFTS, ACTION_NOISE)
+"""Every shift a grid takes: the MuJoCo fields, then actuator noise."""
 
 
 def mujoco_model(env: gym.Env, env_id: str = "") -> Any:
@@ -35,6 +42,13 @@ def mujoco_model(env: gym.Env, env_id: str = "") -> Any:
     if model is None or type(model).__name__ != "MjModel":
         raise StudyError(f"a dynamics shift needs a MuJoCo environment; {env_id or env} has no MuJoCo model")
     return model
+
+
+def shift_label(name: str, factor: float) -> str:
+    """How a cell is named in tables: 'clean', 'mass x0.5', 'action noise 0.1'."""
+    if name == "clean":
+        return name
+    return f"action noise {factor:g}" if name == ACTION_NOISE else f"{name} x{factor:g}"
 
 
 @contextlib.contextmanager
@@ -63,11 +77,22 @@ def shift_cell(
     """Returns of ``episodes`` deterministic episodes of ``agent`` with one shift applied to every episode."""
     source = env_source(env)
     envs = [source.test_env(model.config.max_ep_len) for _ in range(episodes)]
+    noise = factor if name == ACTION_NOISE else 0.0
+    micro = int(round(noise * 1e6))
     try:
         with contextlib.ExitStack() as stack:
-            for e in envs:
-                stack.enter_context(shifted(e, name, factor))
-            runs = [Episode(agent, derive_seed(seed, SeedStream.EVALUATE, j)) for j in range(episodes)]
+            if name != ACTION_NOISE:
+                for e in envs:
+                    stack.enter_context(shifted(e, name, factor))
+            runs = [
+                Episode(
+                    agent,
+                    derive_seed(seed, SeedStream.EVALUATE, j),
+                    noise_seed=derive_seed(seed, SeedStream.ACTION_NOISE, j, micro),
+                    action_noise=noise,
+                )
+                for j in range(episodes)
+            ]
             returns, lengths = run_episodes(model, source, runs, model.config.max_ep_len, envs=envs)
     finally:
         for e in envs:
@@ -90,23 +115,26 @@ def shift_grid(
     seed: int = 0,
     agent: int | None = None,
 ) -> list[dict[str, Any]]:
-    """The clean row (every factor 1) and every shift at every factor; ``kept`` = return / clean return."""
+    """The clean row (every factor 1, no noise) and every shift at every factor; ``kept`` = return / clean return."""
     if episodes < 1:
         raise StudyError("--episodes must be at least 1")
     if not shifts:
         raise StudyError("give at least one shift, e.g. --mass 0.5 1.5")
     agent = model.selected if agent is None else agent
-    probe = env_source(env).test_env(model.config.max_ep_len)
-    try:
-        mujoco_model(probe, model.env_id)
-    finally:
-        probe.close()
     for name, factors in shifts.items():
-        if name not in SHIFTS:
-            raise StudyError(f"unknown shift {name!r}; choose from {', '.join(SHIFTS)}")
-        if not factors or any(f <= 0 for f in factors):
+        if name not in KINDS:
+            raise StudyError(f"unknown shift {name!r}; choose from {', '.join(KINDS)}")
+        if name == ACTION_NOISE and (not factors or any(f < 0 for f in factors)):
+            raise StudyError(f"--action-noise needs standard deviations of at least 0, got {factors}")
+        if name != ACTION_NOISE and (not factors or any(f <= 0 for f in factors)):
             raise StudyError(f"--{name} needs positive factors, got {factors}")
-    rows = [shift_cell(model, env, "mass", 1.0, episodes, seed, agent) | {"shift": "clean"}]
+    if any(name in SHIFTS for name in shifts):
+        probe = env_source(env).test_env(model.config.max_ep_len)
+        try:
+            mujoco_model(probe, model.env_id)
+        finally:
+            probe.close()
+    rows = [shift_cell(model, env, ACTION_NOISE, 0.0, episodes, seed, agent) | {"shift": "clean", "factor": 1.0}]
     rows += [shift_cell(model, env, n, float(f), episodes, seed, agent) for n, fs in shifts.items() for f in fs]
     clean = rows[0]["mean_return"]
     for row in rows:
@@ -119,10 +147,10 @@ def run_shift(model: Model, model_path: Path, params: dict[str, Any], out: Path,
     from qcsane.studies.plots import return_lines
 
     agent = model.selected if agent is None else agent
-    shifts = {name: [float(f) for f in params[name]] for name in SHIFTS if params.get(name)}
+    shifts = {name: [float(f) for f in params[name]] for name in KINDS if params.get(name)}
     rows = shift_grid(model, model.env_id, shifts, int(params["episodes"]), int(params["seed"]), agent)
     result = {"model": str(model_path), "env_id": model.env_id, "agent": agent, "params": params, "cells": rows}
     atomic_write_json(out / "shift.json", result)
-    title = f"{model.env_id}, agent {agent}: dynamics shifts (field x factor)"
-    return_lines(rows, "shift", "factor", "factor", title, out / "shift.png")
+    title = f"{model.env_id}, agent {agent}: dynamics shifts (field x factor; action noise: its std)"
+    return_lines(rows, "shift", "factor", "factor (action noise: std / bound)", title, out / "shift.png")
     return result

@@ -239,11 +239,13 @@ def _check_studies(spec: Spec) -> None:
     if "attack" in spec.studies:
         from qcsane.errors import StudyError
         from qcsane.studies.attacks import AttackSettings, check_attack
+        from qcsane.studies.robust_sarsa import SarsaSettings
 
         p = spec.studies["attack"]
         try:
             settings = AttackSettings(int(p["steps"]), int(p["samples"]), str(p["objective"]))
             check_attack(list(p["methods"]), [float(e) for e in p["eps"]], int(p["episodes"]), settings)
+            SarsaSettings.from_params(p)
         except (TypeError, ValueError, StudyError) as exc:
             raise SpecError(f"studies.attack: {exc}") from None
     if "shift" in spec.studies:
@@ -251,6 +253,9 @@ def _check_studies(spec: Spec) -> None:
         for key in ("mass", "friction", "gain"):
             if not isinstance(p[key], list) or any(not isinstance(f, (int, float)) or f <= 0 for f in p[key]):
                 raise SpecError(f"studies.shift.{key}: a list of positive factors, got {p[key]!r}")
+        noise = p.get("action_noise", [])
+        if not isinstance(noise, list) or any(not isinstance(f, (int, float)) or f < 0 for f in noise):
+            raise SpecError(f"studies.shift.action_noise: a list of standard deviations >= 0, got {noise!r}")
     for name, p in spec.studies.items():
         if p.get("model") not in ("best", "last"):
             raise SpecError(f"studies.{name}.model: must be best or last, got {p.get('model')!r}")
