@@ -33,3 +33,5 @@ class StudyError(QcsaneError, ValueError):
 
 class Terminated(KeyboardInterrupt):
     """SIGTERM stopped a sweep as Ctrl-C would (its trials checkpointed); the command line exits 143."""
+
+    signum = 15  # signal.SIGTERM on every platform Python runs on

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import traceback
 
 from qcsane import __version__
 from qcsane.cli import attack, bench, energy, evaluate, export, report, studies, sweep, train
 from qcsane.errors import QcsaneError, Terminated
+from qcsane.signals import exit_status
 
 DESCRIPTION = (
     "QC_SANE: soft actor-critic with an ensemble of population-coded spiking actors, quantile "
@@ -41,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt as exc:  # Ctrl-C (130) or, for a sweep, SIGTERM (143), as a shell reports them
         print(f"qcsane {args.command}: interrupted", file=sys.stderr)
-        return 143 if isinstance(exc, Terminated) else 130
+        return exit_status(exc.signum if isinstance(exc, Terminated) else signal.SIGINT)
     except Exception as exc:  # noqa: BLE001 - anything else is a bug: show where it happened
         traceback.print_exc()
         print(

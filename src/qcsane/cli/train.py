@@ -18,6 +18,7 @@ from qcsane.cli.common import (
 )
 from qcsane.config import PRESETS, Config
 from qcsane.runtime import Runtime
+from qcsane.signals import exit_status
 
 DEFAULT_OUT = "runs/qcsane"
 
@@ -101,7 +102,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         print(
             f"qcsane train: interrupted at step {trainer.t} of {total}; continue with --resume {out}", file=sys.stderr
         )
-        return 128 + int(trainer.stop_signal or signal.SIGINT)
+        return exit_status(trainer.stop_signal or signal.SIGINT)
     if trainer.rows:
         last = trainer.rows[-1]
         print(

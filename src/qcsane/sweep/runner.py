@@ -8,19 +8,19 @@ A trial another process holds is reported as running and left alone.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import multiprocessing as mp
 import os
 import signal
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from qcsane.errors import ConfigError, QcsaneError, Terminated
+from qcsane.errors import ConfigError, QcsaneError
 from qcsane.files import atomic_write_json
+from qcsane.signals import sigterm_interrupts
 from qcsane.sweep.spec import Spec, SpecError, Trial
 from qcsane.sweep.trial import TrialInterrupted, TrialRefused, read_state, record_exit, run_trial, trial_status
 from qcsane.train.lock import HEARTBEAT_S, RunDirLocked, lease_timeout
@@ -69,26 +69,8 @@ def run_local(
     report: Callable[[Outcome], None] = lambda o: None,
 ) -> list[Outcome]:
     """Run ``trials`` on up to ``workers`` processes at a time; Ctrl-C or SIGTERM stops them (checkpoints saved)."""
-    with _sigterm_as_ctrl_c():
+    with sigterm_interrupts():  # each worker checkpoints, then the sweep exits
         return _run_local(spec, trials, workers, report)
-
-
-@contextlib.contextmanager
-def _sigterm_as_ctrl_c() -> Iterator[None]:
-    """SIGTERM to the sweep (kill, a scheduler's preemption; also where a script started it with SIGINT
-    ignored, as a shell's ``cmd &`` does) stops it as Ctrl-C does: each worker checkpoints, then exits."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def interrupt(signum: int, frame: Any) -> None:
-        raise Terminated
-
-    previous = signal.signal(signal.SIGTERM, interrupt)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
 
 
 def _run_local(spec: Spec, trials: list[Trial], workers: int, report: Callable[[Outcome], None]) -> list[Outcome]:

@@ -35,12 +35,12 @@ from qcsane.evaluation import epoch_test_episodes, heldout_test_episodes, run_ep
 from qcsane.files import atomic_write_json, is_tmp
 from qcsane.model import Model
 from qcsane.seeds import SeedStream, derive_seed
+from qcsane.signals import STOP_SIGNALS, in_main_thread
 from qcsane.train import checkpoint, diagnostics
 from qcsane.train.lock import LEASE_NAME, LOCK_NAME, RunLock
 from qcsane.train.logger import RunLogger
 
 SNAPSHOTS = "models"
-STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 """What stops a run gracefully: the step finishes, the checkpoint is written, run() returns."""
 """The folder of a run directory that holds every epoch's model when the Trainer keeps snapshots."""
 
@@ -153,7 +153,7 @@ class Trainer:
         # Ctrl-C and SIGTERM (kill, Slurm preemption, docker stop) both stop after the current step
         previous = {s: signal.getsignal(s) for s in STOP_SIGNALS}
         self.stop_signal = None
-        in_main = _in_main_thread()
+        in_main = in_main_thread()
         if in_main:
             for s in STOP_SIGNALS:
                 signal.signal(s, self._request_stop)
@@ -321,7 +321,3 @@ def _clear(folder: Path, keep: tuple[str, ...]) -> None:
             shutil.rmtree(p)
         else:
             p.unlink()
-
-
-def _in_main_thread() -> bool:
-    return threading.current_thread() is threading.main_thread()
