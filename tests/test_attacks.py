@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 
 import numpy as np
@@ -189,7 +190,8 @@ def test_a_sweep_runs_attacks_and_shifts_after_training(tmp_path, tiny_spec) -> 
         "attack": {"eps": [0.05], "methods": ["random", "mad"], "episodes": 1, "steps": 2, "samples": 2},
         "shift": {"mass": [0.5], "friction": [], "gain": [], "action_noise": [0.2], "episodes": 1},
     }
-    tiny_spec(tmp_path, base={"env": "InvertedPendulum-v5"}, grid={"variant": ["sac"], "seed": [0]}, studies=studies)
+    grid = {"variant": ["sac"], "seed": [0]}
+    tiny_spec(tmp_path, base={"env": "InvertedPendulum-v5"}, grid=grid, studies=studies, snapshots=True)
     spec = load_spec(tmp_path / "sweep.yaml")
     (outcome,) = run_sweep(spec, workers=1)
     assert outcome.status == "done", outcome
@@ -200,7 +202,15 @@ def test_a_sweep_runs_attacks_and_shifts_after_training(tmp_path, tiny_spec) -> 
     assert [(c["shift"], c["factor"]) for c in shift["cells"]] == [("clean", 1.0), ("mass", 0.5), ("action_noise", 0.2)]
     from qcsane.studies.report import build_report
 
+    match = ["--match", "0", "--episodes", "1"]
+    assert main(["attack", str(run), *match, "--method", "random", "--eps", "0.05", "--json"]) == 0
+    assert main(["shift", str(run), *match, "--mass", "0.5", "--json"]) == 0
+    matched = json.loads((run / "matched" / "attack.json").read_text())
+    lowest = min(float(r["eval_return_heldout"]) for r in csv.DictReader((run / "metrics.csv").open()))
+    assert matched["matched"]["eval_return_heldout"] == lowest and "models/model_" in matched["settings"]["model"]
+    assert json.loads((run / "matched" / "shift.json").read_text())["matched"] == matched["matched"]
     report = build_report(spec.out).read_text()
+    assert "### At matched quality" in report
     assert "## Adversarial observations" in report and "eps 0.05: strongest" in report
     assert "## Dynamics shifts" in report and "mass x0.5" in report and "action noise 0.2" in report
     assert (spec.out / "attack_invertedpendulum_v5.png").stat().st_size > 0
@@ -209,3 +219,19 @@ def test_a_sweep_runs_attacks_and_shifts_after_training(tmp_path, tiny_spec) -> 
     tiny_spec(tmp_path / "bad", grid={"variant": ["sac"], "seed": [0]}, studies=bad)
     with pytest.raises(SpecError, match="studies.attack: --eps needs values of at least 0"):
         load_spec(tmp_path / "bad" / "sweep.yaml")
+
+
+def test_the_matched_snapshot_is_the_one_nearest_the_target(tmp_path) -> None:
+    from qcsane.studies.matched import nearest_snapshot
+
+    (tmp_path / "models").mkdir()
+    lines = ["step,eval_return_heldout", "100,10.0", "200,50.0", "300,90.0", "400,"]
+    (tmp_path / "metrics.csv").write_text("\n".join(lines) + "\n")
+    with pytest.raises(StudyError, match="no snapshots"):
+        nearest_snapshot(tmp_path, 40.0)
+    for step in (100, 200, 400):  # no snapshot of step 300
+        (tmp_path / "models" / f"model_{step:09d}.pt").touch()
+    assert nearest_snapshot(tmp_path, 40.0)[1] == {"target": 40.0, "step": 200, "eval_return_heldout": 50.0}
+    assert nearest_snapshot(tmp_path, 89.0)[1]["step"] == 200  # 300 is nearer but has no snapshot
+    assert nearest_snapshot(tmp_path, 30.0)[1]["step"] == 100  # a tie: the earlier step
+    assert main(["attack", str(tmp_path / "metrics.csv"), "--match", "5"]) == 2

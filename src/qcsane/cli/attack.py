@@ -73,19 +73,36 @@ def _add_output_flags(p: argparse.ArgumentParser, name: str) -> None:
     """--agent, --out, --json: the same for both commands (files NAME.json and NAME.png)."""
     p.add_argument("--agent", type=int, help="which agent (default: the selected one)")
     p.add_argument("--out", help=f"folder for {name}.json and {name}.png (default: next to the model)")
+    p.add_argument(
+        "--match",
+        type=float,
+        metavar="RETURN",
+        help="the run's snapshot whose held-out return is nearest RETURN instead of its best model (out: RUN/matched)",
+    )
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
 
 
-def _load(args: argparse.Namespace) -> tuple[Any, Path, Path, int]:
+def _load(args: argparse.Namespace) -> tuple[Any, Path, Path, int, dict[str, Any]]:
+    """(model, its file, the output folder, the agent, what the output records of the choice of model)."""
     from qcsane.model import Model
+    from qcsane.studies.matched import MATCHED, nearest_snapshot
     from qcsane.studies.robustness import resolve_model
 
-    model_path, folder = resolve_model(args.target)
+    context: dict[str, Any] = {}
+    if args.match is None:
+        model_path, folder = resolve_model(args.target)
+    else:
+        if not Path(args.target).is_dir():
+            raise CLIError(f"--match needs a run directory (its snapshots), got {args.target}")
+        model_path, matched = nearest_snapshot(Path(args.target), args.match)
+        folder, context = Path(args.target) / MATCHED, {"matched": matched}
     model = Model.load(model_path, device="cpu")
     agent = model.selected if args.agent is None else args.agent
     if not 0 <= agent < model.config.n_agents:
         raise CLIError(f"--agent must be in 0..{model.config.n_agents - 1}, got {agent}")
-    return model, model_path, Path(args.out) if args.out else folder, agent
+    out = Path(args.out) if args.out else folder
+    out.mkdir(parents=True, exist_ok=True)
+    return model, model_path, out, agent, context
 
 
 def cmd_attack(args: argparse.Namespace) -> int:
@@ -107,8 +124,8 @@ def cmd_attack(args: argparse.Namespace) -> int:
     }
     check_attack(args.method, args.eps, args.episodes, AttackSettings(args.steps, args.samples, args.objective))
     SarsaSettings.from_params(params)
-    model, model_path, out, agent = _load(args)
-    result = run_attack(model, model_path, params, out, agent)
+    model, model_path, out, agent, context = _load(args)
+    result = run_attack(model, model_path, params, out, agent, context)
     if args.json:
         print(json.dumps(result))
         return 0
@@ -143,8 +160,9 @@ def cmd_shift(args: argparse.Namespace) -> int:
     shifts = {name: getattr(args, name) for name in KINDS if getattr(args, name)}
     if not shifts:
         raise CLIError("give at least one shift: --mass, --friction or --gain with factors, or --action-noise")
-    model, model_path, out, agent = _load(args)
-    result = run_shift(model, model_path, {**shifts, "episodes": args.episodes, "seed": args.seed}, out, agent)
+    model, model_path, out, agent, context = _load(args)
+    params = {**shifts, "episodes": args.episodes, "seed": args.seed}
+    result = run_shift(model, model_path, params, out, agent, context)
     if args.json:
         print(json.dumps(result))
         return 0

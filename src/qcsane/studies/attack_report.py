@@ -16,6 +16,7 @@ import numpy as np
 
 from qcsane.studies.aggregate import Run, grouped
 from qcsane.studies.attacks import GRADIENT_FREE
+from qcsane.studies.matched import MATCHED
 from qcsane.studies.shifts import shift_label
 from qcsane.studies.tables import markdown_table
 
@@ -34,52 +35,75 @@ def _strongest_by_eps(cells: list[dict[str, Any]]) -> dict[float, dict[str, Any]
 
 
 def attack_section(runs: list[Run], folder: Path) -> str:
-    """Markdown for the runs that have an ``attack.json`` ('' if none)."""
+    """Markdown for the runs that have an ``attack.json`` ('' if none), and for their matched snapshots."""
     from qcsane.studies.plots import return_lines
 
-    found = {k: [r for r in v if (r.path / "attack.json").exists()] for k, v in grouped(runs).items()}
-    found = {k: v for k, v in found.items() if v}
-    if not found:
+    best, lines, eps_all = _attack_rows(runs, "attack.json")
+    if not best:
         return ""
-    rows, text = [], ""
-    for env in dict.fromkeys(env for env, _ in found):
-        lines, eps_all = [], None
-        for (e, group), members in found.items():
-            if e != env:
-                continue
-            results = [json.loads((m.path / "attack.json").read_text()) for m in members]
-            clean = np.array([next(c for c in r["cells"] if c["method"] == "clean")["mean_return"] for r in results])
-            strongest = [_strongest_by_eps(r["cells"]) for r in results]
-            eps_all = sorted(strongest[0])
-            row = [env, group, len(members), f"{clean.mean():.1f}"]
-            lines.append({"variant": group, "eps": 0.0, "mean_return": clean.mean(), "std_return": clean.std()})
-            for eps in eps_all:
-                values = np.array([s[eps]["return"] for s in strongest])
-                methods = ", ".join(sorted({s[eps]["method"] for s in strongest}))
-                masked = sum(bool(s[eps]["masking"]) for s in strongest)
-                kept = values.mean() / clean.mean() if clean.mean() > 0 else float("nan")
-                row.append(
-                    f"{values.mean():.1f} ({100 * kept:.0f}%; {methods}; "
-                    f"gradient-free stronger: {masked}/{len(strongest)})"
-                )
-                lines.append({"variant": group, "eps": eps, "mean_return": values.mean(), "std_return": values.std()})
-            rows.append(row)
+    text = ""
+    for env, env_lines in lines.items():
         figure = folder / f"attack_{env.lower().replace('-', '_')}.png"
-        return_lines(
-            lines, "variant", "eps", "eps (normalised units, l_inf)", f"{env}: strongest attack per eps", figure
-        )
+        title = f"{env}: strongest attack per eps"
+        return_lines(env_lines, "variant", "eps", "eps (normalised units, l_inf)", title, figure)
         text += f"![attacks {env}]({figure.name})\n\n"
     header = ["env", "variant", "seeds", "clean return"] + [
-        f"eps {e:g}: strongest (kept; method; masking)" for e in eps_all or []
+        f"eps {e:g}: strongest (kept; method; masking)" for e in eps_all
     ]
     intro = (
         "The strongest attack per eps: the lowest mean return over every method the run has (random, mad, critic, "
-        "sarsa, rs, spsa) "
-        "of each seed's model, averaged over seeds; kept = that return / the clean return; 'gradient-free "
-        "stronger' counts the seeds where a gradient-free attack beat every gradient attack (a sign of "
-        "gradient masking). Settings in each run's attack.json.\n\n"
+        "sarsa, rs, spsa) of each seed's model, averaged over seeds; kept = that return / the clean return; "
+        "'gradient-free stronger' counts the seeds where a gradient-free attack beat every gradient attack (a sign "
+        "of gradient masking). Settings in each run's attack.json.\n\n"
     )
-    return intro + markdown_table(header, rows) + "\n" + text
+    out = intro + markdown_table(header, best) + "\n" + text
+    matched, _, eps_matched = _attack_rows(runs, f"{MATCHED}/attack.json", with_step=True)
+    if matched:
+        header = ["env", "variant", "seeds", "target", "snapshot steps", "clean return"] + [
+            f"eps {e:g}: strongest (kept; method; masking)" for e in eps_matched
+        ]
+        out += (
+            "### At matched quality\n\nEach run's snapshot whose held-out return was nearest the target "
+            f"(`qcsane attack RUN --match RETURN`, in `RUN/{MATCHED}/`), attacked as above.\n\n"
+            + markdown_table(header, matched)
+            + "\n"
+        )
+    return out
+
+
+def _attack_rows(
+    runs: list[Run], name: str, with_step: bool = False
+) -> tuple[list[list[Any]], dict[str, list[dict[str, Any]]], list[float]]:
+    """Per (env, variant), the table row of the runs' ``name`` files; per env, the figure's points; the eps that
+    every run has (the columns)."""
+    found = {k: [r for r in v if (r.path / name).exists()] for k, v in grouped(runs).items()}
+    loaded = {k: [json.loads((m.path / name).read_text()) for m in v] for k, v in found.items() if v}
+    strongest = {k: [_strongest_by_eps(r["cells"]) for r in results] for k, results in loaded.items()}
+    every = [set(s) for per_run in strongest.values() for s in per_run]
+    eps_all = sorted(set.intersection(*every)) if every else []
+    rows: list[list[Any]] = []
+    lines: dict[str, list[dict[str, Any]]] = {}
+    for (env, group), results in loaded.items():
+        clean = np.array([next(c for c in r["cells"] if c["method"] == "clean")["mean_return"] for r in results])
+        row: list[Any] = [env, group, len(results)]
+        if with_step:
+            matched = [r.get("matched", {}) for r in results]
+            row.append(", ".join(sorted({f"{m['target']:g}" for m in matched if "target" in m})))
+            row.append(", ".join(str(m.get("step")) for m in matched))
+        row.append(f"{clean.mean():.1f}")
+        points = lines.setdefault(env, [])
+        points.append({"variant": group, "eps": 0.0, "mean_return": clean.mean(), "std_return": clean.std()})
+        for eps in eps_all:
+            values = np.array([s[eps]["return"] for s in strongest[(env, group)]])
+            methods = ", ".join(sorted({s[eps]["method"] for s in strongest[(env, group)]}))
+            masked = sum(bool(s[eps]["masking"]) for s in strongest[(env, group)])
+            kept = values.mean() / clean.mean() if clean.mean() > 0 else float("nan")
+            row.append(
+                f"{values.mean():.1f} ({100 * kept:.0f}%; {methods}; gradient-free stronger: {masked}/{len(results)})"
+            )
+            points.append({"variant": group, "eps": eps, "mean_return": values.mean(), "std_return": values.std()})
+        rows.append(row)
+    return rows, lines, eps_all
 
 
 def shift_section(runs: list[Run]) -> str:

@@ -353,13 +353,20 @@ def settings_record(settings: AttackSettings, episodes: int, seed: int, agent: i
     return {**asdict(settings), "episodes": episodes, "seed": seed, "agent": agent, "units": "normalised, l_inf"}
 
 
-def run_attack(model: Model, model_path: Path, params: dict[str, Any], out: Path, agent: int | None = None) -> dict:
+def run_attack(
+    model: Model,
+    model_path: Path,
+    params: dict[str, Any],
+    out: Path,
+    agent: int | None = None,
+    context: dict[str, Any] | None = None,
+) -> dict:
     """``qcsane attack`` and the sweep's ``studies.attack``: the grid into ``out/attack.json`` and ``attack.png``.
 
     ``params`` are :data:`qcsane.studies.defaults.ATTACK`'s keys (the ``sarsa_`` ones may be
     absent: :class:`SarsaSettings`' defaults). The file is rewritten after
     every cell, so an interrupted grid keeps what it computed; a rerun with the same settings
-    computes only the missing cells.
+    computes only the missing cells. ``context`` (e.g. which snapshot was matched) is written beside.
     """
     from qcsane.studies.plots import return_lines
 
@@ -381,11 +388,11 @@ def run_attack(model: Model, model_path: Path, params: dict[str, Any], out: Path
             done = previous["cells"]
 
     def save(cells: list[dict[str, Any]]) -> None:
-        atomic_write_json(path, {"settings": record, "cells": cells})
+        atomic_write_json(path, {"settings": record, **(context or {}), "cells": cells})
 
     sarsa = SarsaSettings.from_params(params)
     rows = attack_grid(model, model.env_id, methods, eps, episodes, seed, agent, settings, done, save, sarsa)
-    result = {"settings": record, "cells": rows, "strongest": strongest(rows)}
+    result = {"settings": record, **(context or {}), "cells": rows, "strongest": strongest(rows)}
     atomic_write_json(path, result)
     title = f"{model.env_id}, agent {agent}: attacks on the observation (l_inf, normalised units)"
     return_lines(rows, "method", "eps", "eps (normalised units)", title, out / "attack.png")

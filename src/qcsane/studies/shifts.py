@@ -142,14 +142,23 @@ def shift_grid(
     return rows
 
 
-def run_shift(model: Model, model_path: Path, params: dict[str, Any], out: Path, agent: int | None = None) -> dict:
-    """``qcsane shift`` and the sweep's ``studies.shift``: the grid into ``out/shift.json`` and ``shift.png``."""
+def run_shift(
+    model: Model,
+    model_path: Path,
+    params: dict[str, Any],
+    out: Path,
+    agent: int | None = None,
+    context: dict[str, Any] | None = None,
+) -> dict:
+    """``qcsane shift`` and the sweep's ``studies.shift``: the grid into ``out/shift.json`` and ``shift.png``
+    (``context``, e.g. which snapshot was matched, written beside)."""
     from qcsane.studies.plots import return_lines
 
     agent = model.selected if agent is None else agent
     shifts = {name: [float(f) for f in params[name]] for name in KINDS if params.get(name)}
     rows = shift_grid(model, model.env_id, shifts, int(params["episodes"]), int(params["seed"]), agent)
-    result = {"model": str(model_path), "env_id": model.env_id, "agent": agent, "params": params, "cells": rows}
+    result = {"model": str(model_path), "env_id": model.env_id, "agent": agent, "params": params, **(context or {})}
+    result["cells"] = rows
     atomic_write_json(out / "shift.json", result)
     title = f"{model.env_id}, agent {agent}: dynamics shifts (field x factor; action noise: its std)"
     return_lines(rows, "shift", "factor", "factor (action noise: std / bound)", title, out / "shift.png")
