@@ -253,6 +253,44 @@ def test_ctrl_c_or_sigterm_stops_a_sweep_with_checkpoints_and_a_rerun_finishes_i
 
 
 @pytest.mark.slow
+def test_sigterm_during_a_trials_studies_stops_it_there_and_a_rerun_finishes_them(tmp_path, tiny_spec, user_envs):
+    """A sweep a script started (SIGINT ignored, inherited by its workers) stopped while a worker runs a study,
+    where no trainer's handler listens: the worker stops too, instead of finishing the study unseen."""
+    import signal
+    import time
+
+    env = f"{user_envs}:Drift-v0"
+    studies = {"evaluate": {"episodes": 40}}  # 40 episodes of 40 slow steps: about 30 s
+    tiny_spec(tmp_path, base={"env": env, "epochs": 1}, grid={"variant": ["sac"], "seed": [0]}, studies=studies)
+    spec_file = tmp_path / "sweep.yaml"
+    spec = load_spec(spec_file)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "qcsane", "sweep", str(spec_file), "--workers", "1"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env={**os.environ, "QCSANE_TEST_STEP_SLEEP": "0.02"},
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
+    )
+    run = spec.out / spec.trials()[0].dir
+    deadline = time.time() + 600
+    while time.time() < deadline and proc.poll() is None:  # trained: the worker is in its study now
+        if (run / "trial.json").exists() and "trained" in json.loads((run / "trial.json").read_text()):
+            break
+        time.sleep(0.1)
+    sent = time.time()
+    proc.send_signal(signal.SIGTERM)
+    out, _ = proc.communicate(timeout=600)
+    assert proc.returncode == 143, out
+    assert time.time() - sent < 60, "the sweep waited for its worker to finish the study"
+    state = json.loads((run / "trial.json").read_text())
+    assert state["status"] == "interrupted" and not (run / "evaluate.json").exists(), state
+    assert not (run / "run.lease").exists()
+    assert main(["sweep", str(spec_file)]) == 0
+    assert len(json.loads((run / "evaluate.json").read_text())["returns"][0]) == 40
+
+
+@pytest.mark.slow
 def test_a_larger_budget_continues_done_trials_exactly(tmp_path, tiny_spec) -> None:
     for folder, epochs in ((tmp_path / "grow", 2), (tmp_path / "fresh", 3)):
         folder.mkdir()

@@ -43,16 +43,22 @@ EXIT_DONE, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_LOCKED, EXIT_REFUSED = 0, 3, 4, 5
 """How a worker says how its attempt ended; any other exit (a signal, a crash) is recorded by the sweep."""
 
 
-def _child(spec: Spec, trial: Trial) -> None:
-    """One attempt in a fresh process; its exit status says how it ended (EXIT_*)."""
+def _child(spec: Spec, trial: Trial, stop: Any) -> None:
+    """One attempt in a fresh process; its exit status says how it ended (EXIT_*).
+
+    ``stop`` (an Event the sweep sets before it sends SIGINT) is checked between training steps
+    and before each study: a SIGINT that arrives before any handler is installed, while SIGINT
+    is still ignored as the sweep's own was (``cmd &``), is not lost.
+    """
     # Its own process group: a Ctrl-C at the terminal reaches the sweep alone, which passes one
     # SIGINT on (a second one would abort the trainer mid-step instead of checkpointing).
     os.setpgrp()
+    signal.signal(signal.SIGINT, signal.default_int_handler)  # KeyboardInterrupt in the studies too
     import torch
 
     torch.set_num_threads(int(spec.resources["cpus"]))
     try:
-        state = run_trial(spec, trial)
+        state = run_trial(spec, trial, stop=stop)
     except (TrialInterrupted, KeyboardInterrupt):
         os._exit(EXIT_INTERRUPTED)
     except RunDirLocked:
@@ -77,12 +83,13 @@ def _run_local(spec: Spec, trials: list[Trial], workers: int, report: Callable[[
     ctx = mp.get_context("spawn")  # a fresh interpreter per attempt: no torch state shared
     queue = [(t, 1) for t in trials]
     live: dict[Any, tuple[Trial, int]] = {}
+    stop = ctx.Event()
     outcomes: dict[str, Outcome] = {}
     try:
         while queue or live:
             while queue and len(live) < workers:
                 trial, attempt = queue.pop(0)
-                proc = ctx.Process(target=_child, args=(spec, trial), name=f"qcsane-trial:{trial.dir}")
+                proc = ctx.Process(target=_child, args=(spec, trial, stop), name=f"qcsane-trial:{trial.dir}")
                 _start(proc, int(spec.resources["cpus"]))
                 live[proc] = (trial, attempt)
             time.sleep(0.2)
@@ -96,16 +103,32 @@ def _run_local(spec: Spec, trials: list[Trial], workers: int, report: Callable[[
                 outcomes[trial.dir] = outcome
                 report(outcome)
     except KeyboardInterrupt:
+        stop.set()
         for proc in live:  # each worker checkpoints and exits after its current step
             if proc.pid is not None and proc.is_alive():
                 os.kill(proc.pid, signal.SIGINT)
         for proc, (trial, attempt) in live.items():
-            proc.join(timeout=120)
+            _end(proc, grace=STOP_GRACE_S)
             if proc.exitcode not in (EXIT_INTERRUPTED, EXIT_DONE, EXIT_FAILED):
                 record_exit(spec.out / trial.dir, proc.exitcode, "stopped by Ctrl-C of the sweep")
             outcomes[trial.dir] = Outcome(trial, "interrupted", attempt, "interrupted; a rerun resumes it")
         raise
     return [outcomes[t.dir] for t in trials]
+
+
+STOP_GRACE_S = 120.0
+"""How long a stopped sweep waits for a worker to checkpoint before it terminates it."""
+
+
+def _end(proc: Any, grace: float) -> None:
+    """Wait ``grace`` seconds for a stopped worker, then SIGTERM (a trainer still checkpoints on it), then
+    SIGKILL: the sweep never exits leaving a worker behind (nor waits for one at its exit)."""
+    proc.join(timeout=grace)
+    for escalate in (proc.terminate, proc.kill):
+        if not proc.is_alive():
+            return
+        escalate()
+        proc.join(timeout=30)
 
 
 def _start(proc: Any, threads: int) -> None:

@@ -161,8 +161,8 @@ def run_trial(
 ) -> dict[str, Any]:
     """Train and study one trial in this process; returns its final state (status done or failed).
 
-    ``stop`` set by another thread stops training as Ctrl-C does (checkpoint, then
-    :class:`TrialInterrupted`).
+    ``stop`` set by another thread or process stops training as Ctrl-C does (checkpoint, then
+    :class:`TrialInterrupted`), and keeps a study that has not started from starting.
 
     Raises :class:`TrialInterrupted` on Ctrl-C (checkpoint saved),
     :class:`~qcsane.train.lock.RunDirLocked` when another process holds the directory, and
@@ -194,6 +194,8 @@ def run_trial(
             studies = state.setdefault("studies", {})
             for name, params in spec.studies.items():
                 if studies.get(name) != params:
+                    if stop is not None and stop.is_set():
+                        raise TrialInterrupted(f"stopped before its {name} study; a rerun runs it")
                     STUDIES[name](run_dir, params)
                     studies[name] = params
                     _write_state(run_dir, state)
