@@ -36,25 +36,30 @@ def _wait_for(path: Path, timeout: float = 300) -> None:
         time.sleep(0.2)
 
 
-def test_ctrl_c_of_a_ray_sweep_reaches_the_trainer_which_checkpoints(tmp_path, tiny_spec, user_envs) -> None:
+@pytest.mark.parametrize("stop", ["SIGINT", "SIGTERM"])
+def test_ctrl_c_or_sigterm_of_a_ray_sweep_reaches_the_trainer_which_checkpoints(
+    tmp_path, tiny_spec, user_envs, stop
+) -> None:
+    """SIGINT as at a terminal; SIGTERM to a sweep a script started (SIGINT ignored): Tune's graceful stop."""
     pytest.importorskip("ray.tune")
     env = f"{user_envs}:Drift-v0"  # slow (20 ms a step) while interrupted, so the signal arrives mid-run
     tiny_spec(tmp_path, base={"env": env, "epochs": 6}, grid={"variant": ["sac"], "seed": [0]}, studies={})
     spec = load_spec(tmp_path / "sweep.yaml")
     run = spec.out / spec.trials()[0].dir
     cmd = [sys.executable, "-m", "qcsane", "sweep", str(tmp_path / "sweep.yaml"), "--backend", "ray", "--workers", "1"]
-    proc = subprocess.Popen(  # SIGINT by default in the child, as at a terminal (see test_sweep's Ctrl-C test)
+    sigint = signal.SIG_DFL if stop == "SIGINT" else signal.SIG_IGN  # see test_sweep's Ctrl-C test
+    proc = subprocess.Popen(
         cmd,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
         env={**os.environ, **LOOPBACK, "QCSANE_TEST_STEP_SLEEP": "0.02"},
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+        preexec_fn=lambda: signal.signal(signal.SIGINT, sigint),
     )
     _wait_for(run / "checkpoint.json")  # the first epoch is done: the trainer runs inside a Tune actor
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(getattr(signal, stop))
     out, _ = proc.communicate(timeout=600)
-    assert proc.returncode == 130, out
+    assert proc.returncode == 128 + getattr(signal, stop), out
     state = read_state(run)
     assert state["status"] == "interrupted", state
     step = json.loads((run / "checkpoint.json").read_text())["step"]

@@ -9,6 +9,7 @@ process that signal stopped.
 from __future__ import annotations
 
 import contextlib
+import os
 import signal
 import threading
 from collections.abc import Iterator
@@ -43,5 +44,28 @@ def sigterm_interrupts() -> Iterator[None]:
     previous = signal.signal(signal.SIGTERM, interrupt)
     try:
         yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+@contextlib.contextmanager
+def sigterm_as(forward: int) -> Iterator[list[int]]:
+    """Within it, SIGTERM sends ``forward`` to this process instead, once a handler for it is installed
+    (Ray Tune's graceful stop listens to SIGUSR1, and to SIGINT only where SIGINT is not ignored); before
+    that, it raises :class:`Terminated`. Yields a list that holds SIGTERM once one arrived."""
+    received: list[int] = []
+    if not in_main_thread():
+        yield received
+        return
+
+    def forward_or_raise(signum: int, frame: Any) -> None:
+        received.append(signum)
+        if signal.getsignal(forward) in (signal.SIG_DFL, signal.SIG_IGN, None):
+            raise Terminated
+        os.kill(os.getpid(), forward)
+
+    previous = signal.signal(signal.SIGTERM, forward_or_raise)
+    try:
+        yield received
     finally:
         signal.signal(signal.SIGTERM, previous)

@@ -18,9 +18,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from qcsane.errors import ConfigError, QcsaneError
+from qcsane.errors import ConfigError, QcsaneError, Terminated
 from qcsane.files import atomic_write_json
-from qcsane.signals import sigterm_interrupts
+from qcsane.signals import sigterm_as, sigterm_interrupts
 from qcsane.sweep.spec import Spec, SpecError, Trial
 from qcsane.sweep.trial import TrialInterrupted, TrialRefused, read_state, record_exit, run_trial, trial_status
 from qcsane.train.lock import HEARTBEAT_S, RunDirLocked, lease_timeout
@@ -236,7 +236,8 @@ def _ray_trainable(spec: Spec, trials: dict[str, Trial]) -> Any:
 def run_ray(spec: Spec, trials: list[Trial], workers: int | None, address: str | None) -> list[Outcome]:
     """Run ``trials`` as one Ray Tune grid; joins the cluster at ``address`` or starts Ray on 127.0.0.1.
 
-    Raises KeyboardInterrupt after Tune stopped the trials on Ctrl-C (each saved its checkpoint).
+    Raises KeyboardInterrupt after Tune stopped the trials on Ctrl-C, :class:`Terminated` on SIGTERM
+    (each trial saved its checkpoint).
     """
     if not address or address.rsplit(":", 1)[0] in ("127.0.0.1", "localhost", "[::1]"):
         # A Ray instance of our own (or one on loopback) serves this machine only: every server on
@@ -283,7 +284,8 @@ def run_ray(spec: Spec, trials: list[Trial], workers: int | None, address: str |
                 verbose=0,
             ),
         )
-        results = tuner.fit()
+        with sigterm_as(signal.SIGUSR1) as terminated:  # Tune's graceful stop, whatever SIGINT's disposition
+            results = tuner.fit()
     finally:
         if started:
             ray.shutdown()
@@ -296,7 +298,7 @@ def run_ray(spec: Spec, trials: list[Trial], workers: int | None, address: str |
             status = "interrupted"
         outcomes.append(Outcome(t, status, int(state.get("attempts", 0)), detail))
     if any(o.status == "interrupted" for o in outcomes):
-        raise KeyboardInterrupt
+        raise Terminated if terminated else KeyboardInterrupt
     return outcomes
 
 
