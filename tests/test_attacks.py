@@ -213,7 +213,8 @@ def test_a_sweep_runs_attacks_and_shifts_after_training(tmp_path, tiny_spec) -> 
     assert "### At matched quality" in report
     assert "## Adversarial observations" in report and "eps 0.05: strongest" in report
     assert "## Dynamics shifts" in report and "mass x0.5" in report and "action noise 0.2" in report
-    assert (spec.out / "attack_invertedpendulum_v5.png").stat().st_size > 0
+    for figure in ("", "_random", "_mad"):  # the strongest attack, then one figure per attack
+        assert (spec.out / f"attack_invertedpendulum_v5{figure}.png").stat().st_size > 0
     bad = {"attack": {"eps": [-1.0]}}
     (tmp_path / "bad").mkdir()
     tiny_spec(tmp_path / "bad", grid={"variant": ["sac"], "seed": [0]}, studies=bad)

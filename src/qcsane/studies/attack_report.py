@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from qcsane.studies.aggregate import Run, grouped
-from qcsane.studies.attacks import GRADIENT_FREE
+from qcsane.studies.attacks import GRADIENT_FREE, METHODS
 from qcsane.studies.matched import MATCHED
 from qcsane.studies.shifts import shift_label
 from qcsane.studies.tables import markdown_table
@@ -41,12 +41,12 @@ def attack_section(runs: list[Run], folder: Path) -> str:
     best, lines, eps_all = _attack_rows(runs, "attack.json")
     if not best:
         return ""
-    text = ""
-    for env, env_lines in lines.items():
-        figure = folder / f"attack_{env.lower().replace('-', '_')}.png"
-        title = f"{env}: strongest attack per eps"
-        return_lines(env_lines, "variant", "eps", "eps (normalised units, l_inf)", title, figure)
-        text += f"![attacks {env}]({figure.name})\n\n"
+    text, xlabel, ylabel = "", "eps (normalised units, l_inf)", "mean return (+- std over seeds)"
+    for (env, method), points in lines.items():  # the strongest per eps, then one figure per attack
+        name = f"attack_{env.lower().replace('-', '_')}" + ("" if method == STRONGEST else f"_{method}")
+        title = f"{env}: " + ("strongest attack per eps" if method == STRONGEST else f"the {method} attack")
+        return_lines(points, "variant", "eps", xlabel, title, folder / f"{name}.png", ylabel)
+        text += f"![{title}]({name}.png)\n\n"
     header = ["env", "variant", "seeds", "clean return"] + [
         f"eps {e:g}: strongest (kept; method; masking)" for e in eps_all
     ]
@@ -71,18 +71,21 @@ def attack_section(runs: list[Run], folder: Path) -> str:
     return out
 
 
+STRONGEST = "strongest"
+
+
 def _attack_rows(
     runs: list[Run], name: str, with_step: bool = False
-) -> tuple[list[list[Any]], dict[str, list[dict[str, Any]]], list[float]]:
-    """Per (env, variant), the table row of the runs' ``name`` files; per env, the figure's points; the eps that
-    every run has (the columns)."""
+) -> tuple[list[list[Any]], dict[tuple[str, str], list[dict[str, Any]]], list[float]]:
+    """Per (env, variant), the table row of the runs' ``name`` files; per (env, attack or 'strongest'), every
+    variant's points (mean and std over seeds); the eps that every run has (the columns)."""
     found = {k: [r for r in v if (r.path / name).exists()] for k, v in grouped(runs).items()}
     loaded = {k: [json.loads((m.path / name).read_text()) for m in v] for k, v in found.items() if v}
     strongest = {k: [_strongest_by_eps(r["cells"]) for r in results] for k, results in loaded.items()}
     every = [set(s) for per_run in strongest.values() for s in per_run]
     eps_all = sorted(set.intersection(*every)) if every else []
     rows: list[list[Any]] = []
-    lines: dict[str, list[dict[str, Any]]] = {}
+    lines: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for (env, group), results in loaded.items():
         clean = np.array([next(c for c in r["cells"] if c["method"] == "clean")["mean_return"] for r in results])
         row: list[Any] = [env, group, len(results)]
@@ -91,7 +94,14 @@ def _attack_rows(
             row.append(", ".join(sorted({f"{m['target']:g}" for m in matched if "target" in m})))
             row.append(", ".join(str(m.get("step")) for m in matched))
         row.append(f"{clean.mean():.1f}")
-        points = lines.setdefault(env, [])
+        have = [{(c["method"], c["eps"]) for c in r["cells"]} for r in results]
+        for method in (m for m in METHODS if all((m, e) in h for h in have for e in eps_all)):
+            points = lines.setdefault((env, method), [])
+            points.append({"variant": group, "eps": 0.0, "mean_return": clean.mean(), "std_return": clean.std()})
+            for eps in eps_all:
+                at = np.array([_cell(r, method, eps)["mean_return"] for r in results])
+                points.append({"variant": group, "eps": eps, "mean_return": at.mean(), "std_return": at.std()})
+        points = lines.setdefault((env, STRONGEST), [])
         points.append({"variant": group, "eps": 0.0, "mean_return": clean.mean(), "std_return": clean.std()})
         for eps in eps_all:
             values = np.array([s[eps]["return"] for s in strongest[(env, group)]])
@@ -103,7 +113,11 @@ def _attack_rows(
             )
             points.append({"variant": group, "eps": eps, "mean_return": values.mean(), "std_return": values.std()})
         rows.append(row)
-    return rows, lines, eps_all
+    return rows, dict(sorted(lines.items(), key=lambda kv: (kv[0][0], kv[0][1] != STRONGEST))), eps_all
+
+
+def _cell(result: dict[str, Any], method: str, eps: float) -> dict[str, Any]:
+    return next(c for c in result["cells"] if c["method"] == method and c["eps"] == eps)
 
 
 def shift_section(runs: list[Run]) -> str:

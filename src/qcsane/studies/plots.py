@@ -176,7 +176,15 @@ def curve_panels(rows: list[dict], path: str | Path, ylabel: str, title: str = "
     return caption
 
 
-def return_lines(rows: list[dict], group: str, x: str, xlabel: str, title: str, path: str | Path) -> Path:
+def return_lines(
+    rows: list[dict],
+    group: str,
+    x: str,
+    xlabel: str,
+    title: str,
+    path: str | Path,
+    ylabel: str = "mean return (+- std over episodes)",
+) -> Path:
     """Mean return (+- std over episodes) against ``x`` for each ``group`` (attacks by eps, shifts by factor).
 
     The row whose group is 'clean' is drawn as a dashed line: the return without attack or shift.
@@ -194,7 +202,7 @@ def return_lines(rows: list[dict], group: str, x: str, xlabel: str, title: str, 
         sd = np.array([r["std_return"] for r in mine])
         ax.errorbar(xs, ys, yerr=sd, marker="o", capsize=3, label=name)
     ax.set_xlabel(xlabel)
-    ax.set_ylabel("mean return (+- std over episodes)")
+    ax.set_ylabel(ylabel)
     ax.set_title(title, fontsize=10)
     ax.legend(fontsize=8)
     out = atomic_write(Path(path), lambda fh: fig.savefig(fh, format="png", dpi=130))
