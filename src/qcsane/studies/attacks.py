@@ -27,9 +27,9 @@ gradient training uses, straight through the encoder's spikes, for the spiking a
 autograd for the MLP actor). A spiking actor can look robust only because its surrogate
 gradient misleads the attacker (gradient masking), so each gradient attack has a
 gradient-free twin on the same objective (rs, spsa) and :func:`strongest` reports, per
-objective and eps, the lower return of the two. Cost per action: mad, critic and sarsa ``steps``
-forward and backward passes (sarsa after its fit, once per grid); rs ``samples`` forward passes; spsa ``steps * 2 * samples``
-forward passes.
+objective and eps, the lower return of the two. Cost per action: mad, critic and sarsa
+``steps`` forward and backward passes (sarsa after its fit, once per grid); rs ``samples``
+forward passes; spsa ``steps * 2 * samples`` forward passes.
 """
 
 from __future__ import annotations
@@ -90,7 +90,8 @@ def make_objective(name: str, policy: Policy, critic: Critic | None, z: Tensor) 
     if name == "mad":
         return lambda zt: (policy(zt) - clean).pow(2).sum(-1)
     if critic is None:
-        raise StudyError("the critic attack needs the model's critics" if name == "critic" else "the sarsa objective needs the learned Q")
+        need = "the model's critics" if name == "critic" else "robust Sarsa's learned Q"
+        raise StudyError(f"the {name} attack needs {need}")
     return lambda zt: -critic(z, policy(zt))  # critic and sarsa: the same objective, two value functions
 
 
