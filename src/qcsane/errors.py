@@ -6,6 +6,8 @@ bug and is shown with its traceback.
 
 from __future__ import annotations
 
+import signal
+
 
 class QcsaneError(Exception):
     """Base of every expected (user-facing) error."""
@@ -34,4 +36,4 @@ class StudyError(QcsaneError, ValueError):
 class Terminated(KeyboardInterrupt):
     """SIGTERM stopped a sweep as Ctrl-C would (its trials checkpointed); the command line exits 143."""
 
-    signum = 15  # signal.SIGTERM on every platform Python runs on
+    signum = signal.SIGTERM

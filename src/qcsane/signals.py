@@ -31,40 +31,24 @@ def exit_status(signum: int) -> int:
 
 
 @contextlib.contextmanager
-def sigterm_interrupts() -> Iterator[None]:
-    """Within it, SIGTERM raises :class:`Terminated` (a KeyboardInterrupt) as Ctrl-C raises KeyboardInterrupt;
-    also where SIGINT is ignored, as for a command a shell script started with ``cmd &``."""
-    if not in_main_thread():
-        yield
-        return
-
-    def interrupt(signum: int, frame: Any) -> None:
-        raise Terminated
-
-    previous = signal.signal(signal.SIGTERM, interrupt)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-
-
-@contextlib.contextmanager
-def sigterm_as(forward: int) -> Iterator[list[int]]:
-    """Within it, SIGTERM sends ``forward`` to this process instead, once a handler for it is installed
-    (Ray Tune's graceful stop listens to SIGUSR1, and to SIGINT only where SIGINT is not ignored); before
-    that, it raises :class:`Terminated`. Yields a list that holds SIGTERM once one arrived."""
+def on_sigterm(forward: int | None = None) -> Iterator[list[int]]:
+    """Within it, SIGTERM raises :class:`Terminated` (a KeyboardInterrupt) as Ctrl-C raises KeyboardInterrupt,
+    also where SIGINT is ignored, as for a command a shell script started with ``cmd &``. With ``forward``, it
+    sends that signal to this process instead once a handler for it is installed (Ray Tune's graceful stop
+    listens to SIGUSR1, and to SIGINT only where SIGINT is not ignored). Yields a list that holds SIGTERM
+    once one arrived."""
     received: list[int] = []
     if not in_main_thread():
         yield received
         return
 
-    def forward_or_raise(signum: int, frame: Any) -> None:
+    def handle(signum: int, frame: Any) -> None:
         received.append(signum)
-        if signal.getsignal(forward) in (signal.SIG_DFL, signal.SIG_IGN, None):
+        if forward is None or signal.getsignal(forward) in (signal.SIG_DFL, signal.SIG_IGN, None):
             raise Terminated
         os.kill(os.getpid(), forward)
 
-    previous = signal.signal(signal.SIGTERM, forward_or_raise)
+    previous = signal.signal(signal.SIGTERM, handle)
     try:
         yield received
     finally:

@@ -20,7 +20,7 @@ from typing import Any
 
 from qcsane.errors import ConfigError, QcsaneError, Terminated
 from qcsane.files import atomic_write_json
-from qcsane.signals import sigterm_as, sigterm_interrupts
+from qcsane.signals import on_sigterm
 from qcsane.sweep.spec import Spec, SpecError, Trial
 from qcsane.sweep.trial import TrialInterrupted, TrialRefused, read_state, record_exit, run_trial, trial_status
 from qcsane.train.lock import HEARTBEAT_S, RunDirLocked, lease_timeout
@@ -75,7 +75,7 @@ def run_local(
     report: Callable[[Outcome], None] = lambda o: None,
 ) -> list[Outcome]:
     """Run ``trials`` on up to ``workers`` processes at a time; Ctrl-C or SIGTERM stops them (checkpoints saved)."""
-    with sigterm_interrupts():  # each worker checkpoints, then the sweep exits
+    with on_sigterm():  # each worker checkpoints, then the sweep exits
         return _run_local(spec, trials, workers, report)
 
 
@@ -284,7 +284,7 @@ def run_ray(spec: Spec, trials: list[Trial], workers: int | None, address: str |
                 verbose=0,
             ),
         )
-        with sigterm_as(signal.SIGUSR1) as terminated:  # Tune's graceful stop, whatever SIGINT's disposition
+        with on_sigterm(forward=signal.SIGUSR1) as terminated:  # Tune's graceful stop, whatever SIGINT's disposition
             results = tuner.fit()
     finally:
         if started:
