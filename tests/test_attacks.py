@@ -236,3 +236,24 @@ def test_the_matched_snapshot_is_the_one_nearest_the_target(tmp_path) -> None:
     assert nearest_snapshot(tmp_path, 89.0)[1]["step"] == 200  # 300 is nearer but has no snapshot
     assert nearest_snapshot(tmp_path, 30.0)[1]["step"] == 100  # a tie: the earlier step
     assert main(["attack", str(tmp_path / "metrics.csv"), "--match", "5"]) == 2
+
+
+@pytest.mark.slow
+def test_a_shift_rerun_computes_only_the_missing_cells(tmp_path, capsys, tiny_agent, monkeypatch) -> None:
+    import qcsane.studies.shifts as shifts
+
+    agent = tiny_agent("sac", max_ep_len=20)
+    agent.save(tmp_path / "m.pt")
+    base = ["shift", str(tmp_path / "m.pt"), "--episodes", "1", "--json"]
+    assert main([*base, "--mass", "0.5"]) == 0
+    first = json.loads(capsys.readouterr().out)["cells"]
+    computed = []
+    original = shifts.shift_cell
+    monkeypatch.setattr(
+        shifts, "shift_cell", lambda m, e, name, f, *a: computed.append((name, f)) or original(m, e, name, f, *a)
+    )
+    assert main([*base, "--mass", "0.5", "--action-noise", "0.2"]) == 0
+    second = json.loads(capsys.readouterr().out)["cells"]
+    assert computed == [("action_noise", 0.2)] and second[:2] == first
+    assert main([*base, "--seed", "1", "--mass", "0.5"]) == 0  # other reset seeds: every cell again
+    assert computed[1:] == [("action_noise", 0.0), ("mass", 0.5)]

@@ -15,7 +15,8 @@ And actuator noise (``action_noise``, any environment): Gaussian noise of standa
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator
+import json
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -114,8 +115,13 @@ def shift_grid(
     episodes: int = 5,
     seed: int = 0,
     agent: int | None = None,
+    done: list[dict[str, Any]] | None = None,
+    on_cell: Callable[[list[dict[str, Any]]], None] | None = None,
 ) -> list[dict[str, Any]]:
-    """The clean row (every factor 1, no noise) and every shift at every factor; ``kept`` = return / clean return."""
+    """The clean row (every factor 1, no noise) and every shift at every factor; ``kept`` = return / clean return.
+
+    Cells already in ``done`` (same model, agent, episodes and seed) are kept, not rerun; ``on_cell`` sees the
+    cells so far after each new one."""
     if episodes < 1:
         raise StudyError("--episodes must be at least 1")
     if not shifts:
@@ -134,8 +140,19 @@ def shift_grid(
             mujoco_model(probe, model.env_id)
         finally:
             probe.close()
-    rows = [shift_cell(model, env, ACTION_NOISE, 0.0, episodes, seed, agent) | {"shift": "clean", "factor": 1.0}]
-    rows += [shift_cell(model, env, n, float(f), episodes, seed, agent) for n, fs in shifts.items() for f in fs]
+    cells = {(c["shift"], float(c["factor"])): c for c in done or []}
+    wanted = [("clean", 1.0)] + [(n, float(f)) for n, fs in shifts.items() for f in fs]
+    for name, factor in wanted:
+        if (name, factor) in cells:
+            continue
+        if name == "clean":
+            cell = shift_cell(model, env, ACTION_NOISE, 0.0, episodes, seed, agent) | {"shift": "clean", "factor": 1.0}
+        else:
+            cell = shift_cell(model, env, name, factor, episodes, seed, agent)
+        cells[(name, factor)] = cell
+        if on_cell is not None:
+            on_cell(list(cells.values()))
+    rows = [cells[key] for key in wanted]
     clean = rows[0]["mean_return"]
     for row in rows:
         row["kept"] = row["mean_return"] / clean if clean else float(np.nan)
@@ -151,15 +168,27 @@ def run_shift(
     context: dict[str, Any] | None = None,
 ) -> dict:
     """``qcsane shift`` and the sweep's ``studies.shift``: the grid into ``out/shift.json`` and ``shift.png``
-    (``context``, e.g. which snapshot was matched, written beside)."""
+    (``context``, e.g. which snapshot was matched, written beside). The file is rewritten after every cell;
+    a rerun on the same model, agent, episodes and seed computes only the missing cells."""
     from qcsane.studies.plots import return_lines
 
     agent = model.selected if agent is None else agent
     shifts = {name: [float(f) for f in params[name]] for name in KINDS if params.get(name)}
-    rows = shift_grid(model, model.env_id, shifts, int(params["episodes"]), int(params["seed"]), agent)
+    episodes, seed = int(params["episodes"]), int(params["seed"])
     result = {"model": str(model_path), "env_id": model.env_id, "agent": agent, "params": params, **(context or {})}
+    path, done = out / "shift.json", []
+    if path.exists():
+        previous = json.loads(path.read_text())
+        same = {k: previous.get(k) for k in ("model", "agent")} == {"model": str(model_path), "agent": agent}
+        if same and [previous["params"].get(k) for k in ("episodes", "seed")] == [episodes, seed]:
+            done = previous["cells"]
+
+    def save(cells: list[dict[str, Any]]) -> None:
+        atomic_write_json(path, {**result, "cells": cells})
+
+    rows = shift_grid(model, model.env_id, shifts, episodes, seed, agent, done, save)
     result["cells"] = rows
-    atomic_write_json(out / "shift.json", result)
+    atomic_write_json(path, result)
     title = f"{model.env_id}, agent {agent}: dynamics shifts (field x factor; action noise: its std)"
     return_lines(rows, "shift", "factor", "factor (action noise: std / bound)", title, out / "shift.png")
     return result
