@@ -13,11 +13,18 @@ import os
 import signal
 import threading
 from collections.abc import Iterator
-from typing import Any
+from typing import Any, Protocol
 
 from qcsane.errors import Terminated
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class StopFlag(Protocol):
+    """A graceful-stop request a trainer polls between steps: a ``threading.Event`` in one process,
+    a ``multiprocessing`` Event when a sweep's worker runs the trial in a child process."""
+
+    def is_set(self) -> bool: ...
 
 
 def in_main_thread() -> bool:

@@ -20,7 +20,7 @@ from typing import Any
 
 from qcsane.errors import ConfigError, QcsaneError, Terminated
 from qcsane.files import atomic_write_json
-from qcsane.signals import on_sigterm
+from qcsane.signals import StopFlag, on_sigterm
 from qcsane.sweep.spec import Spec, SpecError, Trial
 from qcsane.sweep.trial import TrialInterrupted, TrialRefused, read_state, record_exit, run_trial, trial_status
 from qcsane.train.lock import HEARTBEAT_S, RunDirLocked, lease_timeout
@@ -43,7 +43,7 @@ EXIT_DONE, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_LOCKED, EXIT_REFUSED = 0, 3, 4, 5
 """How a worker says how its attempt ended; any other exit (a signal, a crash) is recorded by the sweep."""
 
 
-def _child(spec: Spec, trial: Trial, stop: Any) -> None:
+def _child(spec: Spec, trial: Trial, stop: StopFlag) -> None:
     """One attempt in a fresh process; its exit status says how it ended (EXIT_*).
 
     ``stop`` (an Event the sweep sets before it sends SIGINT) is checked between training steps

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import json
 import signal
-import threading
 import time
 import traceback
 from pathlib import Path
@@ -31,6 +30,7 @@ from typing import Any
 from qcsane.config import Config
 from qcsane.errors import QcsaneError, TrainingError
 from qcsane.files import atomic_write_json
+from qcsane.signals import StopFlag
 from qcsane.sweep.spec import Spec, Trial
 from qcsane.train import checkpoint
 from qcsane.train.lock import RunDirLocked, RunLock, describe, lock_state
@@ -156,9 +156,7 @@ def record_exit(run_dir: Path, code: int | None, how: str) -> None:
         _write_state(run_dir, state)
 
 
-def run_trial(
-    spec: Spec, trial: Trial, show_progress: bool = False, stop: threading.Event | None = None
-) -> dict[str, Any]:
+def run_trial(spec: Spec, trial: Trial, show_progress: bool = False, stop: StopFlag | None = None) -> dict[str, Any]:
     """Train and study one trial in this process; returns its final state (status done or failed).
 
     ``stop`` set by another thread or process stops training as Ctrl-C does (checkpoint, then
@@ -218,7 +216,7 @@ def run_trial(
         return state
 
 
-def _train(spec: Spec, trial: Trial, run_dir: Path, show_progress: bool, stop: threading.Event | None) -> None:
+def _train(spec: Spec, trial: Trial, run_dir: Path, show_progress: bool, stop: StopFlag | None) -> None:
     from qcsane.algorithm import QCSANE
     from qcsane.train import Trainer
 

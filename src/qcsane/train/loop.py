@@ -19,7 +19,6 @@ import json
 import random
 import shutil
 import signal
-import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -35,7 +34,7 @@ from qcsane.evaluation import epoch_test_episodes, heldout_test_episodes, run_ep
 from qcsane.files import atomic_write_json, is_tmp
 from qcsane.model import Model
 from qcsane.seeds import SeedStream, derive_seed
-from qcsane.signals import STOP_SIGNALS, in_main_thread
+from qcsane.signals import STOP_SIGNALS, StopFlag, in_main_thread
 from qcsane.train import checkpoint, diagnostics
 from qcsane.train.lock import LEASE_NAME, LOCK_NAME, RunLock
 from qcsane.train.logger import RunLogger
@@ -69,7 +68,7 @@ class Trainer:
         tensorboard: bool = True,
         keep: tuple[str, ...] = (),
         snapshots: bool = False,
-        stop: threading.Event | None = None,
+        stop: StopFlag | None = None,
     ) -> None:
         self.model, self.config = model, model.config
         self.snapshots = snapshots
