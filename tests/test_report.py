@@ -13,7 +13,7 @@ from qcsane.cli import main
 from qcsane.files import read_csv, write_csv
 from qcsane.studies import aggregate
 from qcsane.studies.agents import RANDOM, visited_states
-from qcsane.studies.report import build_report
+from qcsane.studies.report import build_report, latest_commands
 
 PNG = b"\x89PNG"
 FINAL = {"qc-sane": [1.0, 2.0, 3.0, 100.0], "sac": [10.0, 20.0]}
@@ -170,3 +170,18 @@ def test_agents_figure_labels_each_visited_state_with_its_acting_agent(tmp_path,
     young.learn(run_dir=tmp_path / "young", tensorboard=False)
     _, steps, acting, _ = visited_states(tmp_path / "young")
     assert (acting[steps < 50] == RANDOM).all() and (acting[steps >= 50] == 0).all()
+
+
+def test_the_report_lists_each_command_once_at_its_latest_run() -> None:
+    log = [
+        "2026-01-01 10:00:00  qcsane report runs --baseline popsan",
+        "2026-01-01 10:01:00  qcsane plot curves runs --metric logp",
+        "",
+        "2026-01-02 09:00:00  qcsane report runs --baseline popsan",
+        "2026-01-02 09:00:05  qcsane report runs",
+    ]
+    assert latest_commands(log) == [
+        "2026-01-01 10:01:00  qcsane plot curves runs --metric logp",
+        "2026-01-02 09:00:00  qcsane report runs --baseline popsan",
+        "2026-01-02 09:00:05  qcsane report runs",
+    ]

@@ -239,6 +239,16 @@ def _slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9]+", "_", text).strip("_").lower()
 
 
+def latest_commands(lines: list[str]) -> list[str]:
+    """``commands.log``'s lines (``DATE TIME  qcsane ...``), each command once at its latest run, in the
+    order of those runs: a report regenerated ten times lists its command once, with the time that made it."""
+    last: dict[str, str] = {}
+    for line in filter(str.strip, lines):
+        last.pop(command := line.split("  ", 1)[-1].strip(), None)  # re-inserted: ordered by latest run
+        last[command] = line.strip()
+    return list(last.values())
+
+
 def build_report(
     sweep_dir: str | Path,
     out: str | Path | None = None,
@@ -302,10 +312,13 @@ def build_report(
     sens = sensitivity_section(runs, folder)
     if sens:
         parts += ["## Sensitivity\n", sens]
-    commands = (root / COMMANDS).read_text().strip() if (root / COMMANDS).exists() else ""
-    if command:
-        commands = f"{commands}\n{command}".strip()
-    parts += ["## Commands\n", "```\n" + (commands or "(none recorded)") + "\n```\n"]
+    logged = (root / COMMANDS).read_text().splitlines() if (root / COMMANDS).exists() else []
+    commands = "\n".join(latest_commands([*logged, *([command] if command else [])]))
+    parts += [
+        "## Commands\n",
+        "Each command run on this directory once, at its latest run:\n",
+        "```\n" + (commands or "(none recorded)") + "\n```\n",
+    ]
     path = folder / "report.md"
     atomic_write_bytes(path, "\n".join(parts).encode())
     return path
