@@ -1,11 +1,12 @@
 # What QC_SANE's parts do (Fig. 4's ablation, and two options beyond the paper) on Hopper-v5 at
 # hopper.yaml's schedule: PopSAN, each add-on alone (SELU, quantile critic, ensemble), QC_SANE,
-# SAC, QC_SANE with the per-head quantile loss and QC_SANE with a learned alpha; 4 seeds each
+# SAC, QC_SANE with the per-head quantile loss, with a learned alpha and without its quantile
+# critic (qc-sane-mse, the leave-one-out test of the add-on the single add-ons implicate); 4 seeds each
 # (the IQM needs 4). 30,000 steps per run, a test round every 2,500 steps; every best model's
 # robustness grid (the paper's sigmas, 10 seeds x 2 episodes per cell) and a 10-episode evaluation.
 # fp32: on CPUs without bf16 units (this machine) bf16 products are slower, not faster.
 # Trials run seed-major (every variant's seed 0, then seed 1, ...), so a part of the study is
-# already a complete comparison. About 18 core-hours here (docs/results/ablation.md).
+# already a complete comparison. About 21 core-hours here (docs/results/ablation.md).
 #   qcsane sweep experiments/ablation.yaml --workers 2 && qcsane report runs/ablation --baseline popsan
 out: ../runs/ablation
 base:
@@ -17,7 +18,7 @@ runtime:
   precision: fp32
 grid:
   seed: [0, 1, 2, 3]
-  variant: [qc-sane, popsan, sac, popsan-selu, popsan-quantile, popsan-ensemble, qc-sane-per-head, qc-sane-alpha]
+  variant: [qc-sane, popsan, sac, popsan-selu, popsan-quantile, popsan-ensemble, qc-sane-per-head, qc-sane-alpha, qc-sane-mse]
 resources: {cpus: 1, gpus: 0}
 studies:
   evaluate: {episodes: 10}

@@ -29,9 +29,10 @@ def test_every_field_has_a_docstring() -> None:
 
 def test_presets() -> None:
     fig4 = {"qc-sane", "popsan", "popsan-selu", "popsan-quantile", "popsan-ensemble", "sac"}
-    assert set(PRESETS) == fig4 | {"qc-sane-per-head", "qc-sane-alpha"}
+    assert set(PRESETS) == fig4 | {"qc-sane-per-head", "qc-sane-alpha", "qc-sane-mse"}
     assert Config.preset("qc-sane-per-head") == Config(critic_loss="quantile_per_head")
     assert Config.preset("qc-sane-alpha") == Config(alpha_auto=True)
+    assert Config.preset("qc-sane-mse") == Config(critic_loss="mse")
     p = Config.preset("popsan")
     assert (p.n_agents, p.critic_loss, p.activation, p.actor) == (1, "mse", "relu", "spiking")
     s = Config.preset("sac", seed=4)

@@ -236,4 +236,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     # Beyond the paper (issue: what QC_SANE's parts do): QC_SANE with one change each.
     "qc-sane-per-head": dict(actor="spiking", activation="selu", critic_loss="quantile_per_head", n_agents=3),
     "qc-sane-alpha": dict(actor="spiking", activation="selu", critic_loss="quantile", n_agents=3, alpha_auto=True),
+    # QC_SANE without its quantile critic (PopSAN + SELU + ensemble): the leave-one-out test of the
+    # add-on that the single add-ons implicate (docs/results/ablation.md).
+    "qc-sane-mse": dict(actor="spiking", activation="selu", critic_loss="mse", n_agents=3),
 }
