@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -160,7 +161,7 @@ def curve_panels(rows: list[dict], path: str | Path, ylabel: str, title: str = "
                 plain.append(variant)
         ax.set_title(env, fontsize=10)
         ax.set_xlabel("environment steps")
-        ax.set_ylabel(ylabel)
+        ax.set_ylabel(textwrap.fill(ylabel, 40))  # a long metric label would be cut at the figure's edge
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     caption = "mean over seeds"
@@ -170,7 +171,7 @@ def curve_panels(rows: list[dict], path: str | Path, ylabel: str, title: str = "
             caption += f" (none for {', '.join(dict.fromkeys(plain))}: fewer than 3 seeds)"
     else:
         caption += " (no interval: fewer than 3 seeds)"
-    fig.suptitle(title or caption, fontsize=10)
+    fig.suptitle(textwrap.fill(title or caption, 55 * len(envs)), fontsize=10)  # wrapped: one line overflowed
     atomic_write(Path(path), lambda fh: fig.savefig(fh, format="png", dpi=130))
     plt.close(fig)
     return caption
