@@ -139,6 +139,15 @@ def atomic_write_json(path: Path, obj: Any) -> Path:
     return atomic_write_bytes(path, json_bytes(obj))
 
 
+def earlier_cells(path: Path, same: Callable[[dict[str, Any]], bool]) -> list[dict[str, Any]]:
+    """The ``cells`` of a grid study's earlier result at ``path`` when ``same(that result)``, else none:
+    what lets a rerun of an interrupted attack or shift grid compute only the missing cells."""
+    if not path.exists():
+        return []
+    previous = json.loads(path.read_text())
+    return list(previous["cells"]) if same(previous) else []
+
+
 def json_bytes(obj: Any) -> bytes:
     return (json.dumps(obj, indent=2, default=str) + "\n").encode()
 

@@ -34,7 +34,6 @@ forward passes; spsa ``steps * 2 * samples`` forward passes.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -47,7 +46,7 @@ from torch import Tensor
 from qcsane.envs import EnvLike, EnvSource, env_source
 from qcsane.errors import StudyError
 from qcsane.evaluation import Episode, run_episodes
-from qcsane.files import atomic_write_json
+from qcsane.files import atomic_write_json, earlier_cells
 from qcsane.model import Model
 from qcsane.seeds import SeedStream, derive_seed
 from qcsane.studies.robust_sarsa import DEFAULT_SARSA, SarsaSettings, robust_sarsa_critic
@@ -382,11 +381,7 @@ def run_attack(
     agent = model.selected if agent is None else agent
     record = {"model": str(model_path), "env_id": model.env_id, **settings_record(settings, episodes, seed, agent)}
     path = out / "attack.json"
-    done = []
-    if path.exists():
-        previous = json.loads(path.read_text())
-        if previous.get("settings") == record:
-            done = previous["cells"]
+    done = earlier_cells(path, lambda previous: previous.get("settings") == record)
 
     def save(cells: list[dict[str, Any]]) -> None:
         atomic_write_json(path, {"settings": record, **(context or {}), "cells": cells})

@@ -15,7 +15,6 @@ And actuator noise (``action_noise``, any environment): Gaussian noise of standa
 from __future__ import annotations
 
 import contextlib
-import json
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -26,7 +25,7 @@ import numpy as np
 from qcsane.envs import EnvLike, EnvSource, env_source
 from qcsane.errors import StudyError
 from qcsane.evaluation import Episode, run_episodes
-from qcsane.files import atomic_write_json
+from qcsane.files import atomic_write_json, earlier_cells
 from qcsane.model import Model
 from qcsane.seeds import SeedStream, derive_seed
 
@@ -176,12 +175,17 @@ def run_shift(
     shifts = {name: [float(f) for f in params[name]] for name in KINDS if params.get(name)}
     episodes, seed = int(params["episodes"]), int(params["seed"])
     result = {"model": str(model_path), "env_id": model.env_id, "agent": agent, "params": params, **(context or {})}
-    path, done = out / "shift.json", []
-    if path.exists():
-        previous = json.loads(path.read_text())
-        same = {k: previous.get(k) for k in ("model", "agent")} == {"model": str(model_path), "agent": agent}
-        if same and [previous["params"].get(k) for k in ("episodes", "seed")] == [episodes, seed]:
-            done = previous["cells"]
+    path = out / "shift.json"
+
+    def same(previous: dict[str, Any]) -> bool:
+        identity = [
+            previous.get("model"),
+            previous.get("agent"),
+            *(previous["params"].get(k) for k in ("episodes", "seed")),
+        ]
+        return identity == [str(model_path), agent, episodes, seed]
+
+    done = earlier_cells(path, same)
 
     def save(cells: list[dict[str, Any]]) -> None:
         atomic_write_json(path, {**result, "cells": cells})
