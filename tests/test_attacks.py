@@ -146,6 +146,8 @@ def test_bad_input_is_refused_in_one_line(tiny_agent, tmp_path, capsys) -> None:
         (["attack", str(tmp_path / "m.pt"), "--eps", "0.1", "--steps", "0"], "--steps and --samples must be"),
         (["shift", str(tmp_path / "m.pt"), "--mass", "0.5"], "needs a MuJoCo environment"),
         (["shift", str(tmp_path / "m.pt")], "give at least one shift"),
+        (["attack", str(tmp_path / "m.pt"), "--agent", "1"], "--agent must be in 0..0, got 1"),
+        (["shift", str(tmp_path / "m.pt"), "--mass", "0.5", "--agent", "-1"], "--agent must be in 0..0, got -1"),
     ):
         assert main(argv) == 2
         err = capsys.readouterr().err.strip()

@@ -5,9 +5,12 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from qcsane.cli.common import CLIError
+
+if TYPE_CHECKING:
+    from qcsane.studies.subject import Subject
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -82,11 +85,11 @@ def _add_output_flags(p: argparse.ArgumentParser, name: str) -> None:
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
 
 
-def _load(args: argparse.Namespace) -> tuple[Any, Path, Path, int, dict[str, Any]]:
-    """(model, its file, the output folder, the agent, what the output records of the choice of model)."""
-    from qcsane.model import Model
+def _load(args: argparse.Namespace) -> Subject:
+    """The model (its best, or with --match the nearest snapshot), the agent and the output folder."""
     from qcsane.studies.matched import MATCHED, nearest_snapshot
     from qcsane.studies.robustness import resolve_model
+    from qcsane.studies.subject import Subject
 
     context: dict[str, Any] = {}
     if args.match is None:
@@ -96,13 +99,9 @@ def _load(args: argparse.Namespace) -> tuple[Any, Path, Path, int, dict[str, Any
             raise CLIError(f"--match needs a run directory (its snapshots), got {args.target}")
         model_path, matched = nearest_snapshot(Path(args.target), args.match)
         folder, context = Path(args.target) / MATCHED, {"matched": matched}
-    model = Model.load(model_path, device="cpu")
-    agent = model.selected if args.agent is None else args.agent
-    if not 0 <= agent < model.config.n_agents:
-        raise CLIError(f"--agent must be in 0..{model.config.n_agents - 1}, got {agent}")
-    out = Path(args.out) if args.out else folder
-    out.mkdir(parents=True, exist_ok=True)
-    return model, model_path, out, agent, context
+    subject = Subject.load(model_path, Path(args.out) if args.out else folder, args.agent, context)
+    subject.out.mkdir(parents=True, exist_ok=True)
+    return subject
 
 
 def cmd_attack(args: argparse.Namespace) -> int:
@@ -124,13 +123,14 @@ def cmd_attack(args: argparse.Namespace) -> int:
     }
     check_attack(args.method, args.eps, args.episodes, AttackSettings(args.steps, args.samples, args.objective))
     SarsaSettings.from_params(params)
-    model, model_path, out, agent, context = _load(args)
-    result = run_attack(model, model_path, params, out, agent, context)
+    subject = _load(args)
+    result = run_attack(subject, params)
     if args.json:
         print(json.dumps(result))
         return 0
     rows = result["cells"]
-    print(f"{model.env_id}, agent {agent}, {args.episodes} episodes per cell; eps in normalised units (l_inf)")
+    head = f"{subject.model.env_id}, agent {subject.agent}, {args.episodes} episodes per cell"
+    print(f"{head}; eps in normalised units (l_inf)")
     print(f"  {'method':<8} {'eps':>7} {'return':>9} {'kept':>6} {'max |delta|':>11}")
     for r in rows:
         print(
@@ -150,7 +150,7 @@ def cmd_attack(args: argparse.Namespace) -> int:
             f"  robust Sarsa's Q: {fit['transitions']:.0f} transitions, TD loss {fit['td_loss']:.3g}; at the episodes' "
             f"first step Q {fit['q_start']:.1f}, discounted return obtained {fit['discounted_return_start']:.1f}"
         )
-    print(f"wrote {out / 'attack.json'} and {out / 'attack.png'}")
+    print(f"wrote {subject.out / 'attack.json'} and {subject.out / 'attack.png'}")
     return 0
 
 
@@ -160,14 +160,14 @@ def cmd_shift(args: argparse.Namespace) -> int:
     shifts = {name: getattr(args, name) for name in KINDS if getattr(args, name)}
     if not shifts:
         raise CLIError("give at least one shift: --mass, --friction or --gain with factors, or --action-noise")
-    model, model_path, out, agent, context = _load(args)
+    subject = _load(args)
     params = {**shifts, "episodes": args.episodes, "seed": args.seed}
-    result = run_shift(model, model_path, params, out, agent, context)
+    result = run_shift(subject, params)
     if args.json:
         print(json.dumps(result))
         return 0
-    print(f"{model.env_id}, agent {agent}, {args.episodes} episodes per cell")
+    print(f"{subject.model.env_id}, agent {subject.agent}, {args.episodes} episodes per cell")
     for r in result["cells"]:
         print(f"  {shift_label(r['shift'], r['factor']):<22} return {r['mean_return']:>9.1f}  kept {r['kept']:.2f}")
-    print(f"wrote {out / 'shift.json'} and {out / 'shift.png'}")
+    print(f"wrote {subject.out / 'shift.json'} and {subject.out / 'shift.png'}")
     return 0

@@ -36,7 +36,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -50,6 +49,7 @@ from qcsane.files import atomic_write_json, earlier_cells
 from qcsane.model import Model
 from qcsane.seeds import SeedStream, derive_seed
 from qcsane.studies.robust_sarsa import DEFAULT_SARSA, SarsaSettings, robust_sarsa_critic
+from qcsane.studies.subject import Subject
 
 METHODS = ("random", "mad", "critic", "rs", "spsa", "sarsa")  # append only: the index keys the attacker's seed
 OBJECTIVES = ("mad", "critic", "sarsa")
@@ -353,20 +353,14 @@ def settings_record(settings: AttackSettings, episodes: int, seed: int, agent: i
     return {**asdict(settings), "episodes": episodes, "seed": seed, "agent": agent, "units": "normalised, l_inf"}
 
 
-def run_attack(
-    model: Model,
-    model_path: Path,
-    params: dict[str, Any],
-    out: Path,
-    agent: int | None = None,
-    context: dict[str, Any] | None = None,
-) -> dict:
-    """``qcsane attack`` and the sweep's ``studies.attack``: the grid into ``out/attack.json`` and ``attack.png``.
+def run_attack(subject: Subject, params: dict[str, Any]) -> dict:
+    """``qcsane attack`` and the sweep's ``studies.attack``: the grid into ``subject.out``'s ``attack.json``
+    and ``attack.png``.
 
     ``params`` are :data:`qcsane.studies.defaults.ATTACK`'s keys (the ``sarsa_`` ones may be
     absent: :class:`SarsaSettings`' defaults). The file is rewritten after
     every cell, so an interrupted grid keeps what it computed; a rerun with the same settings
-    computes only the missing cells. ``context`` (e.g. which snapshot was matched) is written beside.
+    computes only the missing cells. ``subject.context`` is written beside.
     """
     from qcsane.studies.plots import return_lines
 
@@ -378,18 +372,18 @@ def run_attack(
         int(params["seed"]),
     )
     check_attack(methods, eps, episodes, settings)
-    agent = model.selected if agent is None else agent
-    record = {"model": str(model_path), "env_id": model.env_id, **settings_record(settings, episodes, seed, agent)}
-    path = out / "attack.json"
+    model, agent, context = subject.model, subject.agent, subject.context
+    record = {"model": str(subject.path), "env_id": model.env_id, **settings_record(settings, episodes, seed, agent)}
+    path = subject.out / "attack.json"
     done = earlier_cells(path, lambda previous: previous.get("settings") == record)
 
     def save(cells: list[dict[str, Any]]) -> None:
-        atomic_write_json(path, {"settings": record, **(context or {}), "cells": cells})
+        atomic_write_json(path, {"settings": record, **context, "cells": cells})
 
     sarsa = SarsaSettings.from_params(params)
     rows = attack_grid(model, model.env_id, methods, eps, episodes, seed, agent, settings, done, save, sarsa)
-    result = {"settings": record, **(context or {}), "cells": rows, "strongest": strongest(rows)}
+    result = {"settings": record, **context, "cells": rows, "strongest": strongest(rows)}
     atomic_write_json(path, result)
     title = f"{model.env_id}, agent {agent}: attacks on the observation (l_inf, normalised units)"
-    return_lines(rows, "method", "eps", "eps (normalised units)", title, out / "attack.png")
+    return_lines(rows, "method", "eps", "eps (normalised units)", title, subject.out / "attack.png")
     return result

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Callable, Iterator
-from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -28,6 +27,7 @@ from qcsane.evaluation import Episode, run_episodes
 from qcsane.files import atomic_write_json, earlier_cells
 from qcsane.model import Model
 from qcsane.seeds import SeedStream, derive_seed
+from qcsane.studies.subject import Subject
 
 SHIFTS = {"mass": ("body_mass", None), "friction": ("geom_friction", None), "gain": ("actuator_gear", 0)}
 """Shift name -> (MuJoCo model field, column or None for the whole field)."""
@@ -158,24 +158,17 @@ def shift_grid(
     return rows
 
 
-def run_shift(
-    model: Model,
-    model_path: Path,
-    params: dict[str, Any],
-    out: Path,
-    agent: int | None = None,
-    context: dict[str, Any] | None = None,
-) -> dict:
-    """``qcsane shift`` and the sweep's ``studies.shift``: the grid into ``out/shift.json`` and ``shift.png``
-    (``context``, e.g. which snapshot was matched, written beside). The file is rewritten after every cell;
+def run_shift(subject: Subject, params: dict[str, Any]) -> dict:
+    """``qcsane shift`` and the sweep's ``studies.shift``: the grid into ``subject.out``'s ``shift.json`` and
+    ``shift.png`` (``subject.context`` written beside). The file is rewritten after every cell;
     a rerun on the same model, agent, episodes and seed computes only the missing cells."""
     from qcsane.studies.plots import return_lines
 
-    agent = model.selected if agent is None else agent
+    model, model_path, agent = subject.model, subject.path, subject.agent
     shifts = {name: [float(f) for f in params[name]] for name in KINDS if params.get(name)}
     episodes, seed = int(params["episodes"]), int(params["seed"])
-    result = {"model": str(model_path), "env_id": model.env_id, "agent": agent, "params": params, **(context or {})}
-    path = out / "shift.json"
+    result = {"model": str(model_path), "env_id": model.env_id, "agent": agent, "params": params, **subject.context}
+    path = subject.out / "shift.json"
 
     def same(previous: dict[str, Any]) -> bool:
         identity = [
@@ -194,5 +187,5 @@ def run_shift(
     result["cells"] = rows
     atomic_write_json(path, result)
     title = f"{model.env_id}, agent {agent}: dynamics shifts (field x factor; action noise: its std)"
-    return_lines(rows, "shift", "factor", "factor (action noise: std / bound)", title, out / "shift.png")
+    return_lines(rows, "shift", "factor", "factor (action noise: std / bound)", title, subject.out / "shift.png")
     return result

@@ -25,7 +25,7 @@ import signal
 import time
 import traceback
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from qcsane.config import Config
 from qcsane.errors import QcsaneError, TrainingError
@@ -34,6 +34,9 @@ from qcsane.signals import StopFlag
 from qcsane.sweep.spec import Spec, Trial
 from qcsane.train import checkpoint
 from qcsane.train.lock import RunDirLocked, RunLock, describe, lock_state
+
+if TYPE_CHECKING:
+    from qcsane.studies.subject import Subject
 
 STATE = "trial.json"
 STATUSES = ("done", "running", "failed", "pending")
@@ -268,20 +271,23 @@ def _robustness(run_dir: Path, params: dict[str, Any]) -> None:
     run_robustness(run_dir, grid_params(**params), workers=1, show_progress=False)
 
 
+def _subject(run_dir: Path, params: dict[str, Any]) -> Subject:
+    """The run's model_{best,last}.pt, its selected agent, results into the run directory."""
+    from qcsane.studies.subject import Subject
+
+    return Subject.load(run_dir / f"model_{params['model']}.pt", run_dir)
+
+
 def _attack(run_dir: Path, params: dict[str, Any]) -> None:
-    from qcsane.model import Model
     from qcsane.studies.attacks import run_attack
 
-    path = run_dir / f"model_{params['model']}.pt"
-    run_attack(Model.load(path, device="cpu"), path, params, run_dir)
+    run_attack(_subject(run_dir, params), params)
 
 
 def _shift(run_dir: Path, params: dict[str, Any]) -> None:
-    from qcsane.model import Model
     from qcsane.studies.shifts import run_shift
 
-    path = run_dir / f"model_{params['model']}.pt"
-    run_shift(Model.load(path, device="cpu"), path, params, run_dir)
+    run_shift(_subject(run_dir, params), params)
 
 
 STUDIES = {"evaluate": _evaluate, "robustness": _robustness, "attack": _attack, "shift": _shift}
