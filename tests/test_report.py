@@ -153,6 +153,9 @@ def test_curve_caption_claims_a_band_only_where_one_is_drawn(tmp_path) -> None:
     caption = curve_panels(only_sac, tmp_path / "b.png", "y")
     assert "band" not in caption and "no interval" in caption
     assert (tmp_path / "b.png").read_bytes()[:4] == PNG
+    undefined = [{**r, "mean": float("nan"), "ci_low": float("nan"), "ci_high": float("nan")} for r in only_sac]
+    caption = curve_panels([r for r in rows if r["variant"] == "qc-sane"] + undefined, tmp_path / "c.png", "y")
+    assert "not defined for sac (no value in any run)" in caption and "none for sac" not in caption
 
 
 @pytest.mark.slow

@@ -139,20 +139,26 @@ def curve_panels(rows: list[dict], path: str | Path, ylabel: str, title: str = "
     """One panel per environment, one line per variant (mean over seeds) with its 95% bootstrap band.
 
     Writes the figure and returns its caption, which claims a band only where one is drawn
-    (a group needs 3 seeds for one). Lines have markers, so a single epoch still shows.
+    (a group needs 3 seeds for one) and names the variants for which the metric has no value
+    (they get no line). Lines have markers, so a single epoch still shows.
     """
     from qcsane.files import atomic_write
 
     plt = _pyplot()
     envs = list(dict.fromkeys(r["env"] for r in rows))
     fig, axes = plt.subplots(1, len(envs), figsize=(5.2 * len(envs), 3.8), squeeze=False, constrained_layout=True)
-    banded, plain = [], []
+    banded, plain, undefined = [], [], []
     for ax, env in zip(axes[0], envs):
-        for variant in dict.fromkeys(r["variant"] for r in rows if r["env"] == env):
+        for i, variant in enumerate(dict.fromkeys(r["variant"] for r in rows if r["env"] == env)):
             pts = [r for r in rows if r["env"] == env and r["variant"] == variant]
             steps = np.array([r["step"] for r in pts])
             mean = np.array([r["mean"] for r in pts])
-            (line,) = ax.plot(steps, mean, marker="o", markersize=3, label=f"{variant} (n={pts[0]['seeds']})")
+            if not np.isfinite(mean).any():  # e.g. agent_diversity of a one-agent variant: no line, no legend entry
+                undefined.append(variant)
+                continue
+            color = f"C{i % 10}"  # by position, skipped variants included: a variant keeps its colour across metrics
+            label = f"{variant} (n={pts[0]['seeds']})"
+            (line,) = ax.plot(steps, mean, marker="o", markersize=3, color=color, label=label)
             low, high = np.array([r["ci_low"] for r in pts]), np.array([r["ci_high"] for r in pts])
             if np.isfinite(low).any():
                 ax.fill_between(steps, low, high, color=line.get_color(), alpha=0.2, linewidth=0)
@@ -169,8 +175,10 @@ def curve_panels(rows: list[dict], path: str | Path, ylabel: str, title: str = "
         caption += "; band: 95% bootstrap interval of the mean"
         if plain:
             caption += f" (none for {', '.join(dict.fromkeys(plain))}: fewer than 3 seeds)"
-    else:
+    elif plain:
         caption += " (no interval: fewer than 3 seeds)"
+    if undefined:
+        caption += f"; not defined for {', '.join(dict.fromkeys(undefined))} (no value in any run)"
     fig.suptitle(textwrap.fill(title or caption, 55 * len(envs)), fontsize=10)  # wrapped: one line overflowed
     atomic_write(Path(path), lambda fh: fig.savefig(fh, format="png", dpi=130))
     plt.close(fig)
