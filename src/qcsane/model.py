@@ -24,7 +24,7 @@ from qcsane import losses
 from qcsane.buffer import RunningNormalizer
 from qcsane.config import Config
 from qcsane.envs import EnvLike, SpaceSpec, spec_of
-from qcsane.errors import ModelError
+from qcsane.errors import ModelError, StudyError
 from qcsane.files import atomic_write_bytes
 from qcsane.nn.actors import Actor, MLPActor, SpikingActor
 from qcsane.nn.critics import CriticEnsemble
@@ -115,6 +115,13 @@ class Model:
     def selected(self, agent: int) -> None:
         self._selected = int(agent)
         self._selected_index.fill_(self._selected)
+
+    def agent(self, agent: int | None = None) -> int:
+        """``agent``, or the selected one when None; refused (one line) when it is not one of this model's."""
+        agent = self._selected if agent is None else agent
+        if not 0 <= agent < self.config.n_agents:
+            raise StudyError(f"--agent must be in 0..{self.config.n_agents - 1}, got {agent}")
+        return agent
 
     def _build_optimizers(self) -> None:
         c = self.config

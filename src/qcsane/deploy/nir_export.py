@@ -48,9 +48,7 @@ DT = 1e-4
 def _spiking_arrays(model: Model, member: int) -> SpikingArrays:
     if model.config.actor != "spiking":
         raise StudyError("NIR export needs a spiking actor (this model's actor is an MLP)")
-    if not 0 <= member < model.config.n_agents:
-        raise StudyError(f"--agent must be in 0..{model.config.n_agents - 1}, got {member}")
-    params = model.actor.numpy_policy(member).params
+    params = model.actor.numpy_policy(model.agent(member)).params
     assert isinstance(params, SpikingArrays)
     return params
 

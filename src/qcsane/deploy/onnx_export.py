@@ -34,7 +34,6 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from qcsane.buffer import z_score
-from qcsane.errors import StudyError
 from qcsane.fast.numpy_policy import SpikingArrays
 from qcsane.files import atomic_write_bytes
 from qcsane.model import Model
@@ -133,9 +132,7 @@ def export_onnx(model: Model, path: str | Path, member: int | None = None) -> Pa
     """Write the acting graph of agent ``member`` (default: the selected one) to ``path``: one file, atomically."""
     import onnx
 
-    member = model.selected if member is None else member
-    if not 0 <= member < model.config.n_agents:
-        raise StudyError(f"--agent must be in 0..{model.config.n_agents - 1}, got {member}")
+    member = model.agent(member)
     graph = ActingGraph(model, member).eval()
     dummy = torch.zeros(2, model.spec.obs_dim)
     with tempfile.TemporaryDirectory() as scratch, contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():

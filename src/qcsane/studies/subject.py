@@ -7,7 +7,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from qcsane.errors import StudyError
 from qcsane.model import Model
 
 
@@ -26,7 +25,4 @@ class Subject:
     def load(cls, path: Path, out: Path, agent: int | None = None, context: dict[str, Any] | None = None) -> Subject:
         """Load ``path`` on the CPU; ``agent`` defaults to the model's selected agent."""
         model = Model.load(path, device="cpu")
-        agent = model.selected if agent is None else agent
-        if not 0 <= agent < model.config.n_agents:
-            raise StudyError(f"--agent must be in 0..{model.config.n_agents - 1}, got {agent}")
-        return cls(model, Path(path), Path(out), agent, dict(context or {}))
+        return cls(model, Path(path), Path(out), model.agent(agent), dict(context or {}))
