@@ -158,10 +158,10 @@ def curve_panels(rows: list[dict], path: str | Path, ylabel: str, title: str = "
                 continue
             color = f"C{i % 10}"  # by position, skipped variants included: a variant keeps its colour across metrics
             label = f"{variant} (n={pts[0]['seeds']})"
-            (line,) = ax.plot(steps, mean, marker="o", markersize=3, color=color, label=label)
+            ax.plot(steps, mean, marker="o", markersize=3, color=color, label=label)
             low, high = np.array([r["ci_low"] for r in pts]), np.array([r["ci_high"] for r in pts])
             if np.isfinite(low).any():
-                ax.fill_between(steps, low, high, color=line.get_color(), alpha=0.2, linewidth=0)
+                ax.fill_between(steps, low, high, color=color, alpha=0.2, linewidth=0)
                 banded.append(variant)
             else:
                 plain.append(variant)
