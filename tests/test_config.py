@@ -29,7 +29,11 @@ def test_every_field_has_a_docstring() -> None:
 
 def test_presets() -> None:
     fig4 = {"qc-sane", "popsan", "popsan-selu", "popsan-quantile", "popsan-ensemble", "sac"}
-    assert set(PRESETS) == fig4 | {"qc-sane-per-head", "qc-sane-alpha", "qc-sane-mse"}
+    tqc = {"popsan-tqc", "popsan-tqc-nodrop", "qc-sane-tqc"}
+    assert set(PRESETS) == fig4 | {"qc-sane-per-head", "qc-sane-alpha", "qc-sane-mse"} | tqc
+    assert Config.preset("qc-sane-tqc") == Config(critic_loss="tqc", drop_per_net=2)
+    assert Config.preset("popsan-tqc-nodrop") == Config.preset("popsan", critic_loss="tqc", drop_per_net=0)
+    assert Config.preset("popsan-tqc").tqc_quantiles == 25  # sb3-contrib's TQC defaults: 25 atoms, 2 dropped
     assert Config.preset("qc-sane-per-head") == Config(critic_loss="quantile_per_head")
     assert Config.preset("qc-sane-alpha") == Config(alpha_auto=True)
     assert Config.preset("qc-sane-mse") == Config(critic_loss="mse")

@@ -107,7 +107,9 @@ def test_extends_and_smoke_forms(tmp_path) -> None:
         load_spec(tmp_path / "loop.yaml")
 
 
-@pytest.mark.parametrize("name", ["fig4", "fig5", "table2", "table3", "hopper"])
+@pytest.mark.parametrize(
+    "name", ["fig4", "fig5", "table2", "table3", "hopper", "ablation", "ablation-tqc", "halfcheetah", "halfcheetah-100k"]
+)
 def test_the_paper_specs_parse_with_the_paper_budgets(name) -> None:
     spec = load_spec(EXPERIMENTS / f"{name}.yaml")
     trials = spec.trials()
@@ -121,7 +123,21 @@ def test_the_paper_specs_parse_with_the_paper_budgets(name) -> None:
     if name == "table3":
         assert [t.config["n_agents"] for t in trials] == [2, 3, 4]
         assert all(t.config["quantiles"] == [0.1, 0.5, 0.9] for t in trials)
-    assert all(t.total_steps <= 500 for t in load_spec(EXPERIMENTS / f"{name}.yaml", smoke=True).trials())
+    if name == "halfcheetah":  # Table I's schedule, seed-major: every partial state is a complete comparison
+        assert len(trials) == 6 * 4 and all(t.total_steps == 50_000 for t in trials) and spec.snapshots
+        assert [t.config["seed"] for t in trials[:6]] == [0] * 6 and len({t.variant for t in trials[:6]}) == 6
+        assert all(
+            (c["steps_per_epoch"], c["start_steps"], c["update_every"], c["num_test_episodes"]) == (10_000, 10_000, 50, 10)
+            for c in (t.config for t in trials)
+        )
+    if name == "halfcheetah-100k":  # the same trial directories, a larger budget
+        parent = {t.dir for t in load_spec(EXPERIMENTS / "halfcheetah.yaml").trials()}
+        assert len(trials) == 4 * 4 and all(t.total_steps == 100_000 and t.dir in parent for t in trials)
+    if name == "ablation-tqc":
+        assert {t.config["critic_loss"] for t in trials} == {"tqc"} and len(trials) == 3 * 4
+        assert sorted({t.config["drop_per_net"] for t in trials}) == [0, 2]
+    limit = 600 if name == "halfcheetah-100k" else 500
+    assert all(t.total_steps <= limit for t in load_spec(EXPERIMENTS / f"{name}.yaml", smoke=True).trials())
 
 
 # ---------------------------------------------------------------------- running

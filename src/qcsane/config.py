@@ -239,4 +239,11 @@ PRESETS: dict[str, dict[str, Any]] = {
     # QC_SANE without its quantile critic (PopSAN + SELU + ensemble): the leave-one-out test of the
     # add-on that the single add-ons implicate (docs/results/ablation.md).
     "qc-sane-mse": dict(actor="spiking", activation="selu", critic_loss="mse", n_agents=3),
+    # The quantile mechanism (issue: the paper's claims tested): TQC's mean-consistent quantiles
+    # (25 atoms per critic, sb3-contrib's defaults) in place of eq. 2-3. drop_per_net 2 is TQC's
+    # truncation; 0 keeps every atom (a distributional critic with no overestimation control).
+    "popsan-tqc": dict(actor="spiking", activation="relu", critic_loss="tqc", n_agents=1, drop_per_net=2),
+    "popsan-tqc-nodrop": dict(actor="spiking", activation="relu", critic_loss="tqc", n_agents=1, drop_per_net=0),
+    # QC_SANE with TQC's critic: the paper's stated future work.
+    "qc-sane-tqc": dict(actor="spiking", activation="selu", critic_loss="tqc", n_agents=3, drop_per_net=2),
 }

@@ -76,7 +76,12 @@ def critic_loss(heads: Tensor, target: Tensor, loss: str, kappa: Tensor | None =
 def quantile_huber(heads: Tensor, target_atoms: Tensor, kappa_huber: float = 1.0) -> Tensor:
     """TQC's quantile Huber loss: every head against every kept target atom.
 
-    Averaged over batch, heads and atoms per critic, summed over critics (Kuznetsov et al. 2020).
+    Averaged over batch, heads and atoms per critic, summed over critics. The sum is the TQC
+    paper's (Kuznetsov et al. 2020): each critic minimises its own loss J(psi_n), and a critic's
+    parameters get gradient from its term alone. sb3-contrib averages over critics instead,
+    which scales each critic's gradient by 1/m; Adam's step is invariant to that scale (up to
+    its eps), so the two train the same critics. Summing also matches how the MSE and quantile
+    losses here (and SAC's published code) add the critics' losses.
     """
     m, B, c = heads.shape
     delta = target_atoms[None, :, None, :] - heads.unsqueeze(-1)  # [m, B, c, atoms]
