@@ -23,7 +23,8 @@ def fake_run(folder: Path, variant: str, seed: int, returns: list[float], heldou
     """A run directory whose held-out returns are ``returns`` and whose published ones are 5 more."""
     folder.mkdir(parents=True)
     cfg = Config.preset(variant, seed=seed, **config).to_dict()
-    (folder / "config.json").write_text(json.dumps({"config": cfg, "env": {"env_id": "Hopper-v5"}}))
+    info = {"config": cfg, "env": {"env_id": "Hopper-v5"}, "git_commit": "abc1234" + "0" * 33}
+    (folder / "config.json").write_text(json.dumps(info))
     rows = [
         {"step": 100 * (i + 1), "time_s": 60.0 * (i + 1), "eval_return_selected": r + 5, "selected_agent": 0}
         | ({"eval_return_heldout": r} if heldout else {})
@@ -47,7 +48,11 @@ def test_statistics_over_seeds(sweep) -> None:
     s = aggregate.summary(FINAL["qc-sane"])
     assert s["mean"] == pytest.approx(26.5) and s["std"] == pytest.approx(np.std(FINAL["qc-sane"]))
     assert s["iqm"] == pytest.approx(2.5)  # the middle two of four: robust to the outlier
-    assert s["ci_low"] <= s["mean"] <= s["ci_high"] and s["iqm_low"] <= s["iqm"] <= s["iqm_high"]
+    assert s["ci_low"] <= s["mean"] <= s["ci_high"]
+    # with 4 runs a percentile bootstrap of the IQM is the range: the range is what is reported, and named
+    assert (s["iqm_low"], s["iqm_high"], s["iqm_interval"]) == (1.0, 100.0, "range")
+    five = aggregate.summary([1.0, 2.0, 3.0, 4.0, 100.0])
+    assert five["iqm_interval"] == "bootstrap" and 1.0 <= five["iqm_low"] <= five["iqm"] <= five["iqm_high"] < 100.0
     assert np.isnan(aggregate.summary(FINAL["sac"])["iqm"]) and np.isnan(aggregate.summary([1.0, 2.0])["ci_low"])
     rows = aggregate.curves(runs)
     last = [r for r in rows if r["variant"] == "qc-sane" and r["step"] == 200][0]
@@ -83,7 +88,8 @@ def test_report_tables_curves_and_sensitivity(sweep) -> None:
     path = build_report(sweep)
     text = path.read_text()
     assert "| Hopper-v5 | qc-sane | 4 | 200 | 26.5 ± 42.4 |" in text and "n/a (n < 4)" in text
-    assert "| 2.5 [" in text  # the IQM column of qc-sane
+    assert "| 2.5 (range 1.0 to 100.0) |" in text  # the IQM column of qc-sane: 4 seeds, the range
+    assert "commits (runs)" in text and "| abc1234 |" in text  # every run's recorded commit
     assert "sensitivity to quantiles" in text
     cell = [r for r in read_csv(next(sweep.glob("sensitivity_*")) / "sensitivity.csv") if r["dim"] == "1"][0]
     assert float(cell["mean"]) == pytest.approx(150.0 - 1 - float(cell["sigma"])) and float(cell["std"]) == 50.0
@@ -132,11 +138,32 @@ def test_probability_of_improvement_and_steps_to_a_target(sweep) -> None:
     qc = next(r for r in read_csv(sweep / "returns.csv") if r["variant"] == "qc-sane")
     # finals 1, 2, 3, 100 against 10, 20: only 100 beats them
     assert float(qc["poi"]) == pytest.approx(2 / 8) and "P(final > sac)" in text
-    assert "| 0.25 (4 x 2 runs: no interval) |" in text  # sac has 2 seeds: too few to resample
+    assert "| 0.25 (4 x 2 runs: no interval), p = 0.533 |" in text  # sac has 2 seeds: too few to resample
+    assert float(qc["poi_p"]) == pytest.approx(8 / 15)  # 15 relabellings of 6 runs into 4 and 2
+
     # held-out returns per seed [final / 2, final] at steps 100, 200: only seed 3 reaches 10, at step 100
     assert "| never, never, never, 100 |" in text and "first step >= 10" in text
     with pytest.raises(aggregate.StudyError, match="--baseline 'nope' is not a variant"):
         build_report(sweep, baseline="nope")
+
+def test_the_permutation_p_is_exact_and_bounds_what_a_probability_of_one_says() -> None:
+    # 4 against 4, fully separated: P = 1, and of the 70 relabellings 2 are as extreme (this one and its mirror)
+    assert aggregate.permutation_p(np.arange(4.0) + 10, np.arange(4.0)) == pytest.approx(2 / 70)
+    assert aggregate.permutation_p(np.arange(4.0), np.arange(4.0) + 10) == pytest.approx(2 / 70)
+    assert aggregate.permutation_p(np.ones(3), np.ones(3)) == 1.0  # identical groups: nothing is extreme
+    # against a brute-force count over the relabellings of a tied sample
+    x, y = np.array([1.0, 2.0, 2.0, 5.0]), np.array([2.0, 3.0, 0.0])
+    import itertools
+
+    pooled, obs = np.concatenate([x, y]), abs(aggregate.probability_of_improvement(x, y) - 0.5)
+    hits = [
+        abs(aggregate.probability_of_improvement(pooled[list(c)], np.delete(pooled, list(c))) - 0.5) >= obs - 1e-12
+        for c in itertools.combinations(range(7), 4)
+    ]
+    assert aggregate.permutation_p(x, y) == pytest.approx(np.mean(hits))
+    rng = np.random.default_rng(1)  # too many relabellings to enumerate: a Monte-Carlo estimate of the same p
+    big_x, big_y = rng.normal(0.3, 1, 30), rng.normal(0, 1, 30)
+    assert 0 < aggregate.permutation_p(big_x, big_y) < 1
 
 
 def test_curve_caption_claims_a_band_only_where_one_is_drawn(tmp_path) -> None:

@@ -6,10 +6,14 @@ environment and the seed; elsewhere, the folder's name without its ``-seed<N>`` 
 
 Statistics over seeds (``n`` runs of one group): mean and (population) standard deviation;
 the 95% interval of the mean by the percentile bootstrap (from 3 runs up); the interquartile mean (IQM:
-the mean of the middle 50% of runs, Agarwal et al. 2021's robust aggregate) with its
-bootstrap interval, reported only from 4 runs up (below that it is the plain mean); the
+the mean of the middle 50% of runs, Agarwal et al. 2021's robust aggregate), reported from 4 runs
+up, with its bootstrap interval from 5 runs up; with 4 runs the percentile bootstrap of an IQM
+spans the range of the runs, so the range is reported and called the range; the
 probability of improvement P(X > Y) of one group over another (Agarwal et al. 2021: over
-every pair of runs, ties count half) with an interval that resamples each group's runs.
+every pair of runs, ties count half) with an interval that resamples each group's runs and
+the exact two-sided permutation p of the null "both groups' runs come from one distribution"
+(every relabelling of the pooled runs; with 4 runs against 4 the smallest p is 2/70 = 0.029,
+so a P of 1.00 says no more than that).
 
 Metrics: ``heldout`` (``eval_return_heldout``, the selected agent on reset seeds no agent was
 selected on: the default for comparing variants) or ``published`` (``eval_return_selected``,
@@ -52,6 +56,10 @@ def metric_label(column: str) -> str:
 
 MIN_CI_RUNS = 3
 MIN_IQM_RUNS = 4
+MIN_IQM_INTERVAL_RUNS = 5
+"""Below this the IQM's percentile-bootstrap interval is the range of the runs: reported as the range."""
+EXACT_PERMUTATIONS = 200_000
+"""Relabellings enumerated exactly up to this many; above, a Monte-Carlo estimate from as many."""
 
 
 @dataclass(frozen=True)
@@ -64,6 +72,8 @@ class Run:
     """variant[/field=value...]: what the seeds of a curve share."""
     seed: int
     rows: tuple[dict[str, Any], ...]
+    commits: tuple[str, ...] = ()
+    """The source commits the run trained on (where it began, and its last checkpoint's, if kept)."""
 
 
 def find_runs(root: str | Path) -> list[Run]:
@@ -85,10 +95,21 @@ def find_runs(root: str | Path) -> list[Run]:
         else:
             group = re.sub(r"-seed\d+$", "", folder.name)
         typed = tuple({k: _number(v) for k, v in r.items()} for r in rows)
-        runs.append(Run(folder, info["env"]["env_id"], group, int(info["config"]["seed"]), typed))
+        seed = int(info["config"]["seed"])
+        runs.append(Run(folder, info["env"]["env_id"], group, seed, typed, _commits(folder, info)))
     if not runs:
         raise StudyError(f"no runs (config.json with metrics.csv) under {root}")
     return runs
+
+
+def _commits(folder: Path, info: dict[str, Any]) -> tuple[str, ...]:
+    """config.json's commit (training began there) and the last checkpoint's (a resume may be later)."""
+    found = [info.get("git_commit")]
+    try:
+        found.append(json.loads((folder / "checkpoint.json").read_text()).get("git_commit"))
+    except (OSError, ValueError, AttributeError):
+        pass  # the small files of a finished study keep no checkpoint
+    return tuple(dict.fromkeys(c for c in found if isinstance(c, str) and c))
 
 
 def _number(value: str) -> Any:
@@ -137,6 +158,33 @@ def probability_of_improvement(x: np.ndarray, y: np.ndarray) -> float:
     return float(((x > y) + 0.5 * (x == y)).mean())
 
 
+def permutation_p(x: np.ndarray, y: np.ndarray, seed: int = 0) -> float:
+    """Two-sided permutation p of P(X > Y): the share of relabellings of the pooled runs whose
+    P(X' > Y') is at least as far from 1/2 as the observed one (exact when there are at most
+    EXACT_PERMUTATIONS relabellings, else a Monte-Carlo estimate counting the observed labelling)."""
+    import itertools
+    from math import comb
+
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    if not len(x) or not len(y):
+        return float("nan")
+    pooled, n = np.concatenate([x, y]), len(x)
+    observed = abs(probability_of_improvement(x, y) - 0.5) - 1e-12
+    if comb(len(pooled), n) <= EXACT_PERMUTATIONS:
+        picks: Any = (list(c) for c in itertools.combinations(range(len(pooled)), n))
+        count = total = 0
+    else:
+        rng = np.random.default_rng(seed)
+        picks = (rng.permutation(len(pooled))[:n] for _ in range(EXACT_PERMUTATIONS))
+        count = total = 1  # the observed labelling is one of them (Phipson and Smyth 2010)
+    for pick in picks:
+        mask = np.zeros(len(pooled), dtype=bool)
+        mask[pick] = True
+        count += abs(probability_of_improvement(pooled[mask], pooled[~mask]) - 0.5) >= observed
+        total += 1
+    return count / total
+
+
 def improvement_interval(x: np.ndarray, y: np.ndarray, seed: int = 0, level: float = 0.95) -> tuple[float, float]:
     """Percentile-bootstrap interval of P(X > Y), resampling the runs of X and of Y independently."""
     x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
@@ -170,15 +218,22 @@ def require_metric(runs: list[Run], metric: str) -> None:
 
 
 def summary(values: list[float]) -> dict[str, float]:
-    """Mean, std, 95% bootstrap interval of the mean, IQM and its interval (NaN below MIN_IQM_RUNS)."""
+    """Mean, std, 95% bootstrap interval of the mean, IQM and its interval (NaN below MIN_IQM_RUNS).
+
+    ``iqm_interval`` says what ``iqm_low``/``iqm_high`` are: ``bootstrap`` (from
+    MIN_IQM_INTERVAL_RUNS runs), ``range`` (the runs' min and max, below that) or ``none``.
+    """
     x = np.asarray(values, dtype=float)
-    out = {"n": len(x), "mean": float(x.mean()), "std": float(x.std())}
+    out: dict[str, Any] = {"n": len(x), "mean": float(x.mean()), "std": float(x.std())}
     out["ci_low"], out["ci_high"] = (float(v) for v in bootstrap_interval(x, np.mean))
-    if len(x) >= MIN_IQM_RUNS:
+    out["iqm"] = out["iqm_low"] = out["iqm_high"] = float("nan")
+    out["iqm_interval"] = "none"
+    if len(x) >= MIN_IQM_INTERVAL_RUNS:
         out["iqm"] = iqm(x)
         out["iqm_low"], out["iqm_high"] = (float(v) for v in bootstrap_interval(x, iqm))
-    else:
-        out["iqm"] = out["iqm_low"] = out["iqm_high"] = float("nan")
+        out["iqm_interval"] = "bootstrap"
+    elif len(x) >= MIN_IQM_RUNS:
+        out.update(iqm=iqm(x), iqm_low=float(x.min()), iqm_high=float(x.max()), iqm_interval="range")
     return out
 
 

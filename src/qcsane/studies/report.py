@@ -33,8 +33,10 @@ from qcsane.studies.aggregate import (
     find_runs,
     first_step_reaching,
     grouped,
+    MIN_IQM_INTERVAL_RUNS,
     improvement_interval,
     metric_label,
+    permutation_p,
     probability_of_improvement,
     require_metric,
     summary,
@@ -59,12 +61,34 @@ def _mean_std(values: Any, std: float | None = None) -> str:
     return f"{x.mean():.1f} ± {x.std() if std is None else std:.1f}"
 
 
-def _with_interval(s: dict[str, float], key: str) -> str:
+def _with_interval(s: dict[str, Any], key: str) -> str:
     prefix = "iqm" if key == "iqm" else "ci"
     low, high = s[f"{prefix}_low"], s[f"{prefix}_high"]
     if math.isnan(low):
         return f"n/a (n < {MIN_IQM_RUNS if key == 'iqm' else MIN_CI_RUNS})"
+    if key == "iqm" and s["iqm_interval"] == "range":  # a 4-run bootstrap interval is the range: say so
+        return f"{s[key]:.1f} (range {low:.1f} to {high:.1f})"
     return f"{s[key]:.1f} [{low:.1f}, {high:.1f}]"
+
+
+def _improvement(finals: list[float], base: list[float]) -> tuple[str, dict[str, float]]:
+    """'P [95% CI], p = ...' of the variant's finals over the baseline's, and its CSV fields."""
+    x, y = np.array(finals), np.array(base)
+    poi = probability_of_improvement(x, y) if len(y) else math.nan
+    low, high = improvement_interval(x, y) if len(y) else (math.nan, math.nan)
+    p = permutation_p(x, y) if len(y) else math.nan
+    interval = f" ({len(x)} x {len(y)} runs: no interval)" if math.isnan(low) else f" [{low:.2f}, {high:.2f}]"
+    return f"{poi:.2f}{interval}, p = {p:.3f}", {"poi": poi, "poi_low": low, "poi_high": high, "poi_p": p}
+
+
+def _commits(members: list[Run]) -> tuple[str, list[str]]:
+    """The runs' commits, short, most used first ('?' for a run that recorded none)."""
+    counts: dict[str, int] = {}
+    for m in members:
+        for c in m.commits or ("?",):
+            counts[c] = counts.get(c, 0) + 1
+    ordered = sorted(counts, key=lambda c: -counts[c])
+    return ", ".join(f"{c[:7]}" + (f" ({counts[c]})" if len(ordered) > 1 else "") for c in ordered), ordered
 
 
 def _evaluated(members: list[Run]) -> str:
@@ -111,36 +135,25 @@ def returns_table(
             row.append(_pm(published))
             out.update({f"published_final_{k}": published[k] for k in ("mean", "std")})
         if baseline is not None:
-            base = [m.rows[-1][metric] for m in groups.get((env, baseline), [])]
-            poi = probability_of_improvement(np.array(finals), np.array(base)) if base else float("nan")
-            low, high = improvement_interval(np.array(finals), np.array(base)) if base else (math.nan, math.nan)
-            if group == baseline:
-                row.append("—")
-            else:
-                row.append(
-                    f"{poi:.2f}"
-                    + (
-                        f" ({len(finals)} x {len(base)} runs: no interval)"
-                        if math.isnan(low)
-                        else f" [{low:.2f}, {high:.2f}]"
-                    )
-                )
-            out.update(poi=poi, poi_low=low, poi_high=high)
+            text, fields = _improvement(finals, [m.rows[-1][metric] for m in groups.get((env, baseline), [])])
+            row.append("—" if group == baseline else text)
+            out.update(fields)
         if target is not None:
             row.append(_steps_to(members, metric, target))
             out["steps_to_target"] = [first_step_reaching(m, metric, target) for m in members]
-        row += [_evaluated(members), f"{minutes:.1f}"]
+        commits, out["commits"] = _commits(members)
+        row += [_evaluated(members), f"{minutes:.1f}", commits]
         rows.append(row)
         csv_rows.append(out)
-    header = ["env", "variant", "seeds", "steps", "final (mean ± std)", "final: mean [95% CI]"]
-    header += ["final: IQM [95% CI]", "best (mean ± std)"]
+    header = ["env", "variant", "n (seeds)", "steps", "final (mean ± std)", "final: mean [95% CI]"]
+    header += ["final: IQM [95% CI, or the range below 5 seeds]", "best (mean ± std)"]
     if metric != PUBLISHED:
         header.append("final published metric (mean ± std)")
     if baseline is not None:
-        header.append(f"P(final > {baseline}) [95% CI]")
+        header.append(f"P(final > {baseline}) [95% CI], permutation p")
     if target is not None:
         header.append(f"first step >= {target:g} (per seed)")
-    header += ["evaluate: best model (mean ± std over seeds)", "minutes/run"]
+    header += ["evaluate: best model (mean ± std over seeds)", "minutes/run", "commits (runs)"]
     return markdown_table(header, rows), csv_rows
 
 
@@ -287,13 +300,18 @@ def build_report(
         f"Compared on: **{label}** (`{metric}`). {other}"
         "Final: at the end of the last epoch; best: the best epoch; mean ± std over seeds, the 95% "
         f"percentile-bootstrap interval of the mean (from {MIN_CI_RUNS} seeds) and the interquartile mean "
-        f"(from {MIN_IQM_RUNS} seeds)"
+        f"(from {MIN_IQM_RUNS} seeds; its bootstrap interval from {MIN_IQM_INTERVAL_RUNS}, below that the "
+        "range of the runs, which is what a percentile bootstrap of so few runs gives)"
         + (
-            f"; P(final > {baseline}): the probability of improvement over {baseline} (pairs of runs)"
+            f"; P(final > {baseline}): the probability of improvement over {baseline} (pairs of runs), "
+            "its bootstrap interval and the exact two-sided permutation p of no difference (with 4 runs "
+            "against 4 the smallest possible p is 0.029)"
             if baseline
             else ""
         )
-        + ". Evaluate: the best model's deterministic episodes after training.\n",
+        + ". Evaluate: the best model's deterministic episodes after training. Commits: the source "
+        "commits the runs trained on (from each run's config.json and last checkpoint); runs of "
+        "different commits are comparable only where those commits train alike.\n",
         table,
         "\n## Learning curves\n",
         f"![curves](curves.png)\n\n{label}: {drawn}. Data: `curves.csv`.\n",
