@@ -108,7 +108,8 @@ def test_extends_and_smoke_forms(tmp_path) -> None:
 
 
 @pytest.mark.parametrize(
-    "name", ["fig4", "fig5", "table2", "table3", "hopper", "ablation", "ablation-tqc", "halfcheetah", "halfcheetah-100k"]
+    "name",
+    ["fig4", "fig5", "table2", "table3", "hopper", "ablation", "ablation-tqc", "halfcheetah", "halfcheetah-100k"],
 )
 def test_the_paper_specs_parse_with_the_paper_budgets(name) -> None:
     spec = load_spec(EXPERIMENTS / f"{name}.yaml")
@@ -126,10 +127,8 @@ def test_the_paper_specs_parse_with_the_paper_budgets(name) -> None:
     if name == "halfcheetah":  # Table I's schedule, seed-major: every partial state is a complete comparison
         assert len(trials) == 6 * 4 and all(t.total_steps == 50_000 for t in trials) and spec.snapshots
         assert [t.config["seed"] for t in trials[:6]] == [0] * 6 and len({t.variant for t in trials[:6]}) == 6
-        assert all(
-            (c["steps_per_epoch"], c["start_steps"], c["update_every"], c["num_test_episodes"]) == (10_000, 10_000, 50, 10)
-            for c in (t.config for t in trials)
-        )
+        schedule = ("steps_per_epoch", "start_steps", "update_every", "num_test_episodes")
+        assert all([t.config[k] for k in schedule] == [10_000, 10_000, 50, 10] for t in trials)
     if name == "halfcheetah-100k":  # the same trial directories, a larger budget
         parent = {t.dir for t in load_spec(EXPERIMENTS / "halfcheetah.yaml").trials()}
         assert len(trials) == 4 * 4 and all(t.total_steps == 100_000 and t.dir in parent for t in trials)

@@ -26,6 +26,7 @@ from qcsane.files import atomic_write_bytes, write_csv
 from qcsane.studies.aggregate import (
     HELDOUT,
     MIN_CI_RUNS,
+    MIN_IQM_INTERVAL_RUNS,
     MIN_IQM_RUNS,
     PUBLISHED,
     Run,
@@ -33,7 +34,6 @@ from qcsane.studies.aggregate import (
     find_runs,
     first_step_reaching,
     grouped,
-    MIN_IQM_INTERVAL_RUNS,
     improvement_interval,
     metric_label,
     permutation_p,
