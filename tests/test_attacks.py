@@ -13,7 +13,8 @@ from qcsane.cli import main
 from qcsane.errors import StudyError
 from qcsane.evaluation import Episode, run_episodes
 from qcsane.seeds import SeedStream, derive_seed
-from qcsane.studies.attacks import AttackSettings, attack_cell, model_functions, perturb, strongest
+from qcsane.studies.attack_study import strongest
+from qcsane.studies.attacks import AttackSettings, attack_cell, model_functions, perturb
 from qcsane.studies.shifts import SHIFTS, shift_cell, shift_grid, shifted
 
 W = torch.tensor([[0.5, -2.0, 1.0, -0.25]], dtype=torch.float64)  # one action, four observation dimensions
@@ -142,8 +143,13 @@ def test_bad_input_is_refused_in_one_line(tiny_agent, tmp_path, capsys) -> None:
         shift_grid(agent, "Pendulum-v1", {"mass": [0.5]}, episodes=1)
     agent.save(tmp_path / "m.pt")
     for argv, message in (
-        (["attack", str(tmp_path / "m.pt"), "--eps", "-0.1"], "--eps needs values of at least 0"),
-        (["attack", str(tmp_path / "m.pt"), "--eps", "0.1", "--steps", "0"], "--steps and --samples must be"),
+        (["attack", str(tmp_path / "m.pt"), "--eps", "-0.1"], "eps needs values of at least 0"),
+        (
+            ["attack", str(tmp_path / "m.pt"), "--eps", "0.1", "--steps", "0"],
+            "steps, samples and restarts must be at least 1",
+        ),
+        (["attack", str(tmp_path / "m.pt"), "--eps", "big"], "eps must be numbers, 'standard' or"),
+        (["attack", str(tmp_path / "m.pt"), "--eps", "standard"], "eps 'standard' has no value for"),
         (["shift", str(tmp_path / "m.pt"), "--mass", "0.5"], "needs a MuJoCo environment"),
         (["shift", str(tmp_path / "m.pt")], "give at least one shift"),
         (["attack", str(tmp_path / "m.pt"), "--agent", "1"], "--agent must be in 0..0, got 1"),
@@ -166,7 +172,84 @@ def test_attack_command_writes_a_grid_and_a_rerun_computes_only_what_is_missing(
     assert main([*base, "--method", "random", "mad", "spsa", "--eps", "0.05"]) == 0
     second = json.loads(capsys.readouterr().out)
     assert second["cells"][:3] == first["cells"]  # kept, not recomputed
-    assert [s["objective"] for s in second["strongest"]] == ["mad"] and second["strongest"][0]["gradient_free_return"]
+    assert [s["objective"] for s in second["strongest"]] == ["mad", "any"]
+    assert second["strongest"][0]["gradient_free_return"] and second["masking"][0]["gradient_budget"] == 2
+    assert all(c["changed_fraction"] is not None for c in second["cells"][1:])
+    # the cells are the model's, by content: the same file retrained in place is another model, recomputed
+    tiny_agent("qc-sane", max_ep_len=30, seed=1).save(tmp_path / "m.pt")
+    assert main([*base, "--method", "random", "mad", "spsa", "--eps", "0.05"]) == 0
+    third = json.loads(capsys.readouterr().out)
+    assert third["settings"]["model_sha256"] != second["settings"]["model_sha256"]
+    assert third["cells"][0]["returns"] != second["cells"][0]["returns"]
+
+
+def test_a_gradient_that_is_zero_everywhere_is_reported_and_random_search_beats_it() -> None:
+    """A piecewise-constant policy (as a spiking net whose perturbations flip no spike): PGD has no signal."""
+
+    def steps(z: torch.Tensor) -> torch.Tensor:
+        return torch.round(4 * z.to(torch.float64) @ W.T) / 4
+
+    z = np.random.default_rng(0).normal(size=(16, 4))
+    settings = AttackSettings(steps=5, samples=20, restarts=2)
+    pgd_stats: dict[str, float] = {}
+    rs_stats: dict[str, float] = {}
+    perturb("mad", z, 0.2, steps, None, settings, np.random.default_rng(0), pgd_stats)
+    perturb("rs", z, 0.2, steps, None, settings, np.random.default_rng(0), rs_stats)
+    assert pgd_stats["states"] == 16 and pgd_stats["zero_gradient"] == 16  # every gradient was exactly zero
+    assert "zero_gradient" not in rs_stats and rs_stats["changed"] > 12
+    assert settings.passes("mad") == 10 and settings.passes("rs") == 20 and settings.passes("spsa") == 200
+    from qcsane.studies.attack_study import masking
+
+    cells = [
+        {"method": "mad", "eps": 0.2, "mean_return": 90.0, "passes_per_action": 10, "zero_gradient_fraction": 1.0},
+        {"method": "rs", "eps": 0.2, "mean_return": 40.0, "passes_per_action": 8, "changed_fraction": 0.9},
+        {"method": "spsa", "eps": 0.2, "mean_return": 10.0, "passes_per_action": 400},  # a larger budget: not counted
+    ]
+    (check,) = masking(cells)
+    assert check["gradient_free_stronger"] and check["gradient_free_return"] == 40.0
+    assert check["zero_gradient_fraction"] == 1.0 and check["changed_fraction_rs"] == 0.9
+
+
+def test_restarts_never_do_worse_than_one_start() -> None:
+    gen = torch.Generator().manual_seed(2)
+    w1 = torch.randn(4, 32, generator=gen, dtype=torch.float64)
+
+    def bumpy(zt: torch.Tensor) -> torch.Tensor:
+        return torch.sin(3 * zt.to(torch.float64) @ w1).sum(-1, keepdim=True)
+
+    z = np.random.default_rng(4).normal(size=(32, 4))
+    clean = bumpy(torch.as_tensor(z))
+
+    def found(restarts: int) -> np.ndarray:
+        out = perturb("mad", z, 0.5, bumpy, None, AttackSettings(steps=5, restarts=restarts), np.random.default_rng(0))
+        return ((bumpy(torch.as_tensor(out)) - clean) ** 2).sum(-1).numpy()
+
+    one, four = found(1), found(4)
+    assert np.all(four >= one - 1e-12) and four.sum() > one.sum()  # the first start is the one-start run's
+
+
+def test_eps_relative_to_the_environments_standard_radius() -> None:
+    from qcsane.studies.attack_study import resolve_eps
+
+    assert resolve_eps(["standard", "0.5x", 0.2, "0.3"], "HalfCheetah-v5") == pytest.approx([0.15, 0.075, 0.2, 0.3])
+    assert resolve_eps(["standard"], "Hopper-v5") == [0.075] and resolve_eps(["2x"], "Walker2d-v5") == [0.1]
+    with pytest.raises(StudyError, match="no value for Pendulum-v1"):
+        resolve_eps(["standard"], "Pendulum-v1")
+    with pytest.raises(StudyError, match="eps must be numbers"):
+        resolve_eps(["much"], "Hopper-v5")
+
+
+def test_the_field_protocol_sets_the_defaults_and_a_flag_wins() -> None:
+    from qcsane.cli import build_parser
+    from qcsane.cli.attack import attack_params
+    from qcsane.studies.attack_study import sarsa_scan
+
+    args = build_parser().parse_args(["attack", "run", "--protocol", "field", "--episodes", "50"])
+    p = attack_params(args)
+    assert (p["steps"], p["restarts"], p["samples"], p["episodes"]) == (20, 4, 80, 50)
+    assert p["eps"] == ["0.5x", "standard", "1.5x"] and len(sarsa_scan(p)) == 4
+    quick = attack_params(build_parser().parse_args(["attack", "run", "--sarsa-eps", "0.05"]))
+    assert quick["sarsa_eps"] == 0.05 and quick["restarts"] == 1 and len(sarsa_scan(quick)) == 1
 
 
 def test_strongest_takes_the_lower_return_of_each_pair() -> None:
@@ -179,6 +262,7 @@ def test_strongest_takes_the_lower_return_of_each_pair() -> None:
     assert [(s["objective"], s["method"], s["mean_return"]) for s in out] == [
         ("mad", "spsa", 30.0),
         ("critic", "critic", 70.0),
+        ("any", "spsa", 30.0),  # the strongest of the whole grid
     ]
     assert out[0]["gradient_return"] == 50.0 and out[0]["gradient_free_return"] == 30.0
 
@@ -209,7 +293,7 @@ def test_a_sweep_runs_attacks_and_shifts_after_training(tmp_path, tiny_spec) -> 
     assert main(["shift", str(run), *match, "--mass", "0.5", "--json"]) == 0
     matched = json.loads((run / "matched" / "attack.json").read_text())
     lowest = min(float(r["eval_return_heldout"]) for r in csv.DictReader((run / "metrics.csv").open()))
-    assert matched["matched"]["eval_return_heldout"] == lowest and "models/model_" in matched["settings"]["model"]
+    assert matched["matched"]["eval_return_heldout"] == lowest and "models/model_" in matched["model"]
     assert json.loads((run / "matched" / "shift.json").read_text())["matched"] == matched["matched"]
     report = build_report(spec.out).read_text()
     assert "### At matched quality" in report
@@ -220,8 +304,11 @@ def test_a_sweep_runs_attacks_and_shifts_after_training(tmp_path, tiny_spec) -> 
     bad = {"attack": {"eps": [-1.0]}}
     (tmp_path / "bad").mkdir()
     tiny_spec(tmp_path / "bad", grid={"variant": ["sac"], "seed": [0]}, studies=bad)
-    with pytest.raises(SpecError, match="studies.attack: --eps needs values of at least 0"):
+    with pytest.raises(SpecError, match="studies.attack: eps needs values of at least 0"):
         load_spec(tmp_path / "bad" / "sweep.yaml")
+    tiny_spec(tmp_path / "bad", grid={"variant": ["sac"], "seed": [0]}, studies={"attack": {"eps": ["standard"]}})
+    with pytest.raises(SpecError, match="studies.attack: eps 'standard' has no value for InvertedPendulum-v5"):
+        load_spec(tmp_path / "bad" / "sweep.yaml")  # before any trial trains, not after
 
 
 def test_the_matched_snapshot_is_the_one_nearest_the_target(tmp_path) -> None:

@@ -94,5 +94,13 @@ def test_the_sarsa_attack_on_a_model_and_its_reuse(tmp_path, capsys, tiny_agent)
     again = {c["method"]: c for c in json.loads(capsys.readouterr().out)["cells"]}
     assert again["sarsa"]["sarsa"]["settings"]["iterations"] == 30  # other settings: refitted, recomputed
     assert again["clean"] == cells["clean"]
+    # a scan: one cell per (eps, reg) pair, each with its own fit and convergence check
+    scan = ["--sarsa-eps", "0.02", "0.05", "--sarsa-reg", "0.1"]
+    assert main([*base, *small, *scan, "--method", "sarsa", "mad", "--eps", "0.05"]) == 0
+    scanned = {c["method"]: c for c in json.loads(capsys.readouterr().out)["cells"]}
+    assert set(scanned) == {"clean", "sarsa:0.02:0.1", "sarsa:0.05:0.1", "mad"}
+    fits = [scanned[m]["sarsa"] for m in ("sarsa:0.02:0.1", "sarsa:0.05:0.1")]
+    assert [f["settings"]["action_eps"] for f in fits] == [0.02, 0.05]
+    assert all(isinstance(f["converged"], bool) and f["td_drift"] >= 0 and f["value_error"] >= 0 for f in fits)
     assert main([*base, "--method", "sarsa", "--eps", "0.05", "--sarsa-reg", "-1"]) == 2
     assert "--sarsa-eps and --sarsa-reg must be at least 0" in capsys.readouterr().err

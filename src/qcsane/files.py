@@ -17,6 +17,7 @@ tests patch these two to stop a process at each write point in turn.
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
 import json
 import os
@@ -146,6 +147,15 @@ def earlier_cells(path: Path, same: Callable[[dict[str, Any]], bool]) -> list[di
         return []
     previous = json.loads(path.read_text())
     return list(previous["cells"]) if same(previous) else []
+
+
+def file_sha256(path: Path) -> str:
+    """The SHA-256 of a file's content: its identity for caches (a path can hold another model tomorrow)."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def json_bytes(obj: Any) -> bytes:

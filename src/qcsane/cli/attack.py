@@ -14,9 +14,12 @@ if TYPE_CHECKING:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from qcsane.studies.attack_study import STANDARD_EPS
     from qcsane.studies.attacks import METHODS, OBJECTIVES
     from qcsane.studies.defaults import ATTACK, SHIFT
     from qcsane.studies.shifts import SHIFTS
+
+    standard = ", ".join(f"{k} {v:g}" for k, v in STANDARD_EPS.items())
 
     p = sub.add_parser(
         "attack",
@@ -29,26 +32,34 @@ def register(sub: argparse._SubParsersAction) -> None:
         "Writes attack.json and attack.png; a rerun with the same settings computes only missing cells.",
     )
     p.add_argument("target", help="run directory (its model_best.pt) or model file")
-    p.add_argument("--method", nargs="+", choices=METHODS, default=ATTACK["methods"], help="attacks (default all)")
     p.add_argument(
-        "--eps", nargs="+", type=float, default=ATTACK["eps"], help="ball radii, normalised units (%(default)s)"
+        "--protocol",
+        choices=("default", "field"),
+        default="default",
+        help="the defaults of the flags below: qcsane's quick grid, or the SA-DDPG / ATLA protocol (the env's "
+        "standard eps with 0.5x and 1.5x, 20 episodes, PGD 20 steps x 4 restarts, rs 80 samples, robust Sarsa "
+        "scanned over 2 x 2 regularisers); a flag given explicitly wins",
     )
-    p.add_argument("--steps", type=int, default=ATTACK["steps"], help="steps of mad, critic, spsa (%(default)s)")
-    p.add_argument("--samples", type=int, default=ATTACK["samples"], help="rs candidates; spsa probes (%(default)s)")
-    p.add_argument("--objective", choices=OBJECTIVES, default=ATTACK["objective"], help="rs and spsa's (%(default)s)")
-    p.add_argument("--episodes", type=int, default=ATTACK["episodes"], help="episodes per cell (%(default)s)")
-    p.add_argument("--seed", type=int, default=ATTACK["seed"], help="reset and attacker seeds (%(default)s)")
-    sarsa = p.add_argument_group("robust Sarsa (method sarsa, objective sarsa)")
+    p.add_argument("--method", nargs="+", choices=METHODS, help="attacks (default all)")
+    p.add_argument(
+        "--eps",
+        nargs="+",
+        help=f"ball radii, normalised units: numbers, 'standard' (the env's: {standard}) or '<k>x' (k times it); "
+        f"default {' '.join(map(str, ATTACK['eps']))}",
+    )
+    p.add_argument("--steps", type=int, help=f"steps of mad, critic, sarsa, spsa ({ATTACK['steps']})")
+    p.add_argument("--restarts", type=int, help=f"random starts of mad, critic, sarsa ({ATTACK['restarts']})")
+    p.add_argument("--samples", type=int, help=f"rs candidates; spsa probes ({ATTACK['samples']})")
+    p.add_argument("--objective", choices=OBJECTIVES, help=f"rs and spsa's ({ATTACK['objective']})")
+    p.add_argument("--episodes", type=int, help=f"episodes per cell ({ATTACK['episodes']})")
+    p.add_argument("--seed", type=int, help=f"reset and attacker seeds ({ATTACK['seed']})")
+    sarsa = p.add_argument_group("robust Sarsa (method sarsa, objective sarsa); several values scan every pair")
+    sarsa.add_argument("--sarsa-episodes", type=int, help=f"episodes Q learns from ({ATTACK['sarsa_episodes']})")
+    sarsa.add_argument("--sarsa-iterations", type=int, help=f"minibatch steps ({ATTACK['sarsa_iterations']})")
     sarsa.add_argument(
-        "--sarsa-episodes", type=int, default=ATTACK["sarsa_episodes"], help="episodes Q learns from (%(default)s)"
+        "--sarsa-eps", nargs="+", type=float, help=f"regulariser's action ball / bound ({ATTACK['sarsa_eps']})"
     )
-    sarsa.add_argument(
-        "--sarsa-iterations", type=int, default=ATTACK["sarsa_iterations"], help="minibatch steps (%(default)s)"
-    )
-    sarsa.add_argument(
-        "--sarsa-eps", type=float, default=ATTACK["sarsa_eps"], help="regulariser's action ball / bound (%(default)s)"
-    )
-    sarsa.add_argument("--sarsa-reg", type=float, default=ATTACK["sarsa_reg"], help="its weight (%(default)s)")
+    sarsa.add_argument("--sarsa-reg", nargs="+", type=float, help=f"its weight ({ATTACK['sarsa_reg']})")
     _add_output_flags(p, "attack")
     p.set_defaults(func=cmd_attack)
 
@@ -104,38 +115,42 @@ def _load(args: argparse.Namespace) -> Subject:
     return subject
 
 
-def cmd_attack(args: argparse.Namespace) -> int:
-    from qcsane.studies.attacks import AttackSettings, check_attack, run_attack
-    from qcsane.studies.robust_sarsa import SarsaSettings
+def attack_params(args: argparse.Namespace) -> dict[str, Any]:
+    """The study's settings: the protocol's defaults, then the flags given."""
+    from qcsane.studies.defaults import ATTACK, ATTACK_FIELD
 
-    params = {
-        "eps": args.eps,
-        "methods": args.method,
-        "steps": args.steps,
-        "samples": args.samples,
-        "objective": args.objective,
-        "episodes": args.episodes,
-        "seed": args.seed,
-        "sarsa_episodes": args.sarsa_episodes,
-        "sarsa_iterations": args.sarsa_iterations,
-        "sarsa_eps": args.sarsa_eps,
-        "sarsa_reg": args.sarsa_reg,
-    }
-    check_attack(args.method, args.eps, args.episodes, AttackSettings(args.steps, args.samples, args.objective))
-    SarsaSettings.from_params(params)
+    base = ATTACK_FIELD if args.protocol == "field" else ATTACK
+    flags = {"methods": args.method, "eps": args.eps, **{k: getattr(args, k, None) for k in base if k != "methods"}}
+    params = {k: base[k] if flags.get(k) is None else flags[k] for k in base if k != "model"}
+    for key in ("sarsa_eps", "sarsa_reg"):  # one value is a setting, several a scan
+        if isinstance(params[key], list) and len(params[key]) == 1:
+            params[key] = params[key][0]
+    return params
+
+
+def cmd_attack(args: argparse.Namespace) -> int:
+    from qcsane.studies.attack_study import resolve_eps, run_attack, sarsa_scan, settings_of
+    from qcsane.studies.attacks import check_attack
+
+    params = attack_params(args)
+    settings = settings_of(params)
+    check_attack(params["methods"], resolve_eps(params["eps"], None), params["episodes"], settings)
+    sarsa_scan(params)
     subject = _load(args)
     result = run_attack(subject, params)
     if args.json:
         print(json.dumps(result))
         return 0
     rows = result["cells"]
-    head = f"{subject.model.env_id}, agent {subject.agent}, {args.episodes} episodes per cell"
+    head = f"{subject.model.env_id}, agent {subject.agent}, {params['episodes']} episodes per cell"
     print(f"{head}; eps in normalised units (l_inf)")
-    print(f"  {'method':<8} {'eps':>7} {'return':>9} {'kept':>6} {'max |delta|':>11}")
+    print(f"  {'method':<16} {'eps':>7} {'return':>9} {'kept':>6} {'max |delta|':>11} {'changed':>8} {'no grad':>8}")
     for r in rows:
+        share = lambda v: "—" if v is None else f"{100 * v:.0f}%"  # noqa: E731
         print(
-            f"  {r['method']:<8} {r['eps']:>7.3f} {r['mean_return']:>9.1f} {r['kept']:>6.2f} "
-            f"{r['max_abs_perturbation']:>11.4f}"
+            f"  {r['method']:<16} {r['eps']:>7.3f} {r['mean_return']:>9.1f} {r['kept']:>6.2f} "
+            f"{r['max_abs_perturbation']:>11.4f} {share(r.get('changed_fraction')):>8} "
+            f"{share(r.get('zero_gradient_fraction')):>8}"
         )
     for s in result["strongest"]:
         free = "n/a" if s["gradient_free_return"] is None else f"{s['gradient_free_return']:.1f}"
@@ -144,11 +159,19 @@ def cmd_attack(args: argparse.Namespace) -> int:
             f"  strongest on {s['objective']} at eps {s['eps']:g}: {s['method']} ({s['mean_return']:.1f}; "
             f"gradient {grad}, gradient-free {free})"
         )
-    fit = next((r["sarsa"] for r in rows if "sarsa" in r), None)
-    if fit is not None:
+    for m in result["masking"]:
+        if m["gradient_free_stronger"]:
+            print(
+                f"  eps {m['eps']:g}: a gradient-free attack with no larger budget beat every gradient attack "
+                f"({m['gradient_free_return']:.1f} < {m['gradient_return']:.1f}): a sign of gradient masking"
+            )
+    fits = {json.dumps(r["sarsa"]["settings"]): r["sarsa"] for r in rows if "sarsa" in r}
+    for fit in fits.values():
+        setting = f"eps {fit['settings']['action_eps']:g}, reg {fit['settings']['reg']:g}"
         print(
-            f"  robust Sarsa's Q: {fit['transitions']:.0f} transitions, TD loss {fit['td_loss']:.3g}; at the episodes' "
-            f"first step Q {fit['q_start']:.1f}, discounted return obtained {fit['discounted_return_start']:.1f}"
+            f"  robust Sarsa's Q ({setting}): {fit['transitions']:.0f} transitions, TD loss {fit['td_loss']:.3g}"
+            f"{'' if fit.get('converged', True) else ' (NOT converged)'}; at the episodes' first step Q "
+            f"{fit['q_start']:.1f}, discounted return obtained {fit['discounted_return_start']:.1f}"
         )
     print(f"wrote {subject.out / 'attack.json'} and {subject.out / 'attack.png'}")
     return 0

@@ -15,7 +15,8 @@ from typing import Any
 import numpy as np
 
 from qcsane.studies.aggregate import Run, grouped
-from qcsane.studies.attacks import GRADIENT_FREE, METHODS
+from qcsane.studies.attack_study import masking
+from qcsane.studies.attacks import GRADIENT_FREE, METHODS, method_of
 from qcsane.studies.matched import MATCHED
 from qcsane.studies.shifts import shift_label
 from qcsane.studies.tables import markdown_table
@@ -26,8 +27,10 @@ def _strongest_by_eps(cells: list[dict[str, Any]]) -> dict[float, dict[str, Any]
     for eps in sorted({c["eps"] for c in cells if c["eps"] > 0}):
         at = [c for c in cells if c["eps"] == eps]
         worst = min(at, key=lambda c: c["mean_return"])
-        gradient = min((c["mean_return"] for c in at if c["method"] not in GRADIENT_FREE | {"random"}), default=None)
-        free = min((c["mean_return"] for c in at if c["method"] in GRADIENT_FREE), default=None)
+        gradient = min(
+            (c["mean_return"] for c in at if method_of(c["method"]) not in GRADIENT_FREE | {"random"}), default=None
+        )
+        free = min((c["mean_return"] for c in at if method_of(c["method"]) in GRADIENT_FREE), default=None)
         out[eps] = {"return": worst["mean_return"], "method": worst["method"], "masking": None}
         if gradient is not None and free is not None:
             out[eps]["masking"] = free < gradient
@@ -47,16 +50,17 @@ def attack_section(runs: list[Run], folder: Path) -> str:
         title = f"{env}: " + ("strongest attack per eps" if method == STRONGEST else f"the {method} attack")
         return_lines(points, "variant", "eps", xlabel, title, folder / f"{name}.png", ylabel)
         text += f"![{title}]({name}.png)\n\n"
-    header = ["env", "variant", "seeds", "clean return"] + [
-        f"eps {e:g}: strongest (kept; method; masking)" for e in eps_all
+    header = ["env", "variant", "seeds", "clean return (median)"] + [
+        f"eps {e:g}: strongest, median model (mean; kept; method; masking)" for e in eps_all
     ]
     intro = (
         "The strongest attack per eps: the lowest mean return over every method the run has (random, mad, critic, "
-        "sarsa, rs, spsa) of each seed's model, averaged over seeds; kept = that return / the clean return; "
+        "sarsa and each setting of a robust Sarsa scan, rs, spsa) of each seed's model; the median over seeds (the "
+        "median model, SA-DDPG's convention), the mean beside it; kept = the median / the median clean return; "
         "'gradient-free stronger' counts the seeds where a gradient-free attack beat every gradient attack (a sign "
         "of gradient masking). Settings in each run's attack.json.\n\n"
     )
-    out = intro + markdown_table(header, best) + "\n" + text
+    out = intro + markdown_table(header, best) + "\n" + text + masking_section(runs, "attack.json")
     matched, _, eps_matched = _attack_rows(runs, f"{MATCHED}/attack.json", with_step=True)
     if matched:
         header = ["env", "variant", "seeds", "target", "snapshot steps", "clean return"] + [
@@ -93,7 +97,7 @@ def _attack_rows(
             matched = [r.get("matched", {}) for r in results]
             row.append(", ".join(sorted({f"{m['target']:g}" for m in matched if "target" in m})))
             row.append(", ".join(str(m.get("step")) for m in matched))
-        row.append(f"{clean.mean():.1f}")
+        row.append(f"{np.median(clean):.1f}")
         have = [{(c["method"], c["eps"]) for c in r["cells"]} for r in results]
         for method in (m for m in METHODS if all((m, e) in h for h in have for e in eps_all)):
             points = lines.setdefault((env, method), [])
@@ -107,13 +111,49 @@ def _attack_rows(
             values = np.array([s[eps]["return"] for s in strongest[(env, group)]])
             methods = ", ".join(sorted({s[eps]["method"] for s in strongest[(env, group)]}))
             masked = sum(bool(s[eps]["masking"]) for s in strongest[(env, group)])
-            kept = values.mean() / clean.mean() if clean.mean() > 0 else float("nan")
+            kept = np.median(values) / np.median(clean) if np.median(clean) > 0 else float("nan")
             row.append(
-                f"{values.mean():.1f} ({100 * kept:.0f}%; {methods}; gradient-free stronger: {masked}/{len(results)})"
+                f"{np.median(values):.1f} ({values.mean():.1f}; {100 * kept:.0f}%; {methods}; "
+                f"gradient-free stronger: {masked}/{len(results)})"
             )
             points.append({"variant": group, "eps": eps, "mean_return": values.mean(), "std_return": values.std()})
         rows.append(row)
     return rows, dict(sorted(lines.items(), key=lambda kv: (kv[0][0], kv[0][1] != STRONGEST))), eps_all
+
+
+def masking_section(runs: list[Run], name: str) -> str:
+    """Per variant and eps, the gradient-masking check of :func:`qcsane.studies.attack_study.masking`
+    over the seeds ('' when no run's grid recorded it)."""
+    rows = []
+    for (env, group), members in grouped(runs).items():
+        results = [json.loads((m.path / name).read_text()) for m in members if (m.path / name).exists()]
+        checks = [masking(r["cells"]) for r in results]
+        for eps in sorted({c["eps"] for check in checks for c in check}):
+            at = [c for check in checks for c in check if c["eps"] == eps]
+            if all(c["zero_gradient_fraction"] is None for c in at):
+                continue  # grids made before the check existed
+
+            def share(key: str, cells: list[dict[str, Any]] = at) -> str:
+                values = [c[key] for c in cells if c[key] is not None]
+                return f"{100 * np.mean(values):.0f}%" if values else "—"
+
+            stronger = [c["gradient_free_stronger"] for c in at if c["gradient_free_stronger"] is not None]
+            budgets = ", ".join(str(b) for b in sorted({c["gradient_budget"] for c in at}))
+            rows.append(
+                [env, group, len(at), f"{eps:g}", share("zero_gradient_fraction"), share("changed_fraction_mad")]
+                + [share("changed_fraction_rs"), budgets, f"{sum(stronger)}/{len(stronger)}"]
+            )
+    if not rows:
+        return ""
+    header = ["env", "variant", "seeds", "eps", "no gradient (states)", "action changed: mad", "action changed: rs"]
+    header += ["gradient budget (evaluations/action)", "gradient-free stronger at no larger budget (seeds)"]
+    return (
+        "### Gradient masking\n\nMean over seeds: the share of attacked states where every gradient of the "
+        "gradient attacks was exactly zero (the largest over mad, critic, sarsa), the share whose action mad and rs "
+        "changed, and the seeds where a gradient-free attack with no larger budget beat every gradient attack.\n\n"
+        + markdown_table(header, rows)
+        + "\n"
+    )
 
 
 def _cell(result: dict[str, Any], method: str, eps: float) -> dict[str, Any]:

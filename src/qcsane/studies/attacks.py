@@ -9,8 +9,8 @@ Methods (``METHODS``), each a search for delta in the ball that maximises an obj
 
 * ``random``: one delta uniform in the ball per step (no objective; the floor any attack must beat);
 * ``mad``: maximal action difference, ||pi(z + delta) - pi(z)||^2, by projected gradient
-  ascent from a random point of the ball (signed steps of 2.5 eps / steps, projection onto
-  the ball, the best iterate kept);
+  ascent from ``restarts`` random points of the ball (signed steps of STEP_FACTOR eps / steps,
+  projection onto the ball, the best iterate of all kept);
 * ``critic``: the critic-guided attack (Pattanaik et al. 2018): lower the agent's own
   critics' value at the true state of the action chosen on the perturbed one,
   -min_j mean_k Q_j^k(z, pi(z + delta)), by the same projected gradient ascent;
@@ -29,13 +29,16 @@ gradient misleads the attacker (gradient masking), so each gradient attack has a
 gradient-free twin on the same objective (rs, spsa) and :func:`strongest` reports, per
 objective and eps, the lower return of the two. Cost per action: mad, critic and sarsa
 ``steps`` forward and backward passes (sarsa after its fit, once per grid); rs ``samples``
-forward passes; spsa ``steps * 2 * samples`` forward passes.
+forward passes; spsa ``steps * 2 * samples`` forward passes (:meth:`AttackSettings.passes`).
+Each cell records the share of attacked states whose action the attack changed and, for the
+gradient attacks, the share where every gradient was exactly zero (the study's masking check,
+:mod:`qcsane.studies.attack_study`, which also runs grids on a model and picks the strongest).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -45,11 +48,10 @@ from torch import Tensor
 from qcsane.envs import EnvLike, EnvSource, env_source
 from qcsane.errors import StudyError
 from qcsane.evaluation import Episode, run_episodes
-from qcsane.files import atomic_write_json, earlier_cells
 from qcsane.model import Model
 from qcsane.seeds import SeedStream, derive_seed
+from qcsane.studies.defaults import ATTACK
 from qcsane.studies.robust_sarsa import DEFAULT_SARSA, SarsaSettings, robust_sarsa_critic
-from qcsane.studies.subject import Subject
 
 METHODS = ("random", "mad", "critic", "rs", "spsa", "sarsa")  # append only: the index keys the attacker's seed
 OBJECTIVES = ("mad", "critic", "sarsa")
@@ -64,23 +66,44 @@ Objective = Callable[[Tensor], Tensor]  # z~ [B, obs] -> what the attacker maxim
 class AttackSettings:
     """How hard each attack searches."""
 
-    steps: int = 10
-    """Projected steps of mad, critic and spsa."""
-    samples: int = 16
+    steps: int = ATTACK["steps"]
+    """Projected steps of mad, critic, sarsa and spsa."""
+    samples: int = ATTACK["samples"]
     """Candidates of rs; probe pairs per step of spsa."""
-    objective: str = "mad"
+    objective: str = ATTACK["objective"]
     """What rs and spsa maximise: mad, critic or sarsa."""
+    restarts: int = ATTACK["restarts"]
+    """Random starts of the projected gradient attacks (mad, critic, sarsa); the best over all is kept."""
 
     def check(self) -> None:
-        if self.steps < 1 or self.samples < 1:
-            raise StudyError(f"--steps and --samples must be at least 1, got {self.steps} and {self.samples}")
+        if min(self.steps, self.samples, self.restarts) < 1:
+            raise StudyError(
+                f"steps, samples and restarts must be at least 1, got {self.steps}, {self.samples}, {self.restarts}"
+            )
         if self.objective not in OBJECTIVES:
-            raise StudyError(f"--objective must be one of {', '.join(OBJECTIVES)}, got {self.objective!r}")
+            raise StudyError(f"objective must be one of {', '.join(OBJECTIVES)}, got {self.objective!r}")
+
+    def passes(self, method: str) -> int:
+        """Evaluations of the objective (a gradient counting as one) per action: the attack's budget."""
+        base = method_of(method)
+        if base == "random":
+            return 0
+        if base == "rs":
+            return self.samples
+        if base == "spsa":
+            return 2 * self.samples * self.steps
+        return self.steps * self.restarts
+
+
+def method_of(name: str) -> str:
+    """The attack a cell ran: ``sarsa:0.02:0.1`` (one setting of a robust Sarsa scan) is ``sarsa``."""
+    return name.split(":", 1)[0]
 
 
 def objective_of(method: str, settings: AttackSettings) -> str | None:
     """The objective a method maximises (None for random)."""
-    return None if method == "random" else settings.objective if method in GRADIENT_FREE else method
+    base = method_of(method)
+    return None if base == "random" else settings.objective if base in GRADIENT_FREE else base
 
 
 def make_objective(name: str, policy: Policy, critic: Critic | None, z: Tensor) -> Objective:
@@ -98,20 +121,42 @@ def project(delta: Tensor, eps: float) -> Tensor:
     return delta.clamp(-eps, eps)
 
 
+STEP_FACTOR = 2.5
+"""Signed steps of eps * STEP_FACTOR / steps: the iterate can cross the ball (and back) in the steps given."""
+
+
 def pgd(
-    objective: Objective, z: Tensor, eps: float, steps: int, grad: Callable[[Tensor], Tensor], gen: torch.Generator
+    objective: Objective,
+    z: Tensor,
+    eps: float,
+    steps: int,
+    grad: Callable[[Tensor], Tensor],
+    gen: torch.Generator,
+    restarts: int = 1,
+    stats: dict[str, float] | None = None,
 ) -> Tensor:
-    """Projected signed ascent from a random point of the ball (at delta = 0 the MAD objective has no
-    gradient); the best iterate (by the objective) per row, delta = 0 included."""
-    delta, size = eps * (torch.rand(z.shape, generator=gen, dtype=z.dtype) * 2 - 1), 2.5 * eps / steps
+    """Projected signed ascent from ``restarts`` random points of the ball (at delta = 0 the MAD objective
+    has no gradient); the best iterate (by the objective) per row over all of them, delta = 0 included.
+
+    ``stats["zero_gradient"]`` counts the rows whose every gradient was exactly zero: the attack had
+    no signal there (a spiking net whose perturbations flip no spike), so it is a random point.
+    """
+    size = STEP_FACTOR * eps / steps
     with torch.no_grad():
         best, best_value = torch.zeros_like(z), objective(z)
-    for _ in range(steps):
-        delta = project(delta + size * grad(delta).sign(), eps)
-        with torch.no_grad():
-            value = objective(z + delta)
-        better = value > best_value
-        best[better], best_value = delta[better], torch.where(better, value, best_value)
+    signal = torch.zeros(z.shape[0], dtype=torch.bool)
+    for _ in range(restarts):
+        delta = eps * (torch.rand(z.shape, generator=gen, dtype=z.dtype) * 2 - 1)
+        for _ in range(steps):
+            g = grad(delta)
+            signal |= (g != 0).any(-1)
+            delta = project(delta + size * g.sign(), eps)
+            with torch.no_grad():
+                value = objective(z + delta)
+            better = value > best_value
+            best[better], best_value = delta[better], torch.where(better, value, best_value)
+    if stats is not None:
+        stats["zero_gradient"] = stats.get("zero_gradient", 0.0) + float((~signal).sum())
     return best
 
 
@@ -168,9 +213,15 @@ def perturb(
     critic: Critic | None,
     settings: AttackSettings,
     rng: np.random.Generator,
+    stats: dict[str, float] | None = None,
 ) -> np.ndarray:
-    """The attacked network input z~ for normalised observations z [B, obs] (eps = 0: z itself)."""
-    if method not in METHODS:
+    """The attacked network input z~ for normalised observations z [B, obs] (eps = 0: z itself).
+
+    ``stats`` (optional) accumulates ``states``, ``changed`` (rows whose deterministic action the
+    attack changed) and, for the gradient attacks, ``zero_gradient`` (see :func:`pgd`).
+    """
+    base = method_of(method)
+    if base not in METHODS:
         raise StudyError(f"unknown attack {method!r}; choose from {', '.join(METHODS)}")
     if eps < 0:
         raise StudyError(f"eps must be at least 0, got {eps}")
@@ -178,17 +229,23 @@ def perturb(
         return z
     x = torch.as_tensor(np.asarray(z, dtype=np.float64))  # the ball in float64; the networks cast to theirs
     gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
-    if method == "random":
+    if base == "random":
         delta = eps * (torch.rand(x.shape, generator=gen, dtype=x.dtype) * 2 - 1)
     else:
         name = objective_of(method, settings)
         assert name is not None
         objective = make_objective(name, policy, critic, x)
-        if method == "rs":
+        if base == "rs":
             delta = random_search(objective, x, eps, settings.samples, gen)
+        elif base == "spsa":
+            delta = pgd(objective, x, eps, settings.steps, spsa_grad(objective, x, eps, settings.samples, gen), gen)
         else:
-            grad = autograd(objective, x) if method != "spsa" else spsa_grad(objective, x, eps, settings.samples, gen)
-            delta = pgd(objective, x, eps, settings.steps, grad, gen)
+            delta = pgd(objective, x, eps, settings.steps, autograd(objective, x), gen, settings.restarts, stats)
+    if stats is not None:
+        with torch.no_grad():
+            moved = (policy(x + delta) - policy(x)).abs().amax(-1) > 0
+        stats["states"] = stats.get("states", 0.0) + len(x)
+        stats["changed"] = stats.get("changed", 0.0) + float(moved.sum())
     return (np.asarray(z, dtype=np.float64) + delta.double().numpy()).astype(np.asarray(z).dtype)
 
 
@@ -214,11 +271,18 @@ class Attacker:
     def __init__(self, method: str, eps: float, policy: Policy, critic: Critic, settings: AttackSettings) -> None:
         self.method, self.eps, self.policy, self.critic, self.settings = method, eps, policy, critic, settings
         self.largest = 0.0
+        self.stats: dict[str, float] = {}
 
     def __call__(self, z: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        attacked = perturb(self.method, z[None], self.eps, self.policy, self.critic, self.settings, rng)[0]
+        attacked = perturb(self.method, z[None], self.eps, self.policy, self.critic, self.settings, rng, self.stats)[0]
         self.largest = max(self.largest, float(np.abs(attacked.astype(np.float64) - z).max()))
         return attacked
+
+    def fractions(self) -> dict[str, float | None]:
+        """Shares of the attacked states: action changed; (gradient attacks) no gradient at all."""
+        states = self.stats.get("states", 0.0)
+        share = lambda k: self.stats[k] / states if states and k in self.stats else None  # noqa: E731
+        return {"changed_fraction": share("changed"), "zero_gradient_fraction": share("zero_gradient")}
 
 
 def attack_cell(
@@ -241,7 +305,7 @@ def attack_cell(
             agent,
             derive_seed(seed, SeedStream.EVALUATE, j),
             corruption=attacker,
-            noise_seed=derive_seed(seed, SeedStream.ATTACK, j, METHODS.index(method), micro),
+            noise_seed=derive_seed(seed, SeedStream.ATTACK, j, METHODS.index(method_of(method)), micro),
             space="normalized",
         )
         for j in range(episodes)
@@ -256,6 +320,8 @@ def attack_cell(
         "returns": [float(r) for r in returns],
         "mean_length": float(lengths.mean()),
         "max_abs_perturbation": attacker.largest,
+        "passes_per_action": settings.passes(method),
+        **attacker.fractions(),
     }
 
 
@@ -270,71 +336,56 @@ def attack_grid(
     settings: AttackSettings = AttackSettings(),
     done: list[dict[str, Any]] | None = None,
     on_cell: Callable[[list[dict[str, Any]]], None] | None = None,
-    sarsa: SarsaSettings = DEFAULT_SARSA,
+    sarsa: SarsaSettings | list[SarsaSettings] = DEFAULT_SARSA,
 ) -> list[dict[str, Any]]:
     """Every method at every eps, plus the clean row (eps 0); cells already in ``done`` are kept, not rerun.
 
-    Robust Sarsa's Q is fitted once, when the first cell on the sarsa objective needs it; such
-    cells carry the fit's summary and are kept from ``done`` only if it was made with ``sarsa``.
+    ``sarsa`` is one robust Sarsa setting or a scan of several: a method on the sarsa objective
+    runs once per setting (cells ``sarsa:<action_eps>:<reg>`` when there are several), each Q
+    fitted once, when its first cell needs it. Such cells carry the fit's summary and are kept
+    from ``done`` only if it was made with the same setting.
     """
+    scan = [sarsa] if isinstance(sarsa, SarsaSettings) else list(sarsa)
     check_attack(methods, eps_values, episodes, settings)
-    sarsa.check()
+    for setting in scan:
+        setting.check()
     agent = model.selected if agent is None else agent
     policy, critic = model_functions(model, agent)
-    learned: list[tuple[Critic, dict[str, Any]]] = []
+    learned: dict[int, tuple[Critic, dict[str, Any]]] = {}
 
-    def critic_of(objective: str | None) -> tuple[Critic, dict[str, Any] | None]:
+    def critic_of(objective: str | None, index: int) -> tuple[Critic, dict[str, Any] | None]:
         if objective != "sarsa":
             return critic, None
-        if not learned:
-            learned.append(robust_sarsa_critic(model, env, agent, policy, sarsa, seed))
-        return learned[0]
+        if index not in learned:
+            learned[index] = robust_sarsa_critic(model, env, agent, policy, scan[index], seed)
+        return learned[index]
 
+    wanted: list[tuple[str, float, int]] = [("clean", 0.0, 0)]
+    for m in methods:
+        on_sarsa = objective_of(m, settings) == "sarsa" and len(scan) > 1
+        for index, setting in enumerate(scan if on_sarsa else scan[:1]):
+            label = f"{m}:{setting.action_eps:g}:{setting.reg:g}" if on_sarsa else m
+            wanted += [(label, float(e), index) for e in eps_values if e > 0]
+    setting_of = {label: scan[index].record() for label, _, index in wanted}
     cells = {
         (c["method"], float(c["eps"])): c
         for c in done or []
-        if c.get("objective") != "sarsa" or c.get("sarsa", {}).get("settings") == sarsa.record()
+        if c.get("objective") != "sarsa" or c.get("sarsa", {}).get("settings") == setting_of.get(c["method"])
     }
-    wanted = [("clean", 0.0)] + [(m, float(e)) for m in methods for e in eps_values if e > 0]
-    for method, eps in wanted:
+    for method, eps, index in wanted:
         if (method, eps) in cells:
             continue
         name = "random" if method == "clean" else method
-        value, fit = critic_of(objective_of(name, settings))
+        value, fit = critic_of(objective_of(name, settings), index)
         cell = attack_cell(model, env, name, eps, episodes, seed, agent, settings, (policy, value))
         cells[(method, eps)] = {**cell, "method": method, **({"sarsa": fit} if fit else {})}
         if on_cell is not None:
             on_cell(list(cells.values()))
     clean = cells[("clean", 0.0)]["mean_return"]
-    rows = [cells[key] for key in wanted]
+    rows = [cells[(method, eps)] for method, eps, _ in wanted]
     for row in rows:
         row["kept"] = row["mean_return"] / clean if clean else float("nan")
     return rows
-
-
-def strongest(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Per objective and eps, the stronger of its gradient attack and its gradient-free ones (the lower return)."""
-    out = []
-    for objective in OBJECTIVES:
-        for eps in sorted({r["eps"] for r in rows if r["eps"] > 0}):
-            same = [r for r in rows if r["objective"] == objective and r["eps"] == eps]
-            if not same:
-                continue
-            worst = min(same, key=lambda r: r["mean_return"])
-            gradient = [r for r in same if r["method"] not in GRADIENT_FREE]
-            free = [r for r in same if r["method"] in GRADIENT_FREE]
-            out.append(
-                {
-                    "objective": objective,
-                    "eps": eps,
-                    "method": worst["method"],
-                    "mean_return": worst["mean_return"],
-                    "kept": worst.get("kept"),
-                    "gradient_return": min((r["mean_return"] for r in gradient), default=None),
-                    "gradient_free_return": min((r["mean_return"] for r in free), default=None),
-                }
-            )
-    return out
 
 
 def check_attack(methods: list[str], eps_values: list[float], episodes: int, settings: AttackSettings) -> None:
@@ -342,48 +393,7 @@ def check_attack(methods: list[str], eps_values: list[float], episodes: int, set
     if unknown:
         raise StudyError(f"unknown attack {unknown[0]!r}; choose from {', '.join(METHODS)}")
     if not eps_values or any(e < 0 for e in eps_values):
-        raise StudyError(f"--eps needs values of at least 0, got {eps_values}")
+        raise StudyError(f"eps needs values of at least 0, got {eps_values}")
     if episodes < 1:
-        raise StudyError("--episodes must be at least 1")
+        raise StudyError(f"episodes must be at least 1, got {episodes}")
     settings.check()
-
-
-def settings_record(settings: AttackSettings, episodes: int, seed: int, agent: int) -> dict[str, Any]:
-    """What makes two attack grids comparable cell by cell (a rerun reuses cells only when it matches)."""
-    return {**asdict(settings), "episodes": episodes, "seed": seed, "agent": agent, "units": "normalised, l_inf"}
-
-
-def run_attack(subject: Subject, params: dict[str, Any]) -> dict:
-    """``qcsane attack`` and the sweep's ``studies.attack``: the grid into ``subject.out``'s ``attack.json``
-    and ``attack.png``.
-
-    ``params`` are :data:`qcsane.studies.defaults.ATTACK`'s keys (the ``sarsa_`` ones may be
-    absent: :class:`SarsaSettings`' defaults). The file is rewritten after
-    every cell, so an interrupted grid keeps what it computed; a rerun with the same settings
-    computes only the missing cells. ``subject.context`` is written beside.
-    """
-    from qcsane.studies.plots import return_lines
-
-    settings = AttackSettings(int(params["steps"]), int(params["samples"]), str(params["objective"]))
-    eps, methods, episodes, seed = (
-        [float(e) for e in params["eps"]],
-        list(params["methods"]),
-        int(params["episodes"]),
-        int(params["seed"]),
-    )
-    check_attack(methods, eps, episodes, settings)
-    model, agent, context = subject.model, subject.agent, subject.context
-    record = {"model": str(subject.path), "env_id": model.env_id, **settings_record(settings, episodes, seed, agent)}
-    path = subject.out / "attack.json"
-    done = earlier_cells(path, lambda previous: previous.get("settings") == record)
-
-    def save(cells: list[dict[str, Any]]) -> None:
-        atomic_write_json(path, {"settings": record, **context, "cells": cells})
-
-    sarsa = SarsaSettings.from_params(params)
-    rows = attack_grid(model, model.env_id, methods, eps, episodes, seed, agent, settings, done, save, sarsa)
-    result = {"settings": record, **context, "cells": rows, "strongest": strongest(rows)}
-    atomic_write_json(path, result)
-    title = f"{model.env_id}, agent {agent}: attacks on the observation (l_inf, normalised units)"
-    return_lines(rows, "method", "eps", "eps (normalised units)", title, subject.out / "attack.png")
-    return result

@@ -24,6 +24,7 @@ ATTACK: dict[str, Any] = {
     "steps": 10,
     "samples": 16,
     "objective": "mad",
+    "restarts": 1,
     "episodes": 5,
     "seed": 0,
     "sarsa_episodes": 10,
@@ -34,6 +35,21 @@ ATTACK: dict[str, Any] = {
 }
 """``qcsane attack`` (and ``studies.attack``): every attack at three radii in normalised units; robust Sarsa's
 Q from 10 clean episodes, 2,000 steps, SA-PPO's regulariser (action ball 0.02 of the bound, weight 0.1)."""
+
+ATTACK_FIELD: dict[str, Any] = {
+    **ATTACK,
+    "eps": ["0.5x", "standard", "1.5x"],
+    "steps": 20,
+    "restarts": 4,
+    "samples": 80,
+    "episodes": 20,
+    "sarsa_eps": [0.02, 0.05],
+    "sarsa_reg": [0.1, 1.0],
+}
+"""``qcsane attack --protocol field``: the SA-DDPG / ATLA protocol. The env's standard radius (HalfCheetah 0.15,
+Hopper 0.075, Walker2d 0.05) with half and 1.5 times it; 20 episodes per cell on distinct reset seeds; PGD
+with 20 steps and 4 random restarts; random search with 80 candidates (the same 80 objective evaluations
+per action as PGD, a gradient counting as one); SPSA; robust Sarsa scanned over 2 x 2 regularisers."""
 
 SHIFT: dict[str, Any] = {
     "mass": [0.5, 0.75, 1.25, 1.5],

@@ -15,6 +15,9 @@ clean episodes, then attacks that:
   ``action_eps * act_limit`` around a. The reference bounds that maximum by convex relaxation
   (auto_LiRPA); here ``reg_steps`` projected signed steps approximate it (a lower bound of it).
   The regulariser makes Q smooth around the policy's actions, which is where the attack reads it;
+* convergence check: the fit's summary has ``converged`` (the TD loss flat over the last fifth
+  of the fit, and Q at the episodes' first steps near the discounted return they obtained) with
+  both numbers; an attack on an unconverged Q is still run and reported, and marked;
 * attack (method ``sarsa``): -Q_rs(z, pi(z + delta)), maximised by the same projected gradient
   ascent as the critic attack; ``rs`` and ``spsa`` take it as ``objective: sarsa``.
 
@@ -170,7 +173,7 @@ def fit(
     target.requires_grad_(False)
     opt = torch.optim.Adam(q.parameters(), lr=settings.lr)
     gen = torch.Generator().manual_seed(seed)
-    td, reg = torch.zeros(()), torch.zeros(())
+    td, reg, trace = torch.zeros(()), torch.zeros(()), []
     for _ in range(settings.iterations):
         idx = torch.randint(0, n, (min(settings.batch_size, n),), generator=gen)
         z, act = data["z"][idx], a[idx]
@@ -182,11 +185,20 @@ def fit(
         opt.zero_grad()
         (td + settings.reg * reg).backward()
         opt.step()
+        trace.append(td.item())
         with torch.no_grad():
             for p, p_target in zip(q.parameters(), target.parameters()):
                 p_target.mul_(1 - settings.tau).add_(settings.tau * p)
     q.requires_grad_(False)
-    return q, {"transitions": float(n), "td_loss": td.item(), "regulariser": reg.item()}
+    window = max(1, len(trace) // 10)  # the TD loss of the last tenth against the tenth before it
+    last, before = float(np.mean(trace[-window:])), float(np.mean(trace[-2 * window : -window] or trace[-window:]))
+    return q, {
+        "transitions": float(n),
+        "td_loss": td.item(),
+        "regulariser": reg.item(),
+        "td_loss_last_tenth": last,
+        "td_loss_tenth_before": before,
+    }
 
 
 def worst_action_gap(q: SarsaQ, z: Tensor, a: Tensor, limit: Tensor, steps: int, gen: torch.Generator) -> Tensor:
@@ -216,10 +228,24 @@ def robust_sarsa_critic(
     first = data["start"]
     with torch.no_grad():
         q_start = q(data["z"][first], policy(data["z"][first]).double()).numpy()
+    q_mean, obtained = float(q_start.mean()), float(np.mean(starts))
+    drift = abs(fitted["td_loss_last_tenth"] - fitted["td_loss_tenth_before"]) / max(
+        fitted["td_loss_tenth_before"], 1e-12
+    )
+    value_error = abs(q_mean - obtained) / max(abs(obtained), 1.0)
     summary = {
         "settings": settings.record(),
         **fitted,
-        "q_start": float(q_start.mean()),
-        "discounted_return_start": float(np.mean(starts)),
+        "q_start": q_mean,
+        "discounted_return_start": obtained,
+        "td_drift": drift,
+        "value_error": value_error,
+        "converged": bool(drift <= CONVERGED_DRIFT and value_error <= CONVERGED_VALUE_ERROR),
     }
     return (lambda z, action: q(z.double(), action.double())), summary
+
+
+CONVERGED_DRIFT = 0.1
+"""A fit has converged when its TD loss moved by at most this share between the last two tenths of the fit ..."""
+CONVERGED_VALUE_ERROR = 0.25
+"""... and Q at the episodes' first steps is within this share of the discounted return they obtained."""

@@ -16,7 +16,6 @@ files never pairs a new summary with old settings (readers take the summary from
 
 from __future__ import annotations
 
-import hashlib
 import json
 import multiprocessing as mp
 import os
@@ -32,7 +31,15 @@ import numpy as np
 
 from qcsane.errors import StudyError
 from qcsane.evaluation import Episode, run_episodes
-from qcsane.files import append_lines, atomic_write_bytes, atomic_write_json, read_csv, repair_lines, write_csv
+from qcsane.files import (
+    append_lines,
+    atomic_write_bytes,
+    atomic_write_json,
+    file_sha256,
+    read_csv,
+    repair_lines,
+    write_csv,
+)
 from qcsane.model import Model
 from qcsane.seeds import SeedStream, derive_seed
 from qcsane.studies import defaults
@@ -341,7 +348,7 @@ def _incremental(
     show_progress: bool,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Run the episodes that ``partial`` does not hold yet, appending each finished chunk to it."""
-    header = {"params": params, "model_sha256": hashlib.sha256(model_path.read_bytes()).hexdigest()}
+    header = {"params": params, "model_sha256": file_sha256(model_path)}
     done: dict[int, tuple[float, int]] = {}
     if partial.exists():
         lines = partial.read_text().splitlines()

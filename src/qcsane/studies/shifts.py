@@ -24,7 +24,7 @@ import numpy as np
 from qcsane.envs import EnvLike, EnvSource, env_source
 from qcsane.errors import StudyError
 from qcsane.evaluation import Episode, run_episodes
-from qcsane.files import atomic_write_json, earlier_cells
+from qcsane.files import atomic_write_json, earlier_cells, file_sha256
 from qcsane.model import Model
 from qcsane.seeds import SeedStream, derive_seed
 from qcsane.studies.subject import Subject
@@ -161,22 +161,24 @@ def shift_grid(
 def run_shift(subject: Subject, params: dict[str, Any]) -> dict:
     """``qcsane shift`` and the sweep's ``studies.shift``: the grid into ``subject.out``'s ``shift.json`` and
     ``shift.png`` (``subject.context`` written beside). The file is rewritten after every cell;
-    a rerun on the same model, agent, episodes and seed computes only the missing cells."""
+    a rerun on the same model file (by its SHA-256), agent, episodes and seed computes only the missing cells."""
     from qcsane.studies.plots import return_lines
 
     model, model_path, agent = subject.model, subject.path, subject.agent
     shifts = {name: [float(f) for f in params[name]] for name in KINDS if params.get(name)}
     episodes, seed = int(params["episodes"]), int(params["seed"])
-    result = {"model": str(model_path), "env_id": model.env_id, "agent": agent, "params": params, **subject.context}
+    digest = file_sha256(model_path)
+    result = {"model": str(model_path), "model_sha256": digest, "env_id": model.env_id, "agent": agent}
+    result |= {"params": params, **subject.context}
     path = subject.out / "shift.json"
 
-    def same(previous: dict[str, Any]) -> bool:
+    def same(previous: dict[str, Any]) -> bool:  # the model's content, never its path: retrained in place differs
         identity = [
-            previous.get("model"),
+            previous.get("model_sha256"),
             previous.get("agent"),
             *(previous["params"].get(k) for k in ("episodes", "seed")),
         ]
-        return identity == [str(model_path), agent, episodes, seed]
+        return identity == [digest, agent, episodes, seed]
 
     done = earlier_cells(path, same)
 

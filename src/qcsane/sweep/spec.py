@@ -238,14 +238,15 @@ def _check_studies(spec: Spec) -> None:
             raise SpecError(f"studies.robustness: {exc}") from None
     if "attack" in spec.studies:
         from qcsane.errors import StudyError
-        from qcsane.studies.attacks import AttackSettings, check_attack
-        from qcsane.studies.robust_sarsa import SarsaSettings
+        from qcsane.studies.attack_study import resolve_eps, sarsa_scan, settings_of
+        from qcsane.studies.attacks import check_attack
 
         p = spec.studies["attack"]
         try:
-            settings = AttackSettings(int(p["steps"]), int(p["samples"]), str(p["objective"]))
-            check_attack(list(p["methods"]), [float(e) for e in p["eps"]], int(p["episodes"]), settings)
-            SarsaSettings.from_params(p)
+            envs = {t.env for t in spec.trials()}
+            for env in sorted(envs):  # 'standard' must have a value for every trial's environment
+                check_attack(list(p["methods"]), resolve_eps(list(p["eps"]), env), int(p["episodes"]), settings_of(p))
+            sarsa_scan(p)
         except (TypeError, ValueError, StudyError) as exc:
             raise SpecError(f"studies.attack: {exc}") from None
     if "shift" in spec.studies:

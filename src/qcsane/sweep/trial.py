@@ -279,7 +279,7 @@ def _subject(run_dir: Path, params: dict[str, Any]) -> Subject:
 
 
 def _attack(run_dir: Path, params: dict[str, Any]) -> None:
-    from qcsane.studies.attacks import run_attack
+    from qcsane.studies.attack_study import run_attack
 
     run_attack(_subject(run_dir, params), params)
 
