@@ -307,7 +307,7 @@ def test_a_sweep_runs_attacks_and_shifts_after_training(tmp_path, tiny_spec) -> 
     with pytest.raises(SpecError, match="studies.attack: eps needs values of at least 0"):
         load_spec(tmp_path / "bad" / "sweep.yaml")
     tiny_spec(tmp_path / "bad", grid={"variant": ["sac"], "seed": [0]}, studies={"attack": {"eps": ["standard"]}})
-    with pytest.raises(SpecError, match="studies.attack: eps 'standard' has no value for InvertedPendulum-v5"):
+    with pytest.raises(SpecError, match="studies.attack: eps 'standard' has no value for Pendulum-v1"):
         load_spec(tmp_path / "bad" / "sweep.yaml")  # before any trial trains, not after
 
 
