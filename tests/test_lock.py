@@ -142,3 +142,42 @@ def test_two_processes_never_hold_one_lock_at_the_same_time(tmp_path) -> None:
     overlaps = sum(1 for (_, end), (start, _) in zip(merged, merged[1:]) if start < end)
     assert overlaps == 0
     print(f"lock stress: {len(holds[0])} + {len(holds[1])} holds in 10 s, {overlaps} overlaps")
+
+
+def test_a_holder_that_lost_its_lease_writes_nothing_more(tmp_path, tiny_agent, monkeypatch) -> None:
+    """The takeover of issue 30: after its lease went to another host, nothing of the run directory changes."""
+    from qcsane.train import loop
+
+    agent = tiny_agent("sac", epochs=3)
+    run = tmp_path / "run"
+    trainer = Trainer(agent, run_dir=run)
+    before: dict[str, tuple[int, int]] = {}
+    real = loop.diagnostics.epoch_diagnostics
+
+    def take_over_in_epoch_two(model, buffer, trajectories, epoch):  # another host resumes this run meanwhile
+        if epoch == 1:
+            write_lease(run, "elsewhere", age_s=0)
+            before.update({str(p.relative_to(run)): (p.stat().st_size, p.stat().st_mtime_ns) for p in _files(run)})
+        return real(model, buffer, trajectories, epoch)
+
+    monkeypatch.setattr(loop.diagnostics, "epoch_diagnostics", take_over_in_epoch_two)
+    with pytest.raises(Exception, match="lost the lock .* to pid 4242 on elsewhere.*stopping without writing"):
+        trainer.run()
+    after = {str(p.relative_to(run)): (p.stat().st_size, p.stat().st_mtime_ns) for p in _files(run)}
+    assert before and after == before  # metrics.csv, TensorBoard, models, checkpoint: untouched
+    assert json.loads((run / LEASE_NAME).read_text())["token"] == "theirs"
+
+
+def _files(run: Path) -> list[Path]:
+    return sorted(p for p in run.rglob("*") if p.is_file() and p.name not in (LEASE_NAME, LOCK_NAME))
+
+
+@pytest.mark.parametrize("value", ["5", "29.9", "nan", "soon"])
+def test_a_lease_timeout_shorter_than_three_heartbeats_is_refused(tmp_path, monkeypatch, value) -> None:
+    from qcsane.train.lock import lease_timeout
+
+    monkeypatch.setenv("QCSANE_LEASE_TIMEOUT", value)
+    with pytest.raises(Exception, match="QCSANE_LEASE_TIMEOUT must be"):
+        lease_timeout()
+    monkeypatch.setenv("QCSANE_LEASE_TIMEOUT", "30")
+    assert lease_timeout() == 30.0

@@ -57,7 +57,7 @@ def read_state(run_dir: Path) -> dict[str, Any]:
         return {}
 
 
-def _write_state(run_dir: Path, state: dict[str, Any]) -> None:
+def _write(run_dir: Path, state: dict[str, Any]) -> None:
     atomic_write_json(run_dir / STATE, state)
 
 
@@ -156,7 +156,7 @@ def record_exit(run_dir: Path, code: int | None, how: str) -> None:
             state["exit"] = {"code": code}
             error = f"worker process exited with code {code} ({how})"
         state.update(status="failed", error=error, finished=time.time())
-        _write_state(run_dir, state)
+        _write(run_dir, state)
 
 
 def run_trial(spec: Spec, trial: Trial, show_progress: bool = False, stop: StopFlag | None = None) -> dict[str, Any]:
@@ -170,7 +170,12 @@ def run_trial(spec: Spec, trial: Trial, show_progress: bool = False, stop: StopF
     :class:`TrialRefused` when it holds a run trained with other settings (recorded as failed).
     """
     run_dir = spec.out / trial.dir
-    with RunLock(run_dir):
+    with RunLock(run_dir) as lock:
+
+        def _write_state(run_dir: Path, state: dict[str, Any]) -> None:  # the lease first: see lock.check
+            lock.check()
+            _write(run_dir, state)
+
         state = read_state(run_dir)
         problem = identity_problem(run_dir, trial)
         if problem is not None:
@@ -197,6 +202,7 @@ def run_trial(spec: Spec, trial: Trial, show_progress: bool = False, stop: StopF
                 if studies.get(name) != params:
                     if stop is not None and stop.is_set():
                         raise TrialInterrupted(f"stopped before its {name} study; a rerun runs it")
+                    lock.check()
                     STUDIES[name](run_dir, params)
                     studies[name] = params
                     _write_state(run_dir, state)

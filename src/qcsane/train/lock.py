@@ -46,9 +46,25 @@ _HELD: dict[str, RunLock] = {}  # lock path -> the lock this process holds on it
 _GUARD = threading.Lock()
 
 
+MIN_BEATS = 3
+"""A lease timeout must span this many heartbeats: a shorter one makes a live holder look stale."""
+
+
 def lease_timeout() -> float:
-    """The lease timeout in seconds (``QCSANE_LEASE_TIMEOUT``, default 120)."""
-    return float(os.environ.get("QCSANE_LEASE_TIMEOUT", DEFAULT_TIMEOUT_S))
+    """The lease timeout in seconds (``QCSANE_LEASE_TIMEOUT``, default 120; at least three heartbeats)."""
+    text = os.environ.get("QCSANE_LEASE_TIMEOUT")
+    if text is None:
+        return DEFAULT_TIMEOUT_S
+    try:
+        value = float(text)
+    except ValueError:
+        raise TrainingError(f"QCSANE_LEASE_TIMEOUT must be a number of seconds, got {text!r}") from None
+    if not value >= MIN_BEATS * HEARTBEAT_S:  # NaN too
+        raise TrainingError(
+            f"QCSANE_LEASE_TIMEOUT must be at least {MIN_BEATS * HEARTBEAT_S:g} s ({MIN_BEATS} heartbeats of "
+            f"{HEARTBEAT_S:g} s), got {text}: a shorter one would make a live holder look stale"
+        )
+    return value
 
 
 def describe(holder: dict[str, Any]) -> str:
@@ -200,8 +216,16 @@ class RunLock:
                 continue  # a full or flaky disk: try again at the next beat
 
     def check(self) -> None:
-        """Raise if this process's lease was taken over by another: it must not write any more."""
+        """Raise if this process's lease was taken over by another: it must not write any more.
+
+        Reads the lease itself (not only what the heartbeat thread saw): a process resumed after a
+        stall writes next, before its heartbeat thread wakes.
+        """
         owner = getattr(self, "_owner", self)
+        if owner.lost is None and owner.held and owner._token:
+            holder = read_lease(self.run_dir)
+            if holder is None or holder.get("token") != owner._token:
+                owner.lost = holder or {"pid": "?", "host": "?"}
         if owner.lost is not None:
             raise TrainingError(
                 f"lost the lock of {self.run_dir} to {describe(owner.lost)} (this process stalled longer than the "

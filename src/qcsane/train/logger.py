@@ -6,6 +6,7 @@ import math
 import os
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -19,8 +20,18 @@ class RunLogger:
     line every twentieth of the run (a bar's redraws would fill a log with control codes).
     """
 
-    def __init__(self, run_dir: Path | None, progress: bool = False, tensorboard: bool = True) -> None:
+    def __init__(
+        self,
+        run_dir: Path | None,
+        progress: bool = False,
+        tensorboard: bool = True,
+        guard: Callable[[], None] | None = None,
+    ) -> None:
         self.run_dir, self.progress_enabled, self.tensorboard = run_dir, progress, tensorboard
+        # called before every write to the run directory: raises when this process may not write
+        # (it lost the directory's lease); events not yet written are then dropped, never flushed
+        self.guard = guard or (lambda: None)
+        self._refused = False
         self.rows: list[dict[str, Any]] = []
         self._writer: Any = None
         self._progress: Any = None
@@ -28,11 +39,25 @@ class RunLogger:
         self._purge_step: int | None = None
         self._plain: dict[str, Any] | None = None  # progress as plain lines: total, every, start time/step
 
+    def _check(self) -> None:
+        try:
+            self.guard()
+        except BaseException:
+            self._refused = True
+            raise
+
     def _tb(self):
         if self._writer is None and self.tensorboard and self.run_dir is not None:
             from torch.utils.tensorboard import SummaryWriter
 
-            self._writer = SummaryWriter(log_dir=str(self.run_dir / "tensorboard"), purge_step=self._purge_step)
+            self._check()
+            # events are written only by flush(), after the guard: never by the writer's own timer
+            self._writer = SummaryWriter(
+                log_dir=str(self.run_dir / "tensorboard"),
+                purge_step=self._purge_step,
+                max_queue=1_000_000,
+                flush_secs=10**9,
+            )
         return self._writer
 
     def resume(self, rows: list[dict[str, Any]], step: int) -> None:
@@ -44,6 +69,7 @@ class RunLogger:
         self.rows = list(rows)
         self._purge_step = step + 1
         if self.run_dir is not None:
+            self._check()
             if self.rows:
                 write_csv(self.run_dir / "metrics.csv", self.rows)
             else:
@@ -53,6 +79,7 @@ class RunLogger:
         """Flush the TensorBoard events and make them durable (fsync)."""
         if self._writer is None or self.run_dir is None:
             return
+        self._check()
         self._writer.flush()
         for events in (self.run_dir / "tensorboard").glob("events.out.tfevents.*"):
             fd = os.open(events, os.O_RDONLY)
@@ -106,6 +133,8 @@ class RunLogger:
             writer.add_scalar(tag, value, step)
 
     def epoch(self, row: dict[str, Any]) -> None:
+        if self.run_dir is not None:
+            self._check()
         self.rows.append(row)
         if self.run_dir is not None:
             write_csv(self.run_dir / "metrics.csv", self.rows)
@@ -114,6 +143,7 @@ class RunLogger:
             for k, v in row.items():
                 if k != "step" and isinstance(v, (int, float)) and math.isfinite(v):
                     writer.add_scalar(f"epoch/{k}", v, row["step"])
+            self._check()
             writer.flush()
         returns = " ".join(f"{row[k]:.1f}" for k in row if k.startswith("eval_return_agent"))
         info = f"returns [{returns}] selected {row['selected_agent']}"
@@ -134,5 +164,11 @@ class RunLogger:
             self._progress.stop()
             self._progress = None
         if self._writer is not None:
-            self._writer.close()
+            if not self._refused:
+                try:
+                    self._check()
+                except Exception:  # not ours to write any more: its queued events are dropped
+                    pass
+            if not self._refused:
+                self._writer.close()
             self._writer = None

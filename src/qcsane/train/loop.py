@@ -130,7 +130,7 @@ class Trainer:
         self._stop = False
         self.stop_signal: int | None = None
         """The signal (SIGINT or SIGTERM) that stopped the last run(), None when none did."""
-        self.logger = RunLogger(self.run_dir, progress=progress, tensorboard=tensorboard)
+        self.logger = RunLogger(self.run_dir, progress=progress, tensorboard=tensorboard, guard=self._guard)
         if resume:
             checkpoint.load(self)
         elif self.run_dir is not None:
@@ -287,18 +287,24 @@ class Trainer:
         if improved:
             self.best_return = row["eval_return_selected"]
         # metrics and models first, the checkpoint last: a crash in between resumes from the previous
-        # checkpoint, which rewrites metrics.csv from its own rows and redoes this epoch
+        # checkpoint, which rewrites metrics.csv from its own rows and redoes this epoch. The lease is
+        # checked before every write (the logger checks its own): a holder that lost it writes nothing.
         self.logger.epoch(row)
         if self.run_dir is not None:
-            assert self.lock is not None
-            self.lock.check()
-            model.save(self.run_dir / "model_last.pt")
-            if improved:
-                model.save(self.run_dir / "model_best.pt")
-            if self.snapshots:
-                model.save(self.run_dir / SNAPSHOTS / f"model_{self.t:09d}.pt")
+            for name, wanted in (
+                ("model_last.pt", True),
+                ("model_best.pt", improved),
+                (f"{SNAPSHOTS}/model_{self.t:09d}.pt", self.snapshots),
+            ):
+                if wanted:
+                    self._guard()
+                    model.save(self.run_dir / name)
             self._save_checkpoint()
         return row
+
+    def _guard(self) -> None:
+        if self.lock is not None:
+            self.lock.check()
 
     def _save_checkpoint(self) -> None:
         self.logger.sync()  # the TensorBoard events up to this step are on disk before the checkpoint is
