@@ -22,6 +22,7 @@ import torch
 
 from qcsane import files
 from qcsane.files import read_csv
+from qcsane.model import read_model
 
 FORK = mp.get_context("fork")  # a child starts in milliseconds, with the package imported
 DIED = 137
@@ -88,7 +89,7 @@ def comparable(path: Path) -> list[dict[str, str]]:
 
 
 def same_model(a: Path, b: Path) -> bool:
-    sa, sb = (torch.load(p, map_location="cpu", weights_only=False) for p in (a, b))
+    sa, sb = (read_model(p)[2] for p in (a, b))
     return sa["selected"] == sb["selected"] and all(
         torch.equal(x, y)
         for net in ("actor", "critic", "critic_target")

@@ -187,6 +187,13 @@ class Config:
         """A validated copy with some fields changed."""
         return self.from_dict({**self.to_dict(), **overrides})
 
+    def differences(self, other: Config, ignore: tuple[str, ...] = ("epochs",)) -> list[str]:
+        """'field (trained A, now B)' for every field but ``ignore`` where ``other`` differs from this one."""
+        mine, theirs = self.to_dict(), other.to_dict()
+        return [
+            f"{k} (trained {mine[k]!r}, now {theirs[k]!r})" for k in mine if k not in ignore and mine[k] != theirs[k]
+        ]
+
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-serialisable mapping of every field."""
         out = dataclasses.asdict(self)

@@ -25,6 +25,10 @@ class ModelError(QcsaneError, ValueError):
     """A model file is missing, corrupt, or does not fit the environment."""
 
 
+class CorruptFileError(QcsaneError, ValueError):
+    """A file's content does not match the SHA-256 recorded with it (damaged, or edited by hand)."""
+
+
 class TrainingError(QcsaneError, RuntimeError):
     """Training cannot go on (bad environment output, unusable run directory or checkpoint)."""
 

@@ -10,6 +10,11 @@ Every file qcsane writes goes through three primitives:
 * :func:`append_lines`: lines appended to a log and fsynced; a crash can leave the last
   line cut short, which :func:`repair_lines` removes before the next append.
 
+Content identity: a model file is *sealed* (:func:`sealed`: its SHA-256 in a header of the
+same file, so the two are written as one), and a directory written by :func:`atomic_dir`
+holds ``manifest.json`` with every file's SHA-256. :func:`unseal` and :func:`verify_dir`
+check them on every load: a flipped bit is an error naming the file, never another model.
+
 The rename of the first two is :func:`_commit` and the append :func:`_append`: the crash
 tests patch these two to stop a process at each write point in turn.
 """
@@ -27,6 +32,8 @@ import tempfile
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any, BinaryIO
+
+from qcsane.errors import CorruptFileError
 
 TMP_SUFFIX = ".tmp"
 """Temporary files and folders end with this; a crash can leave them behind, and nothing reads them."""
@@ -65,8 +72,58 @@ def atomic_write(path: Path, write: Callable[[BinaryIO], Any]) -> Path:
     return path
 
 
+MANIFEST = "manifest.json"
+"""In a directory written by :func:`atomic_dir`: the SHA-256 of each of its files."""
+SEAL = b"QCSANE-SEALED 1\n"
+"""The first line of a sealed file; the second is its JSON header (sha256, size), then the payload."""
+
+
+def sealed(payload: bytes) -> bytes:
+    """``payload`` with its SHA-256 in front: a file that carries its own digest."""
+    header = json.dumps({"sha256": hashlib.sha256(payload).hexdigest(), "size": len(payload)}).encode()
+    return SEAL + header + b"\n" + payload
+
+
+def unseal(path: Path) -> bytes:
+    """The payload of a sealed file, verified (a file written before sealing is returned as it is)."""
+    data = Path(path).read_bytes()
+    if not data.startswith(SEAL):
+        return data
+    header, _, payload = data[len(SEAL) :].partition(b"\n")
+    try:
+        meta = json.loads(header)
+        digest, size = str(meta["sha256"]), int(meta["size"])
+    except (ValueError, KeyError, TypeError):
+        raise CorruptFileError(f"{path}: its integrity header is damaged") from None
+    if len(payload) != size or hashlib.sha256(payload).hexdigest() != digest:
+        raise CorruptFileError(
+            f"{path}: its content does not match the SHA-256 it was written with (a damaged or edited file)"
+        )
+    return payload
+
+
+def verify_dir(path: Path) -> None:
+    """Check every file of a directory written by :func:`atomic_dir` against its manifest (none: nothing to check)."""
+    path = Path(path)
+    manifest = path / MANIFEST
+    if not manifest.exists():
+        return  # written before manifests existed
+    try:
+        digests = dict(json.loads(manifest.read_text()))
+    except (OSError, ValueError, TypeError):
+        raise CorruptFileError(f"{manifest} is unreadable") from None
+    for name, digest in digests.items():
+        if not (path / name).exists():
+            raise CorruptFileError(f"{path / name} is missing (listed in {manifest})")
+        if file_sha256(path / name) != digest:
+            raise CorruptFileError(
+                f"{path / name}: its content does not match the SHA-256 in {manifest} (a damaged or edited file)"
+            )
+
+
 def atomic_dir(path: Path, files: dict[str, Callable[[BinaryIO], Any]]) -> Path:
-    """Create the directory ``path`` holding ``files`` (name -> writer) as one unit; ``path`` must not exist."""
+    """Create the directory ``path`` holding ``files`` (name -> writer) and their :data:`MANIFEST` as one unit;
+    ``path`` must not exist."""
     path = Path(path)
     if path.exists():
         raise FileExistsError(f"{path} exists: a committed directory is never modified")
@@ -74,11 +131,14 @@ def atomic_dir(path: Path, files: dict[str, Callable[[BinaryIO], Any]]) -> Path:
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=TMP_SUFFIX, dir=path.parent))
     os.chmod(tmp, 0o777 & ~_umask())
     try:
-        for name, write in files.items():
+        digests: dict[str, str] = {}
+        for name, write in {**files, MANIFEST: lambda fh: fh.write(json_bytes(digests))}.items():
             with open(tmp / name, "wb") as fh:
                 write(fh)
                 fh.flush()
                 os.fsync(fh.fileno())
+            if name != MANIFEST:
+                digests[name] = file_sha256(tmp / name)
         fsync_dir(tmp)
         _commit(tmp, path)
     except BaseException:

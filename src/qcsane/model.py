@@ -24,8 +24,8 @@ from qcsane import losses
 from qcsane.buffer import RunningNormalizer
 from qcsane.config import Config
 from qcsane.envs import EnvLike, SpaceSpec, spec_of
-from qcsane.errors import ModelError, StudyError
-from qcsane.files import atomic_write_bytes
+from qcsane.errors import CorruptFileError, ModelError, StudyError
+from qcsane.files import atomic_write_bytes, sealed, unseal
 from qcsane.nn.actors import Actor, MLPActor, SpikingActor
 from qcsane.nn.critics import CriticEnsemble
 from qcsane.runtime import Runtime
@@ -354,7 +354,7 @@ class Model:
         """Write the model to ``path`` atomically (a crash leaves the previous file intact)."""
         buf = io.BytesIO()
         torch.save(self.model_state(), buf)
-        return atomic_write_bytes(Path(path), buf.getvalue())
+        return atomic_write_bytes(Path(path), sealed(buf.getvalue()))  # its SHA-256 inside: checked on load
 
     @classmethod
     def load(cls: type[M], path: str | Path, device: str | None = None, env: EnvLike | None = None) -> M:
@@ -380,12 +380,12 @@ def read_model(path: str | Path, env: EnvLike | None = None) -> tuple[SpaceSpec,
     if not path.exists():
         raise ModelError(f"no model at {path}")
     try:
-        state = torch.load(path, map_location="cpu", weights_only=False)
+        state = torch.load(io.BytesIO(unseal(path)), map_location="cpu", weights_only=False)
         if state.get("format") != MODEL_FORMAT:
             raise ModelError(f"{path}: unknown model format {state.get('format')!r}")
         config = Config.from_dict(state["config"])
         spec = SpaceSpec.from_dict(state["spec"])
-    except ModelError:
+    except (ModelError, CorruptFileError):
         raise
     except Exception as exc:  # truncated, not a torch file, wrong structure
         raise ModelError(f"{path} is not a readable qcsane model: {exc}") from exc

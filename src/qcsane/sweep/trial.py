@@ -72,7 +72,9 @@ def identity_problem(run_dir: Path, trial: Trial) -> str | None:
     if not info_file.exists():
         return None
     info = json.loads(info_file.read_text())
-    recorded, wanted = _normal(info.get("config") or {}), _normal(trial.config)
+    trained = checkpoint.trained_config(run_dir)  # what trained, if a checkpoint says so: config.json can be edited
+    recorded = trained.to_dict() if trained is not None else _normal(info.get("config") or {})
+    wanted = _normal(trial.config)
     if info.get("env", {}).get("env_id") not in (None, trial.env):
         return f"trained on {info['env']['env_id']}, the spec says {trial.env}"
     differing = sorted(k for k in wanted if recorded.get(k) != wanted.get(k) and k != "epochs")

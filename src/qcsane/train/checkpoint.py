@@ -27,8 +27,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
+from qcsane.config import Config
 from qcsane.errors import TrainingError
-from qcsane.files import atomic_dir, atomic_write_json, git_commit, remove_tmp
+from qcsane.files import atomic_dir, atomic_write_json, git_commit, remove_tmp, verify_dir
 from qcsane.seeds import SeedStream, derive_seed
 
 if TYPE_CHECKING:
@@ -65,6 +66,18 @@ def latest(run_dir: str | Path) -> Checkpoint | None:
         return None
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise TrainingError(f"{pointer} is unreadable ({exc})") from exc
+
+
+def trained_config(run_dir: str | Path) -> Config | None:
+    """The config the run's latest checkpoint trained with (None: no checkpoint, or one from before it was recorded)."""
+    pointer = Path(run_dir) / POINTER
+    try:
+        recorded = json.loads(pointer.read_text()).get("config")
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError, AttributeError) as exc:
+        raise TrainingError(f"{pointer} is unreadable ({exc})") from exc
+    return None if recorded is None else Config.from_dict(recorded)
 
 
 def run_info(trainer: Trainer) -> dict[str, Any]:
@@ -127,7 +140,9 @@ def save(t: Trainer) -> None:
     torch.save({"model": t.model.model_state(), "trainer": _trainer_state(t)}, state)
     name = _free_name(t.run_dir, t.t)
     atomic_dir(t.run_dir / name, {BUFFER: t.buffer.save, STATE: lambda fh: fh.write(state.getvalue())})
-    atomic_write_json(t.run_dir / POINTER, {"folder": name, "step": t.t})
+    # the pointer also records what trained (config, code): a resume and `sweep status` trust it, not config.json
+    pointer = {"folder": name, "step": t.t, "config": t.config.to_dict(), "git_commit": git_commit()}
+    atomic_write_json(t.run_dir / POINTER, pointer)
     for old in t.run_dir.glob("checkpoint_*"):
         if old.name != name and old.is_dir():
             shutil.rmtree(old, ignore_errors=True)
@@ -140,7 +155,15 @@ def load(t: Trainer) -> None:
     where = latest(t.run_dir)
     if where is None:
         raise TrainingError(f"cannot resume: no checkpoint in {t.run_dir}")
+    trained = trained_config(t.run_dir)
+    changed = trained.differences(t.config) if trained is not None else []
+    if changed:
+        raise TrainingError(
+            f"cannot resume {t.run_dir}: its config.json differs from the config it trained with: "
+            f"{', '.join(changed)}; restore it (only the budget may grow)"
+        )
     try:
+        verify_dir(where.folder)  # every file against the SHA-256 written with it
         state = torch.load(where.state, map_location="cpu", weights_only=False)
         t.model.load_model_state(state["model"])
         t.buffer.load(where.buffer)

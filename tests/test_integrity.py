@@ -1,0 +1,87 @@
+"""Nothing stale, corrupt or edited is used silently: flipped bits, edited configs, bad trials among good ones."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from qcsane.cli import main
+from qcsane.files import MANIFEST, SEAL, atomic_dir, unseal, verify_dir
+from qcsane.train import checkpoint
+from tests.test_cli import TRAIN
+
+
+def flip(path: Path, at: float = 0.7) -> None:
+    """Change one byte of ``path`` (at a fraction of its length): a bit flip on disk, or an edit."""
+    data = bytearray(path.read_bytes())
+    data[int(len(data) * at)] ^= 0x01
+    path.write_bytes(bytes(data))
+
+
+def test_a_sealed_file_and_a_manifest_catch_one_changed_byte(tmp_path) -> None:
+    from qcsane.errors import CorruptFileError
+    from qcsane.files import atomic_write_bytes, sealed
+
+    atomic_write_bytes(tmp_path / "m.pt", sealed(b"weights" * 100))
+    assert (tmp_path / "m.pt").read_bytes().startswith(SEAL) and unseal(tmp_path / "m.pt") == b"weights" * 100
+    flip(tmp_path / "m.pt")
+    with pytest.raises(CorruptFileError, match=r"m.pt: its content does not match the SHA-256"):
+        unseal(tmp_path / "m.pt")
+    (tmp_path / "old.pt").write_bytes(b"a file from before sealing")  # nothing to verify: read as it is
+    assert unseal(tmp_path / "old.pt") == b"a file from before sealing"
+    folder = atomic_dir(
+        tmp_path / "ckpt", {"a.bin": lambda fh: fh.write(b"x" * 64), "b.bin": lambda fh: fh.write(b"y")}
+    )
+    assert set(json.loads((folder / MANIFEST).read_text())) == {"a.bin", "b.bin"}
+    verify_dir(folder)
+    flip(folder / "a.bin")
+    with pytest.raises(CorruptFileError, match=r"a.bin: its content does not match the SHA-256 in .*manifest.json"):
+        verify_dir(folder)
+
+
+@pytest.mark.slow
+def test_a_flipped_byte_in_a_model_or_a_checkpoint_is_refused_naming_the_file(tmp_path, capsys) -> None:
+    out = tmp_path / "run"
+    assert main(TRAIN + ["--out", str(out), "--no-progress"]) == 0
+    capsys.readouterr()
+    flip(out / "model_best.pt")
+    assert main(["evaluate", str(out), "--episodes", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "model_best.pt: its content does not match the SHA-256" in err and len(err.splitlines()) == 1
+    where = checkpoint.latest(out)
+    assert where is not None
+    flip(where.state)
+    assert main(["train", "--resume", str(out), "--no-progress", "--total-steps", "300"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "state.pt: its content does not match the SHA-256" in err and len(err.splitlines()) == 1
+
+
+@pytest.mark.slow
+def test_an_edited_config_is_refused_on_resume_and_by_sweep_status(tmp_path, capsys, tiny_spec) -> None:
+    out = tmp_path / "run"
+    assert main(TRAIN + ["--out", str(out), "--no-progress"]) == 0
+    info = json.loads((out / "config.json").read_text())
+    info["config"]["gamma"] = 0.98
+    (out / "config.json").write_text(json.dumps(info))
+    capsys.readouterr()
+    assert main(["train", "--resume", str(out), "--no-progress", "--total-steps", "300"]) == 2
+    err = capsys.readouterr().err
+    assert "differs from the config it trained with: gamma (trained 0.99, now 0.98)" in err
+    # a sweep's trial: status reads what the checkpoint says trained, not the edited config.json
+    (tmp_path / "sweep").mkdir()
+    tiny_spec(tmp_path / "sweep", grid={"variant": ["sac"], "seed": [0]})
+    spec_file = tmp_path / "sweep" / "sweep.yaml"
+    assert main(["sweep", str(spec_file), "--workers", "1"]) == 0
+    from qcsane.sweep.spec import load_spec
+
+    spec = load_spec(spec_file)
+    run = spec.out / spec.trials()[0].dir
+    info = json.loads((run / "config.json").read_text())
+    info["config"]["gamma"] = 0.5
+    (run / "config.json").write_text(json.dumps(info))
+    capsys.readouterr()
+    assert main(["sweep", "status", str(spec_file), "--json"]) == 0
+    (trial,) = json.loads(capsys.readouterr().out)["trials"]
+    assert trial["status"] == "done"  # trained with the spec's settings, whatever config.json now says
