@@ -158,7 +158,7 @@ def test_sweep_retries_reports_failures_skips_done_trials_and_resumes(
     out = capsys.readouterr().out
     assert f"failed   {env}/sac/seed1 (attempts 2): RuntimeError: Fragile-v0: injected environment failure" in out
     assert "2 done, 0 running, 2 failed, 0 pending" in out
-    assert main(["sweep", "status", path, "--json"]) == 0
+    assert main(["sweep", "status", path, "--json"]) == 3  # not all done: the exit status says so
     status = json.loads(capsys.readouterr().out)
     assert (status["done"], status["failed"], status["pending"], status["running"]) == (2, 2, 0, 0)
     failed = {t["dir"]: t for t in status["trials"] if t["status"] == "failed"}
@@ -191,7 +191,7 @@ def test_a_worker_killed_by_a_signal_is_failed_with_the_signal(tmp_path, tiny_sp
     run = tmp_path / f"out/{env}/sac/seed0"
     state = json.loads((run / "trial.json").read_text())
     assert state["status"] == "failed" and state["exit"] == {"signal": 9, "name": "SIGKILL"}
-    assert main(["sweep", "status", path, "--json"]) == 0
+    assert main(["sweep", "status", path, "--json"]) == 3
     (trial,) = json.loads(capsys.readouterr().out)["trials"]
     assert trial["status"] == "failed" and trial["exit"]["signal"] == 9
     monkeypatch.delenv("QCSANE_TEST_FAULT")
@@ -342,7 +342,7 @@ def test_a_finished_trial_with_other_settings_in_the_spec_is_refused_not_reporte
     data["base"]["gamma"] = 0.9
     path.write_text(yaml.safe_dump(data))
     capsys.readouterr()
-    assert main(["sweep", "status", str(path)]) == 0  # status alone already says so, before anything runs
+    assert main(["sweep", "status", str(path)]) == 3  # status alone already says so, before anything runs
     assert "1 failed" in (out := capsys.readouterr().out) and "gamma (trained 0.99, spec 0.9)" in out
     assert main(["sweep", str(path), "--workers", "1"]) == 3
     state = json.loads((run / "trial.json").read_text())

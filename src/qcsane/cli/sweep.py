@@ -21,8 +21,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="run a YAML sweep of trials (train + studies) here or on a Ray cluster; 'sweep status SPEC'",
         description="Run every trial of SPEC that is not done: finished trials are skipped, interrupted ones "
         "resume from their checkpoint, failed ones are retried (spec key retries) and then reported. "
-        "'qcsane sweep status SPEC' counts done / running / failed / pending trials. Exit status 0: every "
-        f"trial done; {NOT_FINISHED}: some are not.",
+        "'qcsane sweep status SPEC' counts done / running / failed / pending trials. Exit status (both): 0 "
+        f"when every trial is done, whoever trained it; {NOT_FINISHED}: some are not.",
     )
     p.add_argument("words", nargs="+", metavar="[status] SPEC", help="the spec file, after 'status' for counts")
     p.add_argument("--backend", choices=["local", "ray"], default="local", help="where trials run (default local)")
@@ -76,7 +76,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                 print(f"{trial_status(spec, t)[0]:8s} {t.dir}  [{settings}; {t.total_steps} steps]")
         obj = sweep_status(spec)
         print(json.dumps(obj)) if args.json else _print_counts(obj, _shown(spec.out))
-        return 0
+        return _finished(obj)
 
     def report(o: Any) -> None:
         if not args.json:
@@ -85,7 +85,12 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             print(f"{o.status:8s} {o.trial.dir}{extra}{why}", flush=True)
 
     record_command(spec.out, args)
-    outcomes = run_sweep(spec, args.backend, args.workers, args.ray_address, report)
+    run_sweep(spec, args.backend, args.workers, args.ray_address, report)
     obj = sweep_status(spec)
     print(json.dumps(obj)) if args.json else _print_counts(obj, _shown(spec.out))
-    return 0 if all(o.status == "done" for o in outcomes) else NOT_FINISHED
+    return _finished(obj)
+
+
+def _finished(status: dict[str, Any]) -> int:
+    """The exit status of the sweep's final state: 0 when every trial is done (whoever trained it)."""
+    return 0 if status["done"] == len(status["trials"]) else NOT_FINISHED

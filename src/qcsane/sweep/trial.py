@@ -71,7 +71,12 @@ def identity_problem(run_dir: Path, trial: Trial) -> str | None:
     info_file = run_dir / "config.json"
     if not info_file.exists():
         return None
-    info = json.loads(info_file.read_text())
+    try:
+        info = json.loads(info_file.read_text())
+        if not isinstance(info, dict) or not {"env", "config"} <= set(info):
+            raise ValueError("not a run's config.json (no env and config)")
+    except (OSError, ValueError, TypeError, KeyError) as exc:
+        raise TrainingError(f"{info_file} is unreadable ({type(exc).__name__}: {exc})") from None
     trained = checkpoint.trained_config(run_dir)  # what trained, if a checkpoint says so: config.json can be edited
     recorded = trained.to_dict() if trained is not None else _normal(info.get("config") or {})
     wanted = _normal(trial.config)
@@ -95,15 +100,32 @@ def identity_problem(run_dir: Path, trial: Trial) -> str | None:
     return None
 
 
+def unreadable(run_dir: Path, exc: BaseException) -> str:
+    why = str(exc) if isinstance(exc, QcsaneError) else f"{type(exc).__name__}: {exc}"
+    return f"{run_dir} has unreadable files ({why}); repair or move it away, then rerun"
+
+
+def _identity(run_dir: Path, trial: Trial) -> str | None:
+    """:func:`identity_problem` as the message of a failed trial; files it cannot read are one too."""
+    try:
+        problem = identity_problem(run_dir, trial)
+    except (QcsaneError, OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+        return unreadable(run_dir, exc)
+    return None if problem is None else f"{run_dir} holds a run {problem}; move it away or change the spec"
+
+
 def trial_status(spec: Spec, trial: Trial) -> tuple[str, str | None]:
-    """(status, detail): the error of a failed trial, the holder of a running one, why a pending one waits."""
+    """(status, detail): the error of a failed trial, the holder of a running one, why a pending one waits.
+
+    A trial whose files cannot be read is failed with the reason: one bad trial never stops a sweep.
+    """
     run_dir = spec.out / trial.dir
     state, holder = lock_state(run_dir)
     if state == "live" and holder is not None:
         return "running", describe(holder)
-    problem = identity_problem(run_dir, trial)
+    problem = _identity(run_dir, trial)
     if problem is not None:
-        return "failed", f"{run_dir} holds a run {problem}; move it away or change the spec"
+        return "failed", problem
     record = read_state(run_dir)
     if _is_done(spec, trial, record):
         return "done", None
@@ -179,9 +201,8 @@ def run_trial(spec: Spec, trial: Trial, show_progress: bool = False, stop: StopF
             _write(run_dir, state)
 
         state = read_state(run_dir)
-        problem = identity_problem(run_dir, trial)
-        if problem is not None:
-            message = f"{run_dir} holds a run {problem}; move it away or change the spec"
+        message = _identity(run_dir, trial)
+        if message is not None:
             state.update(status="failed", error=message, exit=None)
             _write_state(run_dir, state)
             raise TrialRefused(message)
