@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import json
+import os
+import resource
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -110,3 +114,68 @@ def test_one_bad_trial_is_failed_with_its_reason_and_the_rest_of_the_sweep_runs(
     out = capsys.readouterr().out
     assert "2 done, 0 running, 1 failed, 0 pending" in out and "Traceback" not in out
     assert all((spec.out / t.dir / "trial.json").exists() for t in rest)
+
+
+def _qcsane(*argv: str, limit_bytes: int | None = None, **kw) -> subprocess.CompletedProcess:
+    def limit() -> None:
+        if limit_bytes is not None:
+            resource.setrlimit(resource.RLIMIT_FSIZE, (limit_bytes, limit_bytes))
+
+    return subprocess.run(
+        [sys.executable, "-m", "qcsane", *argv], capture_output=True, text=True, preexec_fn=limit, timeout=600, **kw
+    )
+
+
+@pytest.mark.slow
+def test_machine_faults_are_one_line_and_exit_2_and_lose_nothing(tmp_path, capsys, monkeypatch) -> None:
+    out = tmp_path / "run"
+    assert main(TRAIN + ["--out", str(out), "--no-progress"]) == 0
+
+    def checkpoint_files() -> dict[str, bytes]:
+        return {str(p.relative_to(out)): p.read_bytes() for p in out.glob("checkpoint*") if p.is_file()} | {
+            str(p.relative_to(out)): p.read_bytes() for p in out.glob("checkpoint_*/*")
+        }
+
+    before = checkpoint_files()
+    # a file-size limit (ulimit -f): EFBIG at the first large write
+    done = _qcsane("train", "--resume", str(out), "--no-progress", "--total-steps", "300", limit_bytes=20_000)
+    assert done.returncode == 2, done.stderr
+    err = done.stderr.strip().splitlines()
+    assert len(err) == 1 and "File too large" in err[0] and "Traceback" not in done.stderr
+    assert checkpoint_files() == before  # the checkpoint, the run's truth, is as it was: the run resumes from it
+    assert main(["train", "--resume", str(out), "--no-progress", "--total-steps", "300"]) == 0
+    # a read-only folder (EROFS) for a study: one line
+    import errno
+
+    from qcsane import files
+
+    def read_only(path, write):
+        raise OSError(errno.EROFS, os.strerror(errno.EROFS), str(path))
+
+    monkeypatch.setattr(files, "atomic_write", read_only)
+    capsys.readouterr()
+    assert main(["robustness", str(out), "--sigmas", "0.5", "--seeds", "1", "--episodes", "1", "--dims", "0"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "Read-only file system" in err and len(err.splitlines()) == 1
+    # a reader that leaves (`qcsane info RUN | head -1`): a quiet exit, no traceback
+    pipe = subprocess.Popen(
+        [sys.executable, "-m", "qcsane", "info", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE
+    )
+    assert pipe.stdout is not None and pipe.stderr is not None
+    pipe.stdout.close()  # closed before qcsane writes: its first write meets EPIPE
+    assert pipe.wait(timeout=120) == 128 + 13 and b"Traceback" not in pipe.stderr.read()
+
+
+def test_an_environment_that_breaks_its_observation_space_is_named(tiny_agent) -> None:
+    import gymnasium as gym
+    import numpy as np
+
+    from qcsane.errors import EnvError
+
+    class DropsOne(gym.ObservationWrapper):
+        def observation(self, observation):
+            return np.asarray(observation)[:-1] if self.env.unwrapped.data.time > 0.1 else observation
+
+    agent = tiny_agent("sac", env=lambda: DropsOne(gym.make("InvertedPendulum-v5")))
+    with pytest.raises(EnvError, match=r"returned an observation of shape \(3,\) at step \d+: expected \(4,\)"):
+        agent.learn(200)

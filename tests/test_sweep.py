@@ -66,6 +66,19 @@ def test_trial_names_are_deterministic_and_name_every_grid_field(tmp_path) -> No
         ({"studies": {"robustness": {"sigmas": [-1]}}}, "studies.robustness: sigmas must be >= 0"),
         ({"retries": -1}, "retries: must be a non-negative integer"),
         ({"smoke": {"grids": {}}}, "smoke.grids: unknown key"),
+        # what the CLI refuses, the spec refuses: one validation (issue: integrity)
+        ({"studies": {"evaluate": {"episodes": -3}}}, "studies.evaluate.episodes: must be an integer >= 1, got -3"),
+        ({"studies": {"robustness": {"seeds": 1.5}}}, "studies.robustness.seeds: must be an integer >= 1"),
+        ({"grid": {"seed": ["zero"]}}, "grid.seed: seed must be an integer, got 'zero'"),
+        ({"grid": {"seed": [{"a": 1}]}}, "grid.seed: seed must be an integer"),
+        ({"grid": {"seed": [-1]}}, "grid.seed: seed must be a non-negative integer, got -1"),
+        ({"grid": {"seed": [1.5]}}, "grid.seed: seed must be an integer, got 1.5"),
+        ({"base": {"env": "Pendulum-v1", "alpha": float("inf")}}, "base.alpha: alpha must be a finite number"),
+        ({"base": {"env": "Pendulum-v1", "hidden_sizes": [16.7, 16]}}, "base.hidden_sizes: hidden_sizes must be a"),
+        ({"base": {"env": "Pendulum-v1", "total_steps": 500.9}}, "base.total_steps: total_steps must be a positive"),
+        ({"base": {"env": "Pendulum-v1", "epochs": 1e21}}, "base.epochs: epochs must be an integer, got 1e+21"),
+        ({"base": {"env": "Pendulum-v1", "gamma": "0.9"}}, "base.gamma: gamma must be a finite number, got '0.9'"),
+        ({"base": {"env": "CartPole-v1"}}, "base.env: CartPole-v1: action space must be a 1-D Box"),
     ],
 )
 def test_bad_specs_are_refused_naming_the_key(tmp_path, change, key) -> None:

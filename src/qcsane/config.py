@@ -102,12 +102,26 @@ class Config:
     """Seed of torch, numpy, the action sampler and the environment resets."""
 
     def __post_init__(self) -> None:
+        self.check_types()
         self.mean_range = tuple(float(x) for x in self.mean_range)  # type: ignore[assignment]
         self.hidden_sizes = tuple(int(x) for x in self.hidden_sizes)
         self.quantiles = tuple(float(x) for x in self.quantiles)
         self.validate()
 
     # ------------------------------------------------------------------ validation
+    def check_types(self) -> None:
+        """Raise ConfigError for a value of the wrong type (a field's type is its default's): integers
+        integral (not 16.7, 1e21 or "5"), floats finite numbers, flags booleans, names strings, sequences
+        of the element type. The CLI, the API and a sweep spec all pass through here."""
+        for f in fields(self):
+            value, default = getattr(self, f.name), f.default
+            if isinstance(default, tuple):
+                kind = type(default[0])
+                if not isinstance(value, (list, tuple)) or not all(_is(v, kind) for v in value):
+                    raise ConfigError(f"{f.name} must be a list of {_KINDS[kind]}, got {value!r}")
+            elif not _is(value, type(default)):
+                raise ConfigError(f"{f.name} must be {_KIND[type(default)]}, got {value!r}")
+
     def validate(self) -> None:
         """Raise ConfigError naming the first invalid field and the allowed values."""
         positive_ints = (
@@ -119,7 +133,7 @@ class Config:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ConfigError(f"{name} must be a positive integer, got {value!r}")
-        for name in ("start_steps", "update_after", "drop_per_net"):
+        for name in ("start_steps", "update_after", "drop_per_net", "seed"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 raise ConfigError(f"{name} must be a non-negative integer, got {value!r}")
@@ -209,6 +223,23 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "critic_loss": CRITIC_LOSSES,
 }
 """The enumerated fields and their allowed values."""
+
+
+_KIND = {int: "an integer", float: "a finite number", bool: "true or false", str: "a string"}
+_KINDS = {int: "integers", float: "finite numbers"}
+
+
+def _is(value: Any, kind: type) -> bool:
+    """Whether ``value`` is a valid ``kind``: a bool is no number, an int is a float, a float is finite."""
+    if kind is bool:
+        return isinstance(value, bool)
+    if isinstance(value, bool):
+        return False
+    if kind is int:
+        return isinstance(value, int)
+    if kind is float:
+        return isinstance(value, (int, float)) and math.isfinite(value)
+    return isinstance(value, kind)
 
 
 def epochs_for(total_steps: int, steps_per_epoch: int) -> int:

@@ -137,6 +137,23 @@ def episode_limit(env_id: str, max_ep_len: int | None) -> int | None:
     return registered if max_ep_len is None else min(registered, max_ep_len)
 
 
+def checked_observation(obs: Any, spec: SpaceSpec, when: str) -> np.ndarray:
+    """``obs`` as a float array of the shape ``spec`` promises, or an EnvError naming the env, expected and got
+    (an environment that breaks its own observation space, e.g. a wrapper that drops a dimension)."""
+    try:
+        array = np.asarray(obs, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise EnvError(
+            f"{spec.env_id} returned a non-numeric observation {when}: expected {spec.obs_dim} numbers, "
+            f"got {type(obs).__name__}"
+        ) from None
+    if array.shape != (spec.obs_dim,):
+        raise EnvError(
+            f"{spec.env_id} returned an observation of shape {array.shape} {when}: expected ({spec.obs_dim},)"
+        )
+    return array
+
+
 def _rescaled(env: gym.Env, spec: SpaceSpec) -> gym.Env:
     if spec.symmetric:
         return env

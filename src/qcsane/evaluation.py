@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import gymnasium as gym
 import numpy as np
 
-from qcsane.envs import EnvLike, EnvSource, env_source
+from qcsane.envs import EnvLike, EnvSource, checked_observation, env_source
 from qcsane.model import Model
 from qcsane.seeds import SeedStream, derive_seed, heldout_seeds, test_seeds
 
@@ -93,7 +93,8 @@ def run_episodes(
     rngs = [np.random.default_rng(ep.noise_seed) for ep in episodes]
     obs = np.zeros((count, obs_dim))
     for k, ep in enumerate(episodes):
-        obs[k] = _observe(envs[k].reset(seed=ep.seed)[0], ep, rngs[k])
+        first = checked_observation(envs[k].reset(seed=ep.seed)[0], model.spec, "at reset")
+        obs[k] = _observe(first, ep, rngs[k])
     returns, lengths = np.zeros(count), np.zeros(count, dtype=np.int64)
     active = np.ones(count, dtype=bool)
     agents = np.array([ep.agent for ep in episodes])
@@ -118,6 +119,7 @@ def run_episodes(
                 if terminated or truncated:
                     active[j] = False
                 else:
+                    o = checked_observation(o, model.spec, f"at step {lengths[j]} of a test episode")
                     obs[j] = _observe(o, episodes[j], rngs[j])
     finally:
         if own:

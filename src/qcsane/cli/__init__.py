@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import errno
+import os
 import signal
 import sys
 import traceback
@@ -29,6 +31,20 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+ENVIRONMENT_FAULTS = {errno.ENOSPC, errno.EFBIG, errno.EROFS, errno.EDQUOT, errno.EACCES, errno.EPERM}
+"""OSErrors of the machine, not of qcsane (a full disk, a file-size limit, a read-only folder): one line, exit 2.
+Every write is atomic (files.py), so what was written before is intact."""
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null: the interpreter's final flush would raise BrokenPipeError again."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one subcommand. Bad input: one line on stderr, exit 2. A bug: its traceback, exit 1."""
     parser = build_parser()
@@ -40,6 +56,20 @@ def main(argv: list[str] | None = None) -> int:
         if args.debug:
             traceback.print_exc()
         print(f"qcsane {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:  # `qcsane info RUN | head`: the reader left; nothing to say, and nowhere to say it
+        _silence_stdout()
+        return 128 + signal.SIGPIPE
+    except OSError as exc:
+        if exc.errno not in ENVIRONMENT_FAULTS:
+            raise
+        if args.debug:
+            traceback.print_exc()
+        where = f" ({exc.filename})" if exc.filename else ""
+        print(
+            f"qcsane {args.command}: error: {exc.strerror or exc}{where}; what was written before is intact",
+            file=sys.stderr,
+        )
         return 2
     except KeyboardInterrupt as exc:  # Ctrl-C (130) or, for a sweep, SIGTERM (143), as a shell reports them
         print(f"qcsane {args.command}: interrupted", file=sys.stderr)

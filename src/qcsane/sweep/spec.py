@@ -21,6 +21,7 @@ from __future__ import annotations
 import copy
 import itertools
 import os
+import warnings
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -108,9 +109,8 @@ class Spec:
             try:
                 config = Config.from_dict({**PRESETS[variant], **merged})
                 if total is not None:
-                    total = int(total)
-                    if total < 1:
-                        raise ConfigError(f"total_steps must be at least 1, got {total}")
+                    if isinstance(total, bool) or not isinstance(total, int) or total < 1:
+                        raise ConfigError(f"total_steps must be a positive integer, got {total!r}")
                     config = config.replace(epochs=epochs_for(total, config.steps_per_epoch))
             except ConfigError as exc:
                 raise SpecError(f"{_where(str(exc), settings)}: {exc}") from None
@@ -227,8 +227,23 @@ def parse_spec(data: Any, path: str | Path = "sweep.yaml", smoke: bool = False) 
     return spec
 
 
+COUNTS = {"episodes": 1, "seeds": 1, "steps": 1, "samples": 1, "restarts": 1, "sarsa_episodes": 1}
+COUNTS |= {"sarsa_iterations": 1, "seed": 0}
+"""Study settings that are counts, with their least value (the same bounds as the commands' flags)."""
+
+
+def _check_counts(name: str, params: dict[str, Any]) -> None:
+    for key, least in COUNTS.items():
+        value = params.get(key)
+        if key in params and (isinstance(value, bool) or not isinstance(value, int) or value < least):
+            raise SpecError(f"studies.{name}.{key}: must be an integer >= {least}, got {value!r}")
+
+
 def _check_studies(spec: Spec) -> None:
     from qcsane.studies.robustness import grid_cells
+
+    for name, params in spec.studies.items():
+        _check_counts(name, params)
 
     if "robustness" in spec.studies:
         p = spec.studies["robustness"]
@@ -264,12 +279,15 @@ def _check_studies(spec: Spec) -> None:
 
 def _check_envs(spec: Spec) -> None:
     """Each trial's environment resolves as ``gym.make`` resolves it (a ``module:Name-v0`` id imports its module)."""
-    from qcsane.envs import registered_spec
+    from qcsane.envs import make_env, registered_spec
     from qcsane.errors import EnvError
 
     for env in sorted({t.env for t in spec.trials()}):
         try:
             registered_spec(env)
+            with warnings.catch_warnings():  # a deprecated id (the paper's Reacher-v4) says so when its trial runs
+                warnings.simplefilter("ignore")
+                make_env(env).close()  # its spaces: a discrete action space is refused now, not when its trial starts
         except EnvError as exc:
             raise SpecError(f"{'grid.env' if 'env' in spec.grid else 'base.env'}: {exc}") from None
 

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from qcsane.buffer import ReplayBuffer
-from qcsane.envs import EnvLike, EnvSource, env_source
+from qcsane.envs import EnvLike, EnvSource, checked_observation, env_source
 from qcsane.errors import TrainingError
 from qcsane.evaluation import epoch_test_episodes, heldout_test_episodes, run_episodes
 from qcsane.files import atomic_write_json, is_tmp
@@ -174,6 +174,7 @@ class Trainer:
                     action = model.act_fast(model.normalizer.normalize(self.obs[None]), deterministic=False)[0]
                 next_obs, raw_reward, terminated, truncated, _ = self.env.step(action)
                 reward = float(raw_reward)
+                next_obs = checked_observation(next_obs, model.spec, f"at step {t + 1}")
                 self._check_finite(next_obs, reward, t)
                 # As the published loop: the step that reaches max_ep_len is never a terminal (d = 0),
                 # even when the environment also terminates there.
@@ -238,6 +239,7 @@ class Trainer:
     def _reset(self, episode: int) -> np.ndarray:
         """Reset the training env for episode ``episode`` (its seed is a function of it alone)."""
         obs = self.env.reset(seed=derive_seed(self.config.seed, SeedStream.TRAIN_EPISODE, episode))[0]
+        obs = checked_observation(obs, self.model.spec, f"at reset (step {self.t})")
         self._check_finite(obs, 0.0, self.t)
         return obs
 
