@@ -76,13 +76,40 @@ class QCSANE(Model):
         callback: Callable[[dict[str, Any]], Any] | None = None,
         run_dir: str | Path | None = None,
         progress: bool = False,
+        reset_num_timesteps: bool = False,
+        *,
+        until: int | None = None,
         **kwargs: Any,
     ) -> QCSANE:
-        """Run Algorithm 1 (:mod:`qcsane.train`) for ``total_steps`` (default: the config's budget).
+        """Run Algorithm 1 (:mod:`qcsane.train`) for ``total_steps`` more steps (default: the config's budget).
 
-        ``callback(row)`` gets every epoch's metrics row; returning False stops training.
-        ``kwargs`` go to :class:`~qcsane.train.Trainer` (resume, overwrite, tensorboard).
+        As Stable-Baselines3's ``learn``: a second call continues the first (step counter, replay
+        buffer, normaliser, optimisers, random streams, best return, epoch numbering, callback steps),
+        so ``learn(N)`` twice is ``learn(2N)``; ``reset_num_timesteps=True`` starts a fresh run
+        (new buffer, step 0) from the current weights. ``until`` trains to that step instead of
+        ``total_steps`` more (what ``qcsane train --total-steps`` does). ``callback(row)`` gets
+        every epoch's metrics row; returning False stops training. ``kwargs`` go to a new
+        :class:`~qcsane.train.Trainer` (resume, overwrite, tensorboard, snapshots, stop), which
+        also starts anew, as does another ``run_dir``.
         """
-        env = self.env_source if self.env_source is not None else self.env_id
-        Trainer(self, env, run_dir=run_dir, progress=progress, **kwargs).run(total_steps, callback)
+        trainer = self._trainer_for(run_dir, progress, reset_num_timesteps, kwargs)
+        if until is None:
+            until = trainer.t + (int(total_steps) if total_steps is not None else self.config.total_steps)
+        trainer.run(until, callback)
         return self
+
+    @property
+    def trainer(self) -> Trainer | None:
+        """The trainer of the last :meth:`learn` (its step, rows, best return, stop signal); None before one."""
+        return getattr(self, "_trainer", None)
+
+    def _trainer_for(self, run_dir: str | Path | None, progress: bool, reset: bool, kwargs: dict[str, Any]) -> Trainer:
+        """The trainer of the previous learn() when this one continues it, else a new one."""
+        kept: Trainer | None = getattr(self, "_trainer", None)
+        same_dir = run_dir is None or (kept is not None and kept.run_dir == Path(run_dir))
+        if kept is not None and not reset and not kwargs and same_dir:
+            kept.logger.progress_enabled = progress
+            return kept
+        env = self.env_source if self.env_source is not None else self.env_id
+        self._trainer = Trainer(self, env, run_dir=run_dir, progress=progress, **kwargs)
+        return self._trainer

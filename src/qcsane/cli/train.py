@@ -74,7 +74,6 @@ def _resume_settings(args: argparse.Namespace) -> tuple[Config, Runtime, str, Pa
 
 def cmd_train(args: argparse.Namespace) -> int:
     from qcsane.algorithm import QCSANE
-    from qcsane.train import Trainer
 
     if args.total_steps is not None and args.total_steps < 1:
         raise CLIError("--total-steps must be at least 1")
@@ -86,18 +85,11 @@ def cmd_train(args: argparse.Namespace) -> int:
         config, runtime = config_from_args(args)
         env_id, out = args.env, Path(args.out or DEFAULT_OUT)
     agent = QCSANE(env_id, config, runtime)
-    trainer = Trainer(
-        agent,
-        agent.env_source,
-        run_dir=out,
-        progress=not args.no_progress,
-        resume=bool(args.resume),
-        overwrite=args.overwrite,
-        tensorboard=not args.no_tensorboard,
-        snapshots=args.snapshots,
-    )
     total = args.total_steps if args.total_steps is not None else config.total_steps
-    trainer.run(total)
+    options = dict(resume=bool(args.resume), overwrite=args.overwrite, tensorboard=not args.no_tensorboard)
+    agent.learn(until=total, run_dir=out, progress=not args.no_progress, snapshots=args.snapshots, **options)
+    trainer = agent.trainer
+    assert trainer is not None
     if trainer.t < total:  # stopped by Ctrl-C or SIGTERM: its checkpoint is saved; the shell's status for it
         print(
             f"qcsane train: interrupted at step {trainer.t} of {total}; continue with --resume {out}", file=sys.stderr

@@ -111,15 +111,31 @@ def _trainer_state(t: Trainer) -> dict[str, Any]:
         "epoch_train_returns": list(t.train_returns),
         "best_return": t.best_return,
         "elapsed": t.elapsed,
-        "rng": {
-            "torch": torch.get_rng_state(),
-            "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
-            "numpy": np.random.get_state(),
-            "python": random.getstate(),
-            "sample": t.sample_rng.bit_generator.state,
-            "action_space": t.env.action_space.np_random.bit_generator.state,
-        },
+        "rng": rng_state(t),
     }
+
+
+def rng_state(t: Trainer) -> dict[str, Any]:
+    """Every random stream a run draws from: the process's (torch, CUDA, NumPy, Python) and the trainer's own."""
+    return {
+        "torch": torch.get_rng_state(),
+        "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
+        "numpy": np.random.get_state(),
+        "python": random.getstate(),
+        "sample": t.sample_rng.bit_generator.state,
+        "action_space": t.env.action_space.np_random.bit_generator.state,
+    }
+
+
+def set_rng_state(t: Trainer, rng: dict[str, Any]) -> None:
+    """Restore what :func:`rng_state` captured."""
+    torch.set_rng_state(rng["torch"])
+    if rng["cuda"] is not None and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(rng["cuda"])
+    np.random.set_state(rng["numpy"])
+    random.setstate(rng["python"])
+    t.sample_rng.bit_generator.state = rng["sample"]
+    t.env.action_space.np_random.bit_generator.state = rng["action_space"]
 
 
 def _free_name(run_dir: Path, step: int) -> str:
@@ -175,12 +191,7 @@ def load(t: Trainer) -> None:
     t.sums, t.n_updates = dict(ts["epoch_sums"]), ts["epoch_updates"]
     t.train_returns = list(ts["epoch_train_returns"])
     rng = ts["rng"]
-    torch.set_rng_state(rng["torch"])
-    if rng["cuda"] is not None and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(rng["cuda"])
-    np.random.set_state(rng["numpy"])
-    random.setstate(rng["python"])
-    t.sample_rng.bit_generator.state = rng["sample"]
+    set_rng_state(t, rng)
     # Rebuild the running episode: same reset seed, same actions (MuJoCo is deterministic).
     obs = t.env.reset(seed=derive_seed(t.config.seed, SeedStream.TRAIN_EPISODE, t.episode))[0]
     for a in ts["episode_actions"]:
@@ -192,6 +203,6 @@ def load(t: Trainer) -> None:
         )
     t.obs, t.episode_actions = obs, list(ts["episode_actions"])
     t.ep_ret, t.ep_len = ts["ep_ret"], ts["ep_len"]
-    t.env.action_space.np_random.bit_generator.state = rng["action_space"]
+    t.env.action_space.np_random.bit_generator.state = rng["action_space"]  # after the replay's steps
     t.saved_at = t.t
     t.logger.resume(t.rows, t.t)

@@ -127,6 +127,7 @@ class Trainer:
         self.best_return = -np.inf
         self.elapsed = 0.0
         self.saved_at = -1  # the step of the last checkpoint this trainer wrote or resumed from
+        self._rng: dict[str, Any] | None = None  # the random streams when the last run() returned
         self._stop = False
         self.stop_signal: int | None = None
         """The signal (SIGINT or SIGTERM) that stopped the last run(), None when none did."""
@@ -158,6 +159,8 @@ class Trainer:
                 signal.signal(s, self._request_stop)
         if self.lock is not None:
             self.lock.acquire()  # again, if run() is called a second time
+        if self._rng is not None:  # a second run(): every random stream goes on where the first left it
+            checkpoint.set_rng_state(self, self._rng)
         self._record_budget(total)
         start, start_t = time.perf_counter(), self.t
         run_start, base_elapsed = start, self.elapsed
@@ -210,6 +213,7 @@ class Trainer:
                     self._save_checkpoint()
                 self.logger.message(f"interrupted at step {self.t}: checkpoint saved in {self.run_dir}")
         finally:
+            self._rng = checkpoint.rng_state(self)  # what the process does between two runs is not the run's
             if in_main:
                 for s, handler in previous.items():
                     signal.signal(s, handler)
