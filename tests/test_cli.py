@@ -272,3 +272,36 @@ def test_first_update_is_timed_in_new_processes_with_their_own_cache(tmp_path, m
     assert not (tmp_path / "mine").exists()  # the user's cache is not touched
     with pytest.raises(RuntimeError, match="first-update timing failed"):
         first_update_cold_warm(problem, "no-such-backend", "fp32", "cpu")
+
+
+def test_no_flag_is_taken_for_a_longer_one(capsys) -> None:
+    """argparse's prefix matching is off everywhere: --steps is no --steps-per-epoch, --total-step no --total-steps."""
+    for argv in (["train", "--env", "Hopper-v5", "--steps", "3000"], ["train", "--total-step", "5"]):
+        with pytest.raises(SystemExit):
+            build_parser().parse_args(argv)
+        assert "unrecognized arguments" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["sweep", "status", "x.yaml", "--jso"])
+
+
+def test_export_out_may_be_a_folder(tmp_path) -> None:
+    from qcsane.cli.common import CLIError
+    from qcsane.cli.export import export_path
+
+    (tmp_path / "existing").mkdir()
+    assert export_path(str(tmp_path / "existing"), "onnx") == tmp_path / "existing" / "policy.onnx"
+    assert export_path(str(tmp_path / "new") + "/", "nir") == tmp_path / "new" / "actor.nir"
+    assert (tmp_path / "new").is_dir() and export_path(str(tmp_path / "a.nir"), "nir") == tmp_path / "a.nir"
+    with pytest.raises(CLIError, match="does not exist"):
+        export_path(str(tmp_path / "nowhere" / "a.onnx"), "onnx")
+
+
+@pytest.mark.slow
+def test_the_compile_cache_is_where_the_docs_say(tmp_path) -> None:
+    import subprocess
+    import sys
+
+    code = "import qcsane, torch; torch.compile(lambda x: (x * 2).sin())(torch.ones(3))"
+    env = {k: v for k, v in os.environ.items() if k != "TORCHINDUCTOR_CACHE_DIR"} | {"XDG_CACHE_HOME": str(tmp_path)}
+    subprocess.run([sys.executable, "-c", code], env=env, check=True, timeout=600, capture_output=True)
+    assert any((tmp_path / "qcsane" / "torch-compile").rglob("*"))

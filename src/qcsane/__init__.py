@@ -2,6 +2,10 @@
 
 __version__ = "0.1.0"
 
+from qcsane.caches import use_compile_cache  # noqa: E402
+
+use_compile_cache()  # before torch compiles anything: Inductor reads its cache folder once
+
 from qcsane.algorithm import QCSANE  # noqa: E402
 from qcsane.config import Config, ConfigError  # noqa: E402
 from qcsane.model import Model, ModelError  # noqa: E402

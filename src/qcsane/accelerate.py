@@ -8,7 +8,7 @@ on the live weights (on a CPU) or on a CPU copy refreshed after each round of up
 tests hold every runtime equal to the plain model and the plain model to the reference.
 
 Compiled artifacts persist between processes in torch's caches under
-:func:`compile_cache_dir` (``$TORCHINDUCTOR_CACHE_DIR`` when set, else
+:func:`qcsane.caches.compile_cache_dir` (``$TORCHINDUCTOR_CACHE_DIR`` when set, else
 ``~/.cache/qcsane/torch-compile``), so a second run with the same shapes compiles in a
 fraction of the time; delete the folder to clear them.
 """
@@ -17,29 +17,20 @@ from __future__ import annotations
 
 import copy
 import logging
-import os
 import warnings
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 from torch import Tensor
 
+from qcsane.caches import use_compile_cache
 from qcsane.fast.mode import Mode, update_scope
 from qcsane.model import Model
 from qcsane.runtime import Runtime
 
 Step = Callable[[dict[str, Tensor], dict[str, Tensor]], dict[str, Tensor]]
-
-
-def compile_cache_dir() -> Path:
-    """Where torch.compile keeps its artifacts for qcsane (created on first use)."""
-    if os.environ.get("TORCHINDUCTOR_CACHE_DIR"):
-        return Path(os.environ["TORCHINDUCTOR_CACHE_DIR"])
-    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
-    return base / "qcsane" / "torch-compile"
 
 
 def compile_update(step: Step, cuda_graphs: bool = False) -> Step:
@@ -50,7 +41,7 @@ def compile_update(step: Step, cuda_graphs: bool = False) -> Step:
     first failure is reported once as a warning and ``step`` runs eagerly from then on.
     ``cuda_graphs``: torch.compile's mode "reduce-overhead", which replays the update as CUDA graphs.
     """
-    os.environ.setdefault("TORCHINDUCTOR_CACHE_DIR", str(compile_cache_dir()))
+    use_compile_cache()  # (qcsane's import did; a process that imported only this module needs it too)
     # Adam's step carries profiler annotations that dynamo ignores (harmlessly) and says so once per run
     logging.getLogger("torch._dynamo.variables.ctx_manager").setLevel(logging.ERROR)
     compiled = torch.compile(step, mode="reduce-overhead" if cuda_graphs else None)

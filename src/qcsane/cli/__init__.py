@@ -28,7 +28,17 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for module in (train, evaluate, bench, studies, attack, sweep, report, energy, export):
         module.register(sub)
+    _exact_flags(parser)
     return parser
+
+
+def _exact_flags(parser: argparse.ArgumentParser) -> None:
+    """No prefix matching anywhere: `--steps` must not be taken for `--steps-per-epoch`."""
+    parser.allow_abbrev = False
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for child in set(action.choices.values()):
+                _exact_flags(child)
 
 
 ENVIRONMENT_FAULTS = {errno.ENOSPC, errno.EFBIG, errno.EROFS, errno.EDQUOT, errno.EACCES, errno.EPERM}

@@ -14,19 +14,38 @@ def register(sub: argparse._SubParsersAction) -> None:
         "export",
         help="export an agent: the whole acting path as ONNX, or the spiking layers as NIR",
         description="onnx: raw observation -> action in one graph (normaliser, clipping, spike_ts steps "
-        "unrolled), input 'obs' [batch, obs_dim] float32, output 'action'. nir: the spiking layers as "
-        "Affine + CubaLIF nodes; the receptive fields, the encoder and the decoder stay on the host "
-        "(docs/deploy.md). --verify compares an independent consumer with the model on observations "
-        "recorded from real episodes.",
+        "unrolled), input 'obs' [batch, obs_dim] float32, output 'action'. nir: the spiking layers and the "
+        "decoder as Affine + CubaLIF nodes; the normaliser, the receptive fields and the encoder stay on the "
+        "host (the host file beside it, docs/deploy.md). --verify compares an independent consumer with the "
+        "model on observations recorded from real episodes.",
     )
     p.add_argument("target", help="run directory (its model_best.pt) or model file")
     p.add_argument("--format", required=True, choices=["onnx", "nir"], help="onnx or nir")
-    p.add_argument("--out", required=True, help="file to write (e.g. policy.onnx, actor.nir)")
+    p.add_argument(
+        "--out",
+        required=True,
+        help="file to write (e.g. policy.onnx, actor.nir); an existing folder or one ending in / gets "
+        "policy.onnx or actor.nir inside it",
+    )
     p.add_argument("--agent", type=int, help="which agent (default: the selected one)")
     p.add_argument("--verify", action="store_true", help="check the file with onnxruntime or snnTorch's NIR import")
     p.add_argument("--episodes", type=int, default=2, help="episodes recorded for --verify (default 2)")
     p.add_argument("--json", action="store_true", help="print the verification as one JSON object")
     p.set_defaults(func=cmd_export)
+
+
+DEFAULT_NAMES = {"onnx": "policy.onnx", "nir": "actor.nir"}
+
+
+def export_path(out: str, fmt: str) -> Path:
+    """The file ``--out`` names: inside it when it is a folder (existing, or written with a trailing /)."""
+    path = Path(out)
+    if path.is_dir() or out.endswith(("/", "\\")):
+        path.mkdir(parents=True, exist_ok=True)
+        return path / DEFAULT_NAMES[fmt]
+    if not path.parent.is_dir():
+        raise CLIError(f"--out {out}: its folder {path.parent} does not exist")
+    return path
 
 
 def cmd_export(args: argparse.Namespace) -> int:
@@ -36,6 +55,7 @@ def cmd_export(args: argparse.Namespace) -> int:
 
     if args.episodes < 1:
         raise CLIError("--episodes must be at least 1")
+    out = export_path(args.out, args.format)
     model_path, _ = resolve_model(args.target)
     model = Model.load(model_path, device="cpu")
     member = model.selected if args.agent is None else args.agent
@@ -43,12 +63,12 @@ def cmd_export(args: argparse.Namespace) -> int:
         require("onnx")
         from qcsane.deploy.onnx_export import export_onnx, verify_onnx
 
-        path = export_onnx(model, args.out, member)
+        path = export_onnx(model, out, member)
     else:
         require("nir")
         from qcsane.deploy.nir_export import export_nir, verify_nir
 
-        path = export_nir(model, args.out, member)
+        path = export_nir(model, out, member)
     if not args.verify:
         print(f"wrote {path} (agent {member} of {model_path})")
         return 0

@@ -15,6 +15,7 @@ from qcsane.errors import QcsaneError
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
+        allow_abbrev=False,
         prog="python -m qcsane.reference",
         description="Train the reference QC_SANE: one module per agent, one spike time step at a time, one critic "
         "at a time, Algorithm 1 written plainly (slow: the specification the fast paths are tested against). "
