@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 
 import gymnasium as gym
@@ -10,6 +11,7 @@ import pytest
 
 from qcsane import QCSANE, Config
 from qcsane.cli import main
+from qcsane.envs import space_spec
 from qcsane.evaluation import run_episodes, run_episodes_sequential
 from qcsane.files import read_csv
 from qcsane.studies import robustness as rb
@@ -157,9 +159,9 @@ def test_sensitivity_and_compare(runs, tmp_path, capsys) -> None:
     for name in ("sensitivity.md", "sensitivity.tex", "sensitivity.csv", "sensitivity_std_heatmap.png"):
         assert (tmp_path / "s" / name).exists()
     assert "\\begin{tabular}" in (tmp_path / "s" / "sensitivity.tex").read_text()
-    # the runs' own grids were written and are reused
-    meta = json.loads((runs["q3"] / "robustness.json").read_text())
-    assert meta["params"]["seeds"] == 1
+    # the grids went into the study's folder, not into the runs (a run's own grid is never replaced)
+    assert not (runs["q3"] / "robustness.json").exists()
+    assert json.loads((tmp_path / "s" / "grids" / f"0_{runs['q3'].name}" / "robustness.json").read_text())
     # three runs differing in two fields are refused, naming the difference
     assert (
         main(["sensitivity", str(runs["q3"]), str(runs["q2"]), str(runs["n2"]), "--out", str(tmp_path / "x"), *grid])
@@ -167,27 +169,40 @@ def test_sensitivity_and_compare(runs, tmp_path, capsys) -> None:
     )
     err = capsys.readouterr().err
     assert "differ in" in err and "n_agents" in err and "quantiles" in err
+    # a run's own grid of other settings: compare leaves every file of the run as it was (md5)
+    own = ["--seeds", "1", "--episodes", "1", "--sigmas", "0.2", "--dims", "0", "--workers", "1", "--no-progress"]
+    assert main(["robustness", str(runs["q3"]), *own]) == 0
+    md5 = {p.name: hashlib.md5(p.read_bytes()).hexdigest() for p in runs["q3"].glob("robustness*")}
     assert main(["compare", str(runs["q3"]), str(runs["n2"]), "--out", str(tmp_path / "c"), *grid]) == 0
     table = (tmp_path / "c" / "compare_table.md").read_text()
     assert "keeps most" in table and "| 0 |" in table
     assert (tmp_path / "c" / "compare_heatmap.png").exists()
+    assert {p.name: hashlib.md5(p.read_bytes()).hexdigest() for p in runs["q3"].glob("robustness*")} == md5
+    # with the run's own settings, its grid is reused (same model, by SHA-256): nothing computed for it
+    same = ["--seeds", "1", "--episodes", "1", "--sigmas", "0.2", "--dims", "0", "--workers", "1"]
+    assert main(["compare", str(runs["q3"]), str(runs["n2"]), "--out", str(tmp_path / "d"), *same]) == 0
+    assert not (tmp_path / "d" / "grids" / f"0_{runs['q3'].name}").exists()
 
 
 def test_compare_keeps_most_is_the_share_of_the_clean_return(tmp_path) -> None:
     """A run with a high return under noise but a much higher clean one keeps less: the share decides."""
-    from qcsane.files import write_csv
+    from qcsane.files import file_sha256, write_csv
+    from qcsane.model import Model
     from qcsane.studies.compare import compare
 
     params = rb.grid_params(sigmas=(0.5,), seeds=1, episodes=1, dims="0")
+    model = Model(space_spec(gym.make("Hopper-v5"), "Hopper-v5"), Config(hidden_sizes=(8,), n_agents=1))
     for name, clean, noisy in (("small", 100.0, 90.0), ("big", 1000.0, 500.0)):
         run = tmp_path / name
         run.mkdir()
         info = {"config": Config().to_dict(), "env": {"env_id": "Hopper-v5"}}
         (run / "config.json").write_text(json.dumps(info))
+        model.save(run / "model_best.pt")
         rows = [{"agent": 0, "dim": -1, "sigma": 0.0, "mean": clean, "std": 0.0, "n": 1}]
         rows.append({"agent": 0, "dim": 0, "sigma": 0.5, "mean": noisy, "std": 0.0, "n": 1})
         write_csv(run / "robustness_summary.csv", rows)
-        (run / "robustness.json").write_text(json.dumps({"params": params, "selected": 0}))
+        meta = {"params": params, "selected": 0, "model_sha256": file_sha256(run / "model_best.pt")}
+        (run / "robustness.json").write_text(json.dumps(meta))
     compare([tmp_path / "small", tmp_path / "big"], tmp_path, params)
     table = (tmp_path / "compare_table.md").read_text()
     assert "| clean | 100.0 | 1000.0 | — |" in table

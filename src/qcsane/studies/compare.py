@@ -35,7 +35,8 @@ def compare(
     names = labels or [Path(r).name for r in runs]
     if len(names) != len(runs):
         raise StudyError("--labels needs one label per run")
-    summaries = [cached_or_run(r, params, workers) for r in runs]
+    # grids not in the runs (other settings, or another model) go into out/grids/, never into a run
+    summaries = [cached_or_run(r, params, workers, out / "grids" / f"{i}_{Path(r).name}") for i, r in enumerate(runs)]
     sigmas = params["sigmas"]
     panels, cleans = [], []
     for name, summ in zip(names, summaries):

@@ -324,6 +324,7 @@ def _run_locked(
     meta = {
         "params": params,
         "model": str(model_path),
+        "model_sha256": file_sha256(model_path),
         "env_id": model.env_id,
         "episodes": len(episodes),
         "steps": int(lengths.sum()),
@@ -417,9 +418,14 @@ def read_summary(folder: str | Path) -> list[dict[str, Any]]:
     return [{k: (float(v) if k in ("sigma", "mean", "std") else int(v)) for k, v in r.items()} for r in rows]
 
 
-def cached_or_run(run: str | Path, params: dict[str, Any], workers: int | None) -> list[dict[str, Any]]:
-    """The run's robustness summary, reused when it was made with the same grid."""
-    meta = read_meta(run)
-    if meta is not None and meta.get("params") == params:
-        return read_summary(run)
-    return run_robustness(run, params, workers=workers)["summary"]
+def cached_or_run(run: str | Path, params: dict[str, Any], workers: int | None, out: Path) -> list[dict[str, Any]]:
+    """The run's robustness summary: its own grid when it was made with these settings on this very model
+    (its SHA-256), else a grid computed into ``out`` (reused from there on a rerun). A study that compares
+    runs never writes into them: a run's own (perhaps expensive) grid is never replaced."""
+    model_path, _ = resolve_model(run, params["model"])
+    digest = file_sha256(model_path)
+    for folder in (Path(run), out):
+        meta = read_meta(folder)
+        if meta is not None and meta.get("params") == params and meta.get("model_sha256") == digest:
+            return read_summary(folder)
+    return run_robustness(run, params, out, workers=workers, show_progress=False)["summary"]

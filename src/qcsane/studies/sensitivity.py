@@ -62,7 +62,8 @@ def sensitivity(
         raise StudyError("sensitivity needs at least two runs")
     infos = run_configs(runs)
     field = varied_field(infos, parameter)
-    summaries = [cached_or_run(r, params, workers) for r in runs]
+    # grids not in the runs (other settings, or another model) go into out/grids/, never into a run
+    summaries = [cached_or_run(r, params, workers, out / "grids" / f"{i}_{Path(r).name}") for i, r in enumerate(runs)]
     sigmas = params["sigmas"]
     labels = [str(i["config"][field]) for i in infos]
     rows, means, stds = [], {}, {}
