@@ -179,3 +179,31 @@ def test_an_environment_that_breaks_its_observation_space_is_named(tiny_agent) -
     agent = tiny_agent("sac", env=lambda: DropsOne(gym.make("InvertedPendulum-v5")))
     with pytest.raises(EnvError, match=r"returned an observation of shape \(3,\) at step \d+: expected \(4,\)"):
         agent.learn(200)
+
+
+def test_updates_are_recorded_and_an_untrained_model_is_refused_unless_asked(tmp_path, tiny_agent, capsys) -> None:
+    """Issue: deployment round three. The first epoch has no update (update_after beyond it): its model is not
+    the best one, whatever its return; export and the studies refuse a model with no update by default."""
+    from qcsane.config import Config
+    from qcsane.model import Model, read_model, updates_by
+
+    agent = tiny_agent("sac", epochs=2, update_after=160)  # epoch 1 (150 steps) has no update
+    agent.learn(run_dir=tmp_path / "run")
+    rows = agent.trainer.rows  # type: ignore[union-attr]
+    assert [r["updates"] for r in rows] == [0, rows[1]["updates"]] and rows[1]["updates"] > 0
+    assert agent.updates == rows[1]["updates"] == updates_by(agent.config, 300)
+    best = read_model(tmp_path / "run" / "model_best.pt")[2]
+    assert best["steps_trained"] == 300 and best["updates"] == agent.updates  # not the untrained epoch-1 model
+    fresh = Model(agent.spec, Config(hidden_sizes=(8,), n_agents=1))
+    fresh.save(tmp_path / "fresh.pt")
+    capsys.readouterr()
+    assert main(["energy", str(tmp_path / "fresh.pt"), "--episodes", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "fresh.pt: step 0, 0 gradient updates" in err and "has had no gradient update" in err
+    assert "--allow-untrained" in err
+    assert main(["attack", str(tmp_path / "fresh.pt"), "--method", "random", "--eps", "0.1", "--episodes", "1"]) == 2
+    assert main(["energy", str(tmp_path / "fresh.pt"), "--episodes", "1", "--allow-untrained", "--json"]) == 0
+    assert "step 0, 0 gradient updates" in capsys.readouterr().err
+    # files from before updates were recorded: derived from the step and the schedule
+    c = Config(update_after=1000, update_every=50)
+    assert [updates_by(c, s) for s in (0, 1000, 1001, 1050, 1051)] == [0, 0, 50, 50, 100]

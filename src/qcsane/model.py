@@ -98,6 +98,8 @@ class Model:
         self._selected_index = torch.zeros(1, dtype=torch.long, device=self.device)
         self._selected = 0
         self.steps_trained: int | None = 0
+        self.updates: int | None = 0
+        """Gradient updates this model has had (None: a file from before they were recorded, and no steps)."""
         """Environment steps of training behind these weights (the trainer sets it; saved, shown by
         exports); None for a model saved before qcsane recorded it."""
         self._build_optimizers()
@@ -332,6 +334,7 @@ class Model:
             "log_alpha": None if self.log_alpha is None else self.log_alpha.detach().clone(),
             "alpha_opt": None if self.alpha_opt is None else self.alpha_opt.state_dict(),
             "steps_trained": self.steps_trained,
+            "updates": self.updates,
         }
 
     def load_model_state(self, state: dict[str, Any]) -> None:
@@ -347,6 +350,9 @@ class Model:
             self.alpha_opt.load_state_dict(state["alpha_opt"])
         self.selected = int(state["selected"])
         self.steps_trained = state.get("steps_trained")
+        self.updates = (
+            state["updates"] if state.get("updates") is not None else updates_by(self.config, self.steps_trained)
+        )
         if self.acting is not None:
             self.acting.updated()
 
@@ -368,6 +374,16 @@ class Model:
         model = cls(spec, config, Runtime(device=device or "auto").torch_device())
         model.load_model_state(state)
         return model
+
+
+def updates_by(config: Config, steps: int | None) -> int | None:
+    """The gradient updates Algorithm 1 has made by step ``steps``: ``update_every`` at each step t < steps
+    with t >= update_after and t a multiple of update_every (what files from before ``updates`` say)."""
+    if steps is None:
+        return None
+    every = config.update_every
+    rounds = (steps - 1) // every - (-(-config.update_after // every)) + 1 if steps > 0 else 0
+    return max(0, rounds) * every
 
 
 def read_model(path: str | Path, env: EnvLike | None = None) -> tuple[SpaceSpec, Config, dict[str, Any]]:

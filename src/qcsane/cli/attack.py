@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from qcsane.cli.common import CLIError
+from qcsane.cli.common import CLIError, add_untrained_flag, check_trained
 
 if TYPE_CHECKING:
     from qcsane.studies.subject import Subject
@@ -94,6 +94,7 @@ def _add_output_flags(p: argparse.ArgumentParser, name: str) -> None:
         help="the run's snapshot whose held-out return is nearest RETURN instead of its best model (out: RUN/matched)",
     )
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    add_untrained_flag(p)
 
 
 def _load(args: argparse.Namespace) -> Subject:
@@ -111,6 +112,7 @@ def _load(args: argparse.Namespace) -> Subject:
         model_path, matched = nearest_snapshot(Path(args.target), args.match)
         folder, context = Path(args.target) / MATCHED, {"matched": matched}
     subject = Subject.load(model_path, Path(args.out) if args.out else folder, args.agent, context)
+    check_trained(subject.model, model_path, args.allow_untrained)
     subject.out.mkdir(parents=True, exist_ok=True)
     return subject
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -129,3 +130,24 @@ def record_command(folder: str | Path, args: argparse.Namespace) -> None:
     path.mkdir(parents=True, exist_ok=True)
     with open(path / COMMANDS, "a") as fh:
         fh.write(command_line(args) + "\n")
+
+
+def add_untrained_flag(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--allow-untrained",
+        action="store_true",
+        help="use a model that has had no gradient update (refused by default: it is the untrained network)",
+    )
+
+
+def check_trained(model: Any, path: str | Path, allow_untrained: bool) -> None:
+    """Say which model a study or export uses (its step and gradient updates, on stderr: --json stays JSON),
+    and refuse one with no update unless ``allow_untrained``."""
+    steps = "unknown" if model.steps_trained is None else model.steps_trained
+    updates = "unknown" if model.updates is None else model.updates
+    print(f"model {path}: step {steps}, {updates} gradient updates, agent {model.selected} selected", file=sys.stderr)
+    if model.updates == 0 and not allow_untrained:
+        raise CLIError(
+            f"{path} has had no gradient update (step {steps}): it is the untrained network; "
+            "use a later model, or pass --allow-untrained to use it anyway"
+        )

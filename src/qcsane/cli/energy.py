@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from qcsane.cli.common import CLIError
+from qcsane.cli.common import CLIError, add_untrained_flag, check_trained
 from qcsane.deploy.energy import EnergyConstants
 
 ENERGY = EnergyConstants()
@@ -31,6 +31,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", help="folder for energy.json and energy_firing_rates.png (default: next to the model)")
     p.add_argument("--raster", help="also draw a spike raster of the first 40 actions to this .png")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
+    add_untrained_flag(p)
     p.set_defaults(func=cmd_energy)
 
 
@@ -45,6 +46,7 @@ def cmd_energy(args: argparse.Namespace) -> int:
         raise CLIError("--e-ac and --e-mac must be positive")
     model_path, folder = resolve_model(args.target)
     model = Model.load(model_path, device="cpu")
+    check_trained(model, model_path, args.allow_untrained)
     agents = list(range(model.config.n_agents)) if args.agent == "all" else [model.selected]
     report = energy_report(model, None, agents, args.episodes, args.seed, EnergyConstants(args.e_ac, args.e_mac))
     out = Path(args.out) if args.out else folder

@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from qcsane.cli.common import CLIError
+from qcsane.cli.common import CLIError, add_untrained_flag, check_trained
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -31,6 +31,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--verify", action="store_true", help="check the file with onnxruntime or snnTorch's NIR import")
     p.add_argument("--episodes", type=int, default=2, help="episodes recorded for --verify (default 2)")
     p.add_argument("--json", action="store_true", help="print the verification as one JSON object")
+    add_untrained_flag(p)
     p.set_defaults(func=cmd_export)
 
 
@@ -58,6 +59,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     out = export_path(args.out, args.format)
     model_path, _ = resolve_model(args.target)
     model = Model.load(model_path, device="cpu")
+    check_trained(model, model_path, args.allow_untrained)
     member = model.selected if args.agent is None else args.agent
     if args.format == "onnx":
         require("onnx")

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from qcsane.cli.common import add_untrained_flag, check_trained
 from qcsane.studies.defaults import ROBUSTNESS as GRID
 from qcsane.studies.robustness import grid_params
 
@@ -48,6 +49,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", help="output folder (default: the run directory)")
     p.add_argument("--no-progress", action="store_true", help="no progress display")
     add_grid_flags(p)
+    add_untrained_flag(p)
     p.set_defaults(func=cmd_robustness)
     p = sub.add_parser("sensitivity", help="Tables II/III: runs that differ in quantiles or n_agents")
     p.add_argument("runs", nargs="+", help="run directories")
@@ -64,10 +66,14 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_robustness(args: argparse.Namespace) -> int:
-    from qcsane.studies.robustness import run_robustness
+    from qcsane.model import Model
+    from qcsane.studies.robustness import resolve_model, run_robustness
 
+    params = params_from_args(args)
+    model_path, _ = resolve_model(args.target, params["model"])
+    check_trained(Model.load(model_path, device="cpu"), model_path, args.allow_untrained)
     out = Path(args.out) if args.out else None
-    result = run_robustness(args.target, params_from_args(args), out, args.workers, not args.no_progress)
+    result = run_robustness(args.target, params, out, args.workers, not args.no_progress)
     meta = result["meta"]
     print(
         f"{meta['episodes']} episodes, {meta['steps']} steps in {meta['seconds']:.1f} s; "

@@ -196,6 +196,7 @@ class Trainer:
                         for k, v in stats.items():
                             self.sums[k] = self.sums.get(k, 0.0) + v
                     self.n_updates += c.update_every
+                    model.updates = (model.updates or 0) + c.update_every
                 self.t = t + 1
                 model.steps_trained = self.t
                 self.logger.advance(self.t)
@@ -289,7 +290,8 @@ class Trainer:
         row["alpha"] = model.alpha
         row.update(diagnostics.epoch_diagnostics(model, self.buffer, trajectories, epoch))
         self.rows.append(row)
-        improved = row["eval_return_selected"] > self.best_return
+        # the best model is chosen among models with gradient updates: never the untrained network by accident
+        improved = bool(model.updates) and row["eval_return_selected"] > self.best_return
         if improved:
             self.best_return = row["eval_return_selected"]
         # metrics and models first, the checkpoint last: a crash in between resumes from the previous
