@@ -148,6 +148,19 @@ def test_the_documented_host_loop_runs_the_exported_files_as_predict_does(tmp_pa
     # and it is the selected agent's function, not any agent's
     other = agent.act(agent.normalizer.normalize(raw), deterministic=True, agent=0)
     assert np.abs(got - other).max() > 1e-3
+    # the invalid-input rule of the files: NaN in, NaN out (as ONNX), never a finite action
+    assert np.isnan(scope["act"](np.full(raw.shape[1], np.nan))).all()
+    assert "invalid_input" in json.loads((tmp_path / "actor.host.json").read_text())
+    # the loop reads dt from the file: the same file with another dt gives other actions
+    import nir
+
+    graph = nir.read(str(tmp_path / "actor.nir"))
+    assert graph.metadata["integration"].startswith("forward Euler") and graph.metadata["current_decay"] == 0.5
+    graph.metadata["dt"] = 1e-3
+    nir.write(str(tmp_path / "actor.nir"), graph)
+    scope = {}
+    exec(code.group(1), scope)
+    assert np.abs(np.array([scope["act"](o) for o in raw]) - want).max() > 1e-2
 
 
 def test_a_missing_consumer_says_how_to_install_it() -> None:

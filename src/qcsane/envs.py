@@ -137,6 +137,24 @@ def episode_limit(env_id: str, max_ep_len: int | None) -> int | None:
     return registered if max_ep_len is None else min(registered, max_ep_len)
 
 
+def control_period(env_id: str) -> float | None:
+    """Seconds of simulated time between two actions (MuJoCo's ``dt``: Hopper 0.008), None where the env has none
+    (or no registered id: a custom instance)."""
+    import warnings
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            env = gym.make(env_id)
+    except Exception:  # noqa: BLE001 - unregistered or unmakeable here: the period is not known
+        return None
+    try:
+        dt = getattr(env.unwrapped, "dt", None)
+        return float(dt) if isinstance(dt, (int, float)) and dt > 0 else None
+    finally:
+        env.close()
+
+
 def checked_observation(obs: Any, spec: SpaceSpec, when: str) -> np.ndarray:
     """``obs`` as a float array of the shape ``spec`` promises, or an EnvError naming the env, expected and got
     (an environment that breaks its own observation space, e.g. a wrapper that drops a dimension)."""

@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from qcsane.deploy.facts import INVALID_INPUT, deployment_facts
 from qcsane.errors import StudyError
 from qcsane.fast.numpy_policy import SpikingArrays
 from qcsane.files import atomic_write_json
@@ -64,12 +65,24 @@ def graph_metadata(model: Model, member: int) -> dict[str, Any]:
     from qcsane import __version__
 
     c, s = model.config, model.spec
+    neurons = _spiking_arrays(model, member).neurons
     return {
         "producer": f"qcsane {__version__}",
         "env_id": s.env_id,
         "agent": member,
         "steps_trained": "unknown" if model.steps_trained is None else model.steps_trained,
+        "gradient_updates": "unknown" if model.updates is None else model.updates,
+        **deployment_facts(model),
         "dt": DT,
+        "integration": "forward Euler at dt (not exact exponential decay): I += dt / tau_syn * (-I + w_in * x); "
+        "v += dt / tau_mem * (v_leak - v + r * I), with the I of this step; spike when v > v_threshold, then "
+        "v = v_reset. With the node's constants this is exactly the neuron below.",
+        "neuron": "current-based LIF: c_t = current_decay * c_{t-1} + x_t; v_t = voltage_decay * v_{t-1} * "
+        "(1 - s_{t-1}) + c_t; s_t = [v_t > threshold]",
+        "current_decay": float(neurons.current_decay),
+        "voltage_decay": float(neurons.voltage_decay),
+        "threshold": float(neurons.threshold),
+        "v_reset": 0.0,
         "spike_ts": c.spike_ts,
         "reset_per_action": "every state (current, voltage, spike) is zero before each action's spike_ts steps",
         "update_order": "within a step: current first, then voltage from the new current, then the spike",
@@ -94,6 +107,8 @@ def host_part(model: Model, member: int) -> dict[str, Any]:
         return np.asarray(a, dtype=np.float64).tolist()
 
     return {
+        "invalid_input": INVALID_INPUT,
+        **{k: v for k, v in deployment_facts(model).items() if k != "invalid_input"},
         "normalizer": {
             "mean": lst(norm.mean),
             "var": lst(norm.var),
@@ -146,7 +161,15 @@ def build_graph(model: Model, member: int | None = None) -> Any:
             v_threshold=c.threshold * one,
             v_reset=0.0 * one,
             w_in=(tau_syn / DT) * one,
-            metadata={"dt": DT, "update_order": "current, voltage, spike"},
+            metadata={
+                "dt": DT,
+                "integration": "forward Euler",
+                "update_order": "current, then voltage from the new current, then spike and reset",
+                "current_decay": float(syn_keep),
+                "voltage_decay": float(mem_keep),
+                "threshold": float(c.threshold),
+                "v_reset": 0.0,
+            },
         )
         edges += [(previous, f"{name}.synapse"), (f"{name}.synapse", f"{name}.lif")]
         previous = f"{name}.lif"

@@ -34,6 +34,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from qcsane.buffer import z_score
+from qcsane.deploy.facts import deployment_facts
 from qcsane.fast.numpy_policy import SpikingArrays
 from qcsane.files import atomic_write_bytes
 from qcsane.model import Model
@@ -175,7 +176,8 @@ def metadata(model: Model, member: int) -> dict[str, str]:
         "actor": c.actor,
         "spike_ts": str(c.spike_ts),
         "obs_clip": str(model.normalizer.clip),
-        "invalid_input": "an observation with NaN or inf gives an action of NaNs",
+        "gradient_updates": "unknown" if model.updates is None else str(model.updates),
+        **{k: str(v) for k, v in deployment_facts(model).items()},
     }
 
 
