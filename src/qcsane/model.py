@@ -99,6 +99,8 @@ class Model:
         self._selected = 0
         self.steps_trained: int | None = 0
         self.updates: int | None = 0
+        self.update_compiled = False
+        """Whether this process has run the model's (compiled) update once: the trainer announces the compile."""
         """Gradient updates this model has had (None: a file from before they were recorded, and no steps)."""
         """Environment steps of training behind these weights (the trainer sets it; saved, shown by
         exports); None for a model saved before qcsane recorded it."""

@@ -116,16 +116,35 @@ class RunLogger:
             p, now = self._plain, time.perf_counter()
             # the rate of the last interval: random start steps are far faster than steps with updates,
             # so an interval of the warm-up says nothing of the time left
-            rate = (step - p["s0"]) / max(now - p["t0"], 1e-9)
-            warm = step <= p["warmup"]
+            # (a compile inside the interval is not a rate either: its seconds are left out)
+            rate = (step - p["s0"]) / max(now - p["t0"] - p.pop("excluded", 0.0), 1e-9)
+            warm = step < p["warmup"]  # the interval that reaches the end of the warm-up is not one of it
             p["t0"], p["s0"] = now, step
             left = (p["total"] - step) / max(rate, 1e-9)
-            when = "time left known after it" if warm else f"about {left / 60:.1f} min left"
+            if step >= p["total"]:
+                when = "done"
+            elif warm:
+                when = "random warm-up: the time left is known after it"
+            else:
+                when = f"about {left / 60:.1f} min left"
             print(
-                f"train: step {step}/{p['total']} ({100 * step / p['total']:.0f}%), {rate:.1f} steps/s"
-                f"{' (random warm-up)' if warm else ''}, {when}",
+                f"train: step {step}/{p['total']} ({100 * step / p['total']:.0f}%), {rate:.1f} steps/s, {when}",
                 flush=True,
             )
+
+    def compiling(self, message: str) -> None:
+        """Say that the first update is being compiled (the process is busy, not stalled)."""
+        if not self.progress_enabled:
+            return
+        self.message(message)
+
+    def compiled(self, seconds: float) -> None:
+        """The compile took ``seconds``: leave them out of the rate (and so of the time left), say so."""
+        if not self.progress_enabled:
+            return
+        if self._plain is not None:
+            self._plain["excluded"] = self._plain.get("excluded", 0.0) + seconds
+        self.message(f"compiled the update in {seconds:.0f} s (left out of the time-left estimate)")
 
     def scalar(self, tag: str, value: float, step: int) -> None:
         writer = self._tb()

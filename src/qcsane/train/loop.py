@@ -191,8 +191,13 @@ class Trainer:
                     self.logger.scalar("train/episode_return", self.ep_ret, t + 1)
                     self._new_episode()
                 if t >= c.update_after and t % c.update_every == 0:
+                    compiling = self._announce_compile()
                     for _ in range(c.update_every):
+                        began = time.perf_counter()
                         stats = model.update(self.buffer.sample(c.batch_size, self.sample_rng))
+                        if compiling:  # the first update compiled the whole update: its time is no rate
+                            self.logger.compiled(time.perf_counter() - began)
+                            compiling = False
                         for k, v in stats.items():
                             self.sums[k] = self.sums.get(k, 0.0) + v
                     self.n_updates += c.update_every
@@ -309,6 +314,25 @@ class Trainer:
                     model.save(self.run_dir / name)
             self._save_checkpoint()
         return row
+
+    def _announce_compile(self) -> bool:
+        """Before the first update of a compiled update in this process: say it compiles (minutes on a CPU
+        with an empty cache: a silent first epoch looks like a stall). True when it is that update."""
+        model = self.model
+        if model.update_compiled or model.runtime.backend != "compiled-update":
+            return False
+        from qcsane.caches import compile_cache_dir
+
+        model.update_compiled = True
+        cache = compile_cache_dir()
+        warm = cache.is_dir() and any(cache.iterdir())
+        how = (
+            "its compile cache is warm: usually under a minute"
+            if warm
+            else "first time on this machine: one to several minutes on a CPU; later runs reuse its cache"
+        )
+        self.logger.compiling(f"compiling the update (torch.compile of the whole update; {how}) ...")
+        return True
 
     def _guard(self) -> None:
         if self.lock is not None:
