@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Set up, then train QC_SANE on InvertedPendulum-v5 for a few minutes and print where the run is.
+# Set up, then train QC_SANE on InvertedPendulum-v5 (about 13 minutes on a quiet 2-core CPU) and evaluate it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
