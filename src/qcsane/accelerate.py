@@ -28,7 +28,7 @@ from torch import Tensor
 from qcsane.caches import use_compile_cache
 from qcsane.fast.mode import Mode, update_scope
 from qcsane.model import Model
-from qcsane.runtime import Runtime
+from qcsane.runtime import Runtime, has_bf16_units
 
 Step = Callable[[dict[str, Tensor], dict[str, Tensor]], dict[str, Tensor]]
 
@@ -109,6 +109,9 @@ class NumpyActing:
         return policy.act(x, eps)
 
 
+_WARNED: list[bool] = []
+
+
 def accelerate(model: Model, runtime: Runtime) -> Model:
     """Make ``model`` run as ``runtime`` says (backend, precision, acting), on the device it lives on; returns it.
 
@@ -118,6 +121,13 @@ def accelerate(model: Model, runtime: Runtime) -> Model:
     device = runtime.torch_device()
     if runtime.device != "auto" and device != model.device:
         raise ValueError(f"the model lives on {model.device}, the runtime asks for {device}")
+    if runtime.precision == "bf16" and device.type == "cpu" and not has_bf16_units() and not _WARNED:
+        _WARNED.append(True)  # once per process
+        warnings.warn(
+            "precision bf16 on a CPU without bf16 units (AVX-512 BF16 or AMX): its products are emulated and the "
+            "update is slower than fp32 (0.24x measured, docs/speed.md); use fp32 here",
+            stacklevel=2,
+        )
     if runtime.precision == "tf32":  # a process-wide switch of torch's CUDA float32 products
         torch.backends.cuda.matmul.allow_tf32 = True
         torch.backends.cudnn.allow_tf32 = True

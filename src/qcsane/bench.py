@@ -25,7 +25,7 @@ from qcsane.accelerate import accelerate
 from qcsane.config import Config
 from qcsane.envs import SpaceSpec
 from qcsane.model import Model
-from qcsane.runtime import BACKENDS, Runtime
+from qcsane.runtime import BACKENDS, CPU_FLAGS, Runtime, cpu_flags
 
 
 def update_flops(config: Config, obs_dim: int, act_dim: int, batch: int) -> dict[str, float]:
@@ -130,7 +130,9 @@ def acting_latency(model: Model, repeats: int = 2000) -> float:
 
 
 def cpu_name() -> str:
-    """The CPU's model name and whether it has bf16 matrix units (AMX) or AVX-512 BF16."""
+    """The CPU's model name, its core count and its relevant flags (AVX2, AVX-512, AVX-512 BF16, AMX)."""
+    import os
+
     try:
         info = open("/proc/cpuinfo").read()
     except OSError:
@@ -138,9 +140,9 @@ def cpu_name() -> str:
 
         return platform.processor() or "unknown CPU"
     name = next((line.split(":", 1)[1].strip() for line in info.splitlines() if line.startswith("model name")), "?")
-    flags = next((line.split(":", 1)[1].split() for line in info.splitlines() if line.startswith("flags")), [])
-    units = [f for f in ("amx_bf16", "avx512_bf16") if f in flags]
-    return f"{name} ({', '.join(units) or 'no bf16 units'})"
+    flags = cpu_flags()
+    bf16 = "" if any("bf16" in f for f in flags) else "; no bf16 units"
+    return f"{name} ({os.cpu_count()} cores; {' '.join(flags) or 'none of ' + ' '.join(CPU_FLAGS)}{bf16})"
 
 
 def bench_problem(n_agents: int, quantiles: int, obs_dim: int, act_dim: int, batch: int) -> tuple[Config, SpaceSpec]:

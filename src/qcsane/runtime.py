@@ -100,3 +100,21 @@ class Runtime:
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+
+CPU_FLAGS = ("avx2", "avx512f", "avx512_bf16", "amx_bf16")
+"""The CPU features that decide which backend and precision are fast here."""
+
+
+def cpu_flags() -> list[str]:
+    """Which of :data:`CPU_FLAGS` this CPU has (Linux's /proc/cpuinfo; empty elsewhere)."""
+    try:
+        info = open("/proc/cpuinfo").read()
+    except OSError:
+        return []
+    flags = next((line.split(":", 1)[1].split() for line in info.splitlines() if line.startswith("flags")), [])
+    return [f for f in CPU_FLAGS if f in flags]
+
+
+def has_bf16_units() -> bool:
+    return any(f in cpu_flags() for f in ("avx512_bf16", "amx_bf16"))
