@@ -118,3 +118,22 @@ def cpu_flags() -> list[str]:
 
 def has_bf16_units() -> bool:
     return any(f in cpu_flags() for f in ("avx512_bf16", "amx_bf16"))
+
+
+def oversubscription(threads: int) -> str | None:
+    """A warning when ``threads`` torch threads would compete with other work for the cores (load average),
+    else None. Oversubscribed, an update can be several times slower (measured 2,525 ms against 217 ms with
+    one thread on a loaded 2-core machine); the thread count is not changed silently (results may depend on it)."""
+    import os
+
+    cores = os.cpu_count() or 1
+    try:
+        load = os.getloadavg()[0]
+    except OSError:
+        return None
+    if threads <= 1 or load + threads <= cores + 0.5:
+        return None
+    return (
+        f"other processes keep {load:.1f} of this machine's {cores} cores busy and torch uses {threads} threads: "
+        "updates may be several times slower than with fewer threads; consider --threads 1 (Runtime(threads=1))"
+    )

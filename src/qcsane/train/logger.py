@@ -132,8 +132,8 @@ class RunLogger:
                 flush=True,
             )
 
-    def compiling(self, message: str) -> None:
-        """Say that the first update is being compiled (the process is busy, not stalled)."""
+    def notice(self, message: str) -> None:
+        """A message for the person watching the progress (e.g. that the update compiles: busy, not stalled)."""
         if not self.progress_enabled:
             return
         self.message(message)

@@ -33,6 +33,7 @@ from qcsane.errors import TrainingError
 from qcsane.evaluation import epoch_test_episodes, heldout_test_episodes, run_episodes
 from qcsane.files import atomic_write_json, is_tmp
 from qcsane.model import Model
+from qcsane.runtime import oversubscription
 from qcsane.seeds import SeedStream, derive_seed
 from qcsane.signals import STOP_SIGNALS, StopFlag, in_main_thread
 from qcsane.train import checkpoint, diagnostics
@@ -165,6 +166,10 @@ class Trainer:
         start, start_t = time.perf_counter(), self.t
         run_start, base_elapsed = start, self.elapsed
         self.logger.start(total, self.t, c.start_steps)
+        crowded = oversubscription(torch.get_num_threads()) if model.device.type == "cpu" else None
+        if crowded is not None and not getattr(Trainer, "_said_crowded", False):
+            Trainer._said_crowded = True  # type: ignore[attr-defined]  # once per process
+            self.logger.notice(crowded)
         try:
             while self.t < total and not self._stop:
                 if self.stop_event is not None and self.stop_event.is_set():
@@ -331,7 +336,7 @@ class Trainer:
             if warm
             else "first time on this machine: one to several minutes on a CPU; later runs reuse its cache"
         )
-        self.logger.compiling(f"compiling the update (torch.compile of the whole update; {how}) ...")
+        self.logger.notice(f"compiling the update (torch.compile of the whole update; {how}) ...")
         return True
 
     def _guard(self) -> None:
