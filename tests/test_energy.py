@@ -46,9 +46,15 @@ def test_counts_on_a_network_whose_spikes_are_known() -> None:
     assert [r["firing_rate"] for r in layers] == [0.5, 0.5, 0.5]
     assert [r["sops_per_action"] for r in layers] == [10.0, 10.0, 5.0]  # 5 spikes x fan-out
     assert [r["dense_macs_per_step"] for r in layers] == [4.0, 4.0, 2.0]  # fan-in x fan-out
-    t = totals(layers, host_macs=2.0, mlp=3.0, spike_ts=5, constants=EnergyConstants(e_ac=1.0, e_mac=10.0))
+    t = totals(layers, host_macs=2.0, mlp=3.0, spike_ts=5, constants=EnergyConstants(e_ac=1.0, e_mac=10.0, e_read=2.0))
     ratios = t.pop("ratios")
     assert t.pop("ratio_is").startswith("same-size MLP")
+    # the memory term by hand: 25 SOPs x (1 + 2) + 2 host MACs x (10 + 2) + 430 = 529; the MLP 3 x 12 = 36
+    assert (t.pop("energy_spiking_with_memory_pj"), t.pop("energy_mlp_with_memory_pj")) == (529.0, 36.0)
+    assert t.pop("ratios_with_memory") == pytest.approx({"mlp_with_neurons": 36 / 529})
+    headline = t.pop("headline")
+    assert headline.startswith("25 synaptic events per action against the same-size MLP's 3 MACs (8.33x")
+    assert f"{30 / 475:.2f}x counting arithmetic only" in headline and f"{36 / 529:.2f}x with one 2 pJ" in headline
     # by hand: 2 encoder + 4 LIF neurons, 5 steps; neurons: 2 x 4 x 5 = 40 MACs, (4 + 2) x 5 = 30 ACs = 430 pJ
     assert t == {
         "sops_per_action": 25.0,
@@ -78,7 +84,11 @@ def test_the_mlp_baseline_of_the_issues_pendulum_actor() -> None:
 def test_report_on_real_episodes_and_refusals(tiny_agent) -> None:
     agent = tiny_agent(max_ep_len=40)
     report = energy_report(agent, agents=[0, 2], episodes=2)
-    assert [a["agent"] for a in report["agents"]] == [0, 2] and report["constants"] == {"e_ac": 0.9, "e_mac": 4.6}
+    assert [a["agent"] for a in report["agents"]] == [0, 2] and report["constants"] == {
+        "e_ac": 0.9,
+        "e_mac": 4.6,
+        "e_read": 5.0,
+    }
     layers, t = report["layers"], report["totals"]
     assert [r["neurons"] for r in layers] == [40, 24, 24, 10]  # 4 obs x 10, hidden (24, 24), 1 action x 10
     assert all(0.0 <= r["firing_rate"] <= 1.0 for r in layers)

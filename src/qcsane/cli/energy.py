@@ -28,6 +28,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--e-ac", type=float, default=ENERGY.e_ac, help="pJ per accumulate (default %(default)s: 32-bit float, 45 nm)"
     )
     p.add_argument("--e-mac", type=float, default=ENERGY.e_mac, help="pJ per multiply-accumulate (default %(default)s)")
+    p.add_argument(
+        "--e-read", type=float, default=ENERGY.e_read, help="pJ per weight read, the memory term (default %(default)s)"
+    )
     p.add_argument("--out", help="folder for energy.json and energy_firing_rates.png (default: next to the model)")
     p.add_argument("--raster", help="also draw a spike raster of the first 40 actions to this .png")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
@@ -42,13 +45,15 @@ def cmd_energy(args: argparse.Namespace) -> int:
     from qcsane.studies.plots import firing_rate_bars, spike_raster
     from qcsane.studies.robustness import resolve_model
 
-    if args.e_ac <= 0 or args.e_mac <= 0:
-        raise CLIError("--e-ac and --e-mac must be positive")
+    if args.e_ac <= 0 or args.e_mac <= 0 or args.e_read < 0:
+        raise CLIError("--e-ac and --e-mac must be positive, --e-read at least 0")
     model_path, folder = resolve_model(args.target)
     model = Model.load(model_path, device="cpu")
     check_trained(model, model_path, args.allow_untrained)
     agents = list(range(model.config.n_agents)) if args.agent == "all" else [model.selected]
-    report = energy_report(model, None, agents, args.episodes, args.seed, EnergyConstants(args.e_ac, args.e_mac))
+    report = energy_report(
+        model, None, agents, args.episodes, args.seed, EnergyConstants(args.e_ac, args.e_mac, args.e_read)
+    )
     out = Path(args.out) if args.out else folder
     atomic_write_json(out / "energy.json", report)
     title = f"{model.env_id}, agent {report['agent']}, {args.episodes} episodes"
@@ -80,7 +85,10 @@ def cmd_energy(args: argparse.Namespace) -> int:
             f"({x['snn_dense']:.1f}x; {x['snn_dense_with_neurons']:.1f}x with neuron updates on both), "
             f"same-size MLP actor {t['energy_mlp_pj'] / 1e3:.1f} nJ ({x['mlp']:.2f}x; {x['mlp_with_neurons']:.2f}x)"
         )
-        print(f"  headline: {t['ratio']:.2f}x ({t['ratio_is']})")
+        print(f"  headline: {t['headline']}")
     written = "energy.json, energy_firing_rates.png" + (f" and {args.raster}" if args.raster else "")
-    print(f"constants: {args.e_ac} pJ per accumulate, {args.e_mac} pJ per MAC; wrote {written} to {out}")
+    print(
+        f"constants: {args.e_ac} pJ per accumulate, {args.e_mac} pJ per MAC, {args.e_read} pJ per weight read; "
+        f"wrote {written} to {out}"
+    )
     return 0

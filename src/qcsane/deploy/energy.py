@@ -27,8 +27,11 @@ The headline (``ratio``) is the fairest: against the same-size MLP, neuron updat
 The Gaussian receptive fields that feed the encoder are not spiking: ``host_macs_per_action``
 (one MAC per receptive field) on the spiking network's sides. The log-std network is not
 evaluated for deterministic actions and is not counted. Defaults 0.9 pJ per accumulate and
-4.6 pJ per multiply-accumulate (32-bit float, 45 nm, Horowitz 2014); arithmetic only (no
-memory access, routing or static power).
+4.6 pJ per multiply-accumulate (32-bit float, 45 nm, Horowitz 2014). The ratios are arithmetic
+only (no memory access, routing or static power); ``ratios_with_memory`` add one weight read
+(``e_read``, 5 pJ: a 32-bit word from an 8 KB SRAM, Horowitz 2014) per synaptic event and per
+MAC, which is what erases the advantage of a spiking net that makes more synaptic events than
+the MLP makes MACs. ``headline`` says both, with the counts, in one sentence.
 """
 
 from __future__ import annotations
@@ -52,6 +55,8 @@ class EnergyConstants:
     """One 32-bit floating-point accumulate (a synaptic operation), 45 nm (Horowitz 2014)."""
     e_mac: float = 4.6
     """One 32-bit floating-point multiply-accumulate, 45 nm (Horowitz 2014)."""
+    e_read: float = 5.0
+    """One 32-bit weight read from an 8 KB SRAM, 45 nm (Horowitz 2014: 10 pJ per 64-bit word): the memory term."""
 
 
 def population_names(n_hidden: int) -> list[str]:
@@ -98,7 +103,7 @@ def totals(
     spiking = sops * e_ac + host_macs * e_mac
     snn_dense = (spike_ts * dense_step + host_macs) * e_mac
     mlp_pj = mlp * e_mac
-    return {
+    out: dict[str, Any] = {
         "sops_per_action": sops,
         "host_macs_per_action": host_macs,
         "neuron_macs_per_action": neuron_macs,
@@ -120,6 +125,18 @@ def totals(
         "ratio": mlp_pj / (spiking + neurons_pj),
         "ratio_is": "same-size MLP actor's energy / the spiking actor's, neuron updates counted",
     }
+    reads = constants.e_read
+    spiking_mem = sops * (e_ac + reads) + host_macs * (e_mac + reads) + neurons_pj
+    mlp_mem = mlp * (e_mac + reads)
+    out["energy_spiking_with_memory_pj"], out["energy_mlp_with_memory_pj"] = spiking_mem, mlp_mem
+    out["ratios_with_memory"] = {"mlp_with_neurons": mlp_mem / spiking_mem}
+    out["headline"] = (
+        f"{sops:.0f} synaptic events per action against the same-size MLP's {mlp:.0f} MACs "
+        f"({sops / mlp:.2f}x as many operations); energy ratio MLP / spiking {out['ratio']:.2f}x counting "
+        f"arithmetic only ({e_ac:g} pJ per accumulate, {e_mac:g} pJ per MAC, neuron updates included), "
+        f"{mlp_mem / spiking_mem:.2f}x with one {reads:g} pJ weight read per synaptic event and per MAC"
+    )
+    return out
 
 
 def record_observations(
