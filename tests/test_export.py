@@ -187,3 +187,48 @@ def test_export_command_verifies_both_formats(tmp_path, capsys, tiny_agent) -> N
         == 2
     )
     assert "--agent must be in 0..2" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("preset", ["qc-sane", "sac"])
+def test_quantized_weights_are_integers_times_one_scale_per_layer_and_agent(tiny_agent, preset) -> None:
+    import torch
+
+    from qcsane.deploy.quantize import _pairs, quantize_actor
+
+    agent = with_statistics(tiny_agent(preset, max_ep_len=60))
+    z = agent.normalizer.normalize(np.random.default_rng(0).normal(size=(16, agent.spec.obs_dim)))
+    before = {n: p.detach().clone() for n, p in agent.actor.named_parameters()}
+    fp32 = agent.act(z, deterministic=True)
+    scheme = quantize_actor(agent, "int8")
+    params = dict(agent.actor.named_parameters())
+    for (weight, bias), scales in zip(_pairs(agent), scheme["scales"].values()):
+        scale = torch.tensor(scales, dtype=params[weight].dtype).view(-1, *([1] * (params[weight].dim() - 1)))
+        ints = params[weight].detach() / scale
+        assert torch.allclose(ints, ints.round(), atol=1e-4) and ints.abs().max() <= 127 + 1e-4
+        assert ints.abs().amax(dim=tuple(range(1, ints.dim()))).round().eq(127).all()  # the largest weight is +-127
+        assert (params[weight].detach() - before[weight]).abs().max() <= scale.max() / 2 + 1e-7
+        bias_ints = params[bias].detach() / scale.view(-1, *([1] * (params[bias].dim() - 1)))
+        assert torch.allclose(bias_ints, bias_ints.round(), atol=1e-3)
+    assert agent.actor.encoder_mean.equal(before["encoder_mean"]) if preset == "qc-sane" else True  # host: float
+    int8 = agent.act(z, deterministic=True)
+    assert 0 < np.abs(int8 - fp32).max() < 0.5  # moved, not destroyed
+    assert agent.quantization is scheme and scheme["bits"] == 8
+
+
+def test_a_quantized_export_carries_its_values_and_scales(tmp_path, tiny_agent) -> None:
+    import nir
+
+    from qcsane.deploy.nir_export import export_nir
+    from qcsane.deploy.quantize import quantize_actor
+
+    agent = with_statistics(tiny_agent(max_ep_len=60))
+    scheme = quantize_actor(agent, "int8")
+    export_nir(agent, tmp_path / "actor.nir")
+    graph = nir.read(str(tmp_path / "actor.nir"))
+    recorded = json.loads(graph.metadata["quantization"])
+    assert recorded["scales"] == scheme["scales"] and recorded["bits"] == 8
+    scale = recorded["scales"]["snn.0"][agent.selected]
+    ints = np.asarray(graph.nodes["hidden0.synapse"].weight, dtype=np.float64) / scale
+    assert np.allclose(ints, np.round(ints), atol=1e-3) and np.abs(ints).max() <= 127.001
+    host = json.loads((tmp_path / "actor.host.json").read_text())
+    assert json.loads(host["quantization"])["format"] == "int8"

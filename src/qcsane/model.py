@@ -100,6 +100,8 @@ class Model:
         self.steps_trained: int | None = 0
         self.updates: int | None = 0
         self.update_compiled = False
+        self.quantization: dict[str, Any] | None = None
+        """How :func:`qcsane.deploy.quantize.quantize_actor` rounded the acting path's weights (None: float32)."""
         """Whether this process has run the model's (compiled) update once: the trainer announces the compile."""
         """Gradient updates this model has had (None: a file from before they were recorded, and no steps)."""
         """Environment steps of training behind these weights (the trainer sets it; saved, shown by

@@ -21,6 +21,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--env", help="evaluate on this environment id instead of the training one")
     p.add_argument("--video", help="record the selected agent's first episode to this .mp4")
+    p.add_argument(
+        "--quantize",
+        choices=["int8", "int4"],
+        help="also evaluate the model with its acting path quantised (qcsane.deploy.quantize) on the same "
+        "episodes, and report the return it keeps",
+    )
     p.add_argument("--json", action="store_true", help="also print one JSON object")
     add_runtime_flags(p, threads=False)
     p.set_defaults(func=cmd_evaluate)
@@ -51,9 +57,22 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
         ret = record_video(model, env_id, args.video, seed=evaluation_episodes(1, 1, args.seed)[0].seed)
         print(f"video of the selected agent (return {ret:.2f}) written to {args.video}")
+    summary = {"env": env_id, "selected": model.selected, "returns": returns.tolist()}
+    summary |= {"mean": returns.mean(1).tolist(), "std": returns.std(1).tolist()}
+    if args.quantize:
+        from qcsane.deploy.quantize import quantize_actor
+
+        scheme = quantize_actor(model, args.quantize)
+        quantized, _ = evaluate_agents(model, env_id, args.episodes, args.seed)  # the same reset seeds
+        for i in range(n):
+            kept = quantized[i].mean() / returns[i].mean() if returns[i].mean() > 0 else float("nan")
+            print(
+                f"agent {i}, {args.quantize}: return {quantized[i].mean():.2f} +- {quantized[i].std():.2f} "
+                f"on the same episodes; kept {100 * kept:.1f}% of the float32 return"
+            )
+        summary[args.quantize] = {"returns": quantized.tolist(), "mean": quantized.mean(1).tolist(), **scheme}
     if args.json:
-        summary = {"env": env_id, "selected": model.selected, "returns": returns.tolist()}
-        print(json.dumps({**summary, "mean": returns.mean(1).tolist(), "std": returns.std(1).tolist()}))
+        print(json.dumps(summary))
     return 0
 
 

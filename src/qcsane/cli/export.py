@@ -30,6 +30,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--agent", type=int, help="which agent (default: the selected one)")
     p.add_argument("--verify", action="store_true", help="check the file with onnxruntime or snnTorch's NIR import")
     p.add_argument("--episodes", type=int, default=2, help="episodes recorded for --verify (default 2)")
+    p.add_argument(
+        "--quantize",
+        choices=["int8", "int4"],
+        help="round the acting path's weights and biases to a signed integer grid per layer first "
+        "(qcsane.deploy.quantize); the files hold the quantised values and their scales",
+    )
     p.add_argument("--json", action="store_true", help="print the verification as one JSON object")
     add_untrained_flag(p)
     p.set_defaults(func=cmd_export)
@@ -60,6 +66,10 @@ def cmd_export(args: argparse.Namespace) -> int:
     model_path, _ = resolve_model(args.target)
     model = Model.load(model_path, device="cpu")
     check_trained(model, model_path, args.allow_untrained)
+    if args.quantize:
+        from qcsane.deploy.quantize import quantize_actor
+
+        quantize_actor(model, args.quantize)
     member = model.selected if args.agent is None else args.agent
     if args.format == "onnx":
         require("onnx")

@@ -3,6 +3,7 @@ to do with invalid input."""
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 from qcsane.envs import control_period
@@ -24,4 +25,6 @@ def deployment_facts(model: Model) -> dict[str, Any]:
         "observation_layout": f"the environment's observation vector of {model.spec.obs_dim} entries, in its "
         f"own order and units ({model.env_id}'s documentation names them; the env provides no names)",
         "invalid_input": INVALID_INPUT,
+        # JSON text: both formats' metadata hold strings and numbers
+        "quantization": json.dumps(model.quantization) if model.quantization else "none: float32 weights",
     }
