@@ -125,7 +125,7 @@ def test_action_noise_on_any_env_is_bounded_and_zero_noise_is_the_clean_return(t
     noisy, clean = np.array(seen[0.5]), np.array(seen[0.0])
     assert np.all(np.abs(noisy) <= limit) and np.any(np.abs(noisy) == limit)  # clipped to the bound, which it reaches
     assert not np.allclose(noisy, clean)
-    with pytest.raises(StudyError, match="--action-noise needs standard deviations of at least 0"):
+    with pytest.raises(StudyError, match="action_noise needs standard deviations of at least 0"):
         shift_grid(agent, "Pendulum-v1", {"action_noise": [-0.1]}, episodes=1)
 
 
@@ -152,8 +152,8 @@ def test_bad_input_is_refused_in_one_line(tiny_agent, tmp_path, capsys) -> None:
         (["attack", str(tmp_path / "m.pt"), "--eps", "standard"], "eps 'standard' has no value for"),
         (["shift", str(tmp_path / "m.pt"), "--mass", "0.5"], "needs a MuJoCo environment"),
         (["shift", str(tmp_path / "m.pt")], "give at least one shift"),
-        (["attack", str(tmp_path / "m.pt"), "--agent", "1"], "--agent must be in 0..0, got 1"),
-        (["shift", str(tmp_path / "m.pt"), "--mass", "0.5", "--agent", "-1"], "--agent must be in 0..0, got -1"),
+        (["attack", str(tmp_path / "m.pt"), "--agent", "1"], "agent must be in 0..0, got 1"),
+        (["shift", str(tmp_path / "m.pt"), "--mass", "0.5", "--agent", "-1"], "agent must be in 0..0, got -1"),
     ):
         assert main(argv) == 2
         err = capsys.readouterr().err.strip()

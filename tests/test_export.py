@@ -186,7 +186,7 @@ def test_export_command_verifies_both_formats(tmp_path, capsys, tiny_agent) -> N
         main(["export", str(tmp_path / "run"), "--format", "nir", "--out", str(tmp_path / "x.nir"), "--agent", "7"])
         == 2
     )
-    assert "--agent must be in 0..2" in capsys.readouterr().err
+    assert "agent must be in 0..2" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("preset", ["qc-sane", "sac"])

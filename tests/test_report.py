@@ -143,7 +143,7 @@ def test_probability_of_improvement_and_steps_to_a_target(sweep) -> None:
 
     # held-out returns per seed [final / 2, final] at steps 100, 200: only seed 3 reaches 10, at step 100
     assert "| never, never, never, 100 |" in text and "first step >= 10" in text
-    with pytest.raises(aggregate.StudyError, match="--baseline 'nope' is not a variant"):
+    with pytest.raises(aggregate.StudyError, match="baseline 'nope' is not a variant"):
         build_report(sweep, baseline="nope")
 
 

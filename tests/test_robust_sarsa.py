@@ -68,9 +68,9 @@ def test_the_regulariser_flattens_q_around_the_policys_actions() -> None:
 
 
 def test_bad_sarsa_settings_are_refused() -> None:
-    with pytest.raises(StudyError, match="--sarsa-eps and --sarsa-reg must be at least 0"):
+    with pytest.raises(StudyError, match="sarsa_eps and sarsa_reg must be at least 0"):
         SarsaSettings.from_params({"sarsa_reg": -1})
-    with pytest.raises(StudyError, match="--sarsa-episodes, --sarsa-iterations"):
+    with pytest.raises(StudyError, match="sarsa_episodes, sarsa_iterations"):
         SarsaSettings.from_params({"sarsa_episodes": 0})
     assert SarsaSettings.from_params({"sarsa_eps": 0.05, "eps": [0.1]}) == SarsaSettings(action_eps=0.05)
 
@@ -103,4 +103,4 @@ def test_the_sarsa_attack_on_a_model_and_its_reuse(tmp_path, capsys, tiny_agent)
     assert [f["settings"]["action_eps"] for f in fits] == [0.02, 0.05]
     assert all(isinstance(f["converged"], bool) and f["td_drift"] >= 0 and f["value_error"] >= 0 for f in fits)
     assert main([*base, "--method", "sarsa", "--eps", "0.05", "--sarsa-reg", "-1"]) == 2
-    assert "--sarsa-eps and --sarsa-reg must be at least 0" in capsys.readouterr().err
+    assert "sarsa_eps and sarsa_reg must be at least 0" in capsys.readouterr().err

@@ -126,7 +126,7 @@ class Model:
         """``agent``, or the selected one when None; refused (one line) when it is not one of this model's."""
         agent = self._selected if agent is None else agent
         if not 0 <= agent < self.config.n_agents:
-            raise StudyError(f"--agent must be in 0..{self.config.n_agents - 1}, got {agent}")
+            raise StudyError(f"agent must be in 0..{self.config.n_agents - 1}, got {agent}")
         return agent
 
     def _build_optimizers(self) -> None:

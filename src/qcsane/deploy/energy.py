@@ -175,7 +175,7 @@ def energy_report(
     if model.config.actor != "spiking":
         raise StudyError("energy statistics need a spiking actor (this model's actor is an MLP)")
     if episodes < 1:
-        raise StudyError("--episodes must be at least 1")
+        raise StudyError("episodes must be at least 1")
     agents = [model.selected] if agents is None else agents
     c, s = model.config, model.spec
     sizes = [*c.hidden_sizes, s.act_dim * c.decoder_pop_dim]

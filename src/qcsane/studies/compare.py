@@ -34,7 +34,7 @@ def compare(
     env_id = infos[0]["env"]["env_id"]
     names = labels or [Path(r).name for r in runs]
     if len(names) != len(runs):
-        raise StudyError("--labels needs one label per run")
+        raise StudyError("labels: one label per run, got another count")
     # grids not in the runs (other settings, or another model) go into out/grids/, never into a run
     summaries = [cached_or_run(r, params, workers, out / "grids" / f"{i}_{Path(r).name}") for i, r in enumerate(runs)]
     sigmas = params["sigmas"]

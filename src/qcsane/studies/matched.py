@@ -27,10 +27,10 @@ COLUMN = "eval_return_heldout"
 def nearest_snapshot(run_dir: Path, target: float) -> tuple[Path, dict[str, Any]]:
     """The snapshot whose held-out return is nearest ``target`` (the earlier step on a tie), and what matched."""
     if not math.isfinite(target):
-        raise StudyError(f"--match needs a finite return, got {target}")
+        raise StudyError(f"the matched return must be finite, got {target}")
     metrics = run_dir / "metrics.csv"
     if not metrics.exists():
-        raise StudyError(f"--match needs a run directory with metrics.csv; {run_dir} has none")
+        raise StudyError(f"matching a return needs a run directory with metrics.csv; {run_dir} has none")
     with metrics.open(newline="") as f:
         rows = [r for r in csv.DictReader(f) if r.get(COLUMN) not in (None, "")]
     candidates = [
@@ -39,7 +39,9 @@ def nearest_snapshot(run_dir: Path, target: float) -> tuple[Path, dict[str, Any]
         if (run_dir / SNAPSHOTS / f"model_{int(r['step']):09d}.pt").exists()
     ]
     if not candidates:
-        raise StudyError(f"run {run_dir} has no snapshots ({SNAPSHOTS}/) with a held-out return; use --snapshots")
+        raise StudyError(
+            f"run {run_dir} has no snapshots ({SNAPSHOTS}/) with a held-out return; train it with snapshots kept"
+        )
     step, value = min(candidates, key=lambda c: (abs(c[1] - target), c[0]))
     info = {"target": target, "step": step, COLUMN: value}
     return run_dir / SNAPSHOTS / f"model_{step:09d}.pt", info

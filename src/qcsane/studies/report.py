@@ -117,7 +117,7 @@ def returns_table(
     require_metric(runs, metric)
     groups = grouped(runs)
     if baseline is not None and not any(group == baseline for _, group in groups):
-        raise StudyError(f"--baseline {baseline!r} is not a variant of this sweep ({', '.join(g for _, g in groups)})")
+        raise StudyError(f"baseline {baseline!r} is not a variant of this sweep ({', '.join(g for _, g in groups)})")
     rows, csv_rows = [], []
     for (env, group), members in groups.items():
         finals = [m.rows[-1][metric] for m in members]

@@ -72,9 +72,9 @@ class SarsaSettings:
 
     def check(self) -> None:
         if self.episodes < 1 or self.iterations < 1 or self.reg_steps < 1:
-            raise StudyError("--sarsa-episodes, --sarsa-iterations and the regulariser's steps must be at least 1")
+            raise StudyError("sarsa_episodes, sarsa_iterations and the regulariser's steps must be at least 1")
         if self.action_eps < 0 or self.reg < 0:
-            raise StudyError(f"--sarsa-eps and --sarsa-reg must be at least 0, got {self.action_eps}, {self.reg}")
+            raise StudyError(f"sarsa_eps and sarsa_reg must be at least 0, got {self.action_eps}, {self.reg}")
 
     def record(self) -> dict[str, Any]:
         return asdict(self)

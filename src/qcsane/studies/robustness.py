@@ -108,7 +108,7 @@ def parse_dims(spec: str, obs_dim: int) -> list[int]:
     try:
         dims = [int(x) for x in spec.split(",") if x.strip() != ""]
     except ValueError as exc:
-        raise StudyError(f"--dims must be 'all' or comma-separated integers, got {spec!r}") from exc
+        raise StudyError(f"dims must be 'all' or comma-separated integers, got {spec!r}") from exc
     bad = [d for d in dims if not 0 <= d < obs_dim]
     if bad or not dims:
         raise StudyError(f"unknown observation dimension(s) {bad or spec}: the model has dimensions 0..{obs_dim - 1}")
@@ -120,7 +120,7 @@ def grid_cells(dims: Sequence[int], sigmas: Sequence[float], seeds: int, episode
     if any(s < 0 for s in sigmas):
         raise StudyError(f"sigmas must be >= 0, got {list(sigmas)}")
     if seeds < 1 or episodes < 1:
-        raise StudyError("--seeds and --episodes must be at least 1")
+        raise StudyError("seeds and episodes must be at least 1")
     cells = [Cell(CLEAN, 0.0, s, e) for s in range(seeds) for e in range(episodes)]
     cells += [Cell(d, float(sig), s, e) for d in dims for sig in sigmas for s in range(seeds) for e in range(episodes)]
     return cells

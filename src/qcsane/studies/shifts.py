@@ -122,17 +122,17 @@ def shift_grid(
     Cells already in ``done`` (same model, agent, episodes and seed) are kept, not rerun; ``on_cell`` sees the
     cells so far after each new one."""
     if episodes < 1:
-        raise StudyError("--episodes must be at least 1")
+        raise StudyError("episodes must be at least 1")
     if not shifts:
-        raise StudyError("give at least one shift, e.g. --mass 0.5 1.5")
+        raise StudyError("give at least one shift (mass, friction, gain or action_noise factors)")
     agent = model.selected if agent is None else agent
     for name, factors in shifts.items():
         if name not in KINDS:
             raise StudyError(f"unknown shift {name!r}; choose from {', '.join(KINDS)}")
         if name == ACTION_NOISE and (not factors or any(f < 0 for f in factors)):
-            raise StudyError(f"--action-noise needs standard deviations of at least 0, got {factors}")
+            raise StudyError(f"action_noise needs standard deviations of at least 0, got {factors}")
         if name != ACTION_NOISE and (not factors or any(f <= 0 for f in factors)):
-            raise StudyError(f"--{name} needs positive factors, got {factors}")
+            raise StudyError(f"{name} needs positive factors, got {factors}")
     if any(name in SHIFTS for name in shifts):
         probe = env_source(env).test_env(model.config.max_ep_len)
         try:

@@ -338,7 +338,7 @@ def run_sweep(
     if backend not in BACKENDS:
         raise QcsaneError(f"backend must be one of {', '.join(BACKENDS)}; got {backend!r}")
     if workers is not None and workers < 1:
-        raise QcsaneError("--workers must be at least 1")
+        raise QcsaneError("workers must be at least 1")
     if backend == "local":  # here, the trials' device must exist here (on Ray, on the nodes)
         try:
             spec.runtime.torch_device()
