@@ -50,7 +50,7 @@ from qcsane.errors import StudyError
 from qcsane.evaluation import Episode, run_episodes
 from qcsane.model import Model
 from qcsane.seeds import SeedStream, derive_seed
-from qcsane.studies.defaults import ATTACK
+from qcsane.studies.defaults import ATTACK, STEP_FACTOR
 from qcsane.studies.robust_sarsa import DEFAULT_SARSA, SarsaSettings, robust_sarsa_critic
 
 METHODS = ("random", "mad", "critic", "rs", "spsa", "sarsa")  # append only: the index keys the attacker's seed
@@ -119,10 +119,6 @@ def make_objective(name: str, policy: Policy, critic: Critic | None, z: Tensor) 
 
 def project(delta: Tensor, eps: float) -> Tensor:
     return delta.clamp(-eps, eps)
-
-
-STEP_FACTOR = 2.5
-"""Signed steps of eps * STEP_FACTOR / steps: the iterate can cross the ball (and back) in the steps given."""
 
 
 def pgd(

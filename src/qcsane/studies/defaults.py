@@ -62,3 +62,7 @@ SHIFT: dict[str, Any] = {
 }
 """``qcsane shift`` (and ``studies.shift``): each MuJoCo field scaled by 0.5-1.5; Gaussian actuator noise of
 0.1-0.3 of the action bound."""
+
+STEP_FACTOR = 2.5
+"""Projected signed steps of radius * STEP_FACTOR / steps (the attacks' PGD, robust Sarsa's action search): the
+iterate can cross the ball and come back within the steps given."""

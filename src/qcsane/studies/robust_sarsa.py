@@ -40,7 +40,7 @@ from qcsane.errors import StudyError
 from qcsane.evaluation import Episode, run_episodes
 from qcsane.model import Model
 from qcsane.seeds import SeedStream, derive_seed
-from qcsane.studies.defaults import ATTACK
+from qcsane.studies.defaults import ATTACK, STEP_FACTOR
 
 Transitions = dict[str, Tensor]  # z, boot_z [N, obs]; return, discount, start (an episode's first step) [N]
 
@@ -208,7 +208,7 @@ def worst_action_gap(q: SarsaQ, z: Tensor, a: Tensor, limit: Tensor, steps: int,
     for _ in range(steps):
         d = delta.detach().requires_grad_(True)
         (g,) = torch.autograd.grad((q(z, a + d) - base.detach()).pow(2).sum(), d)
-        delta = torch.maximum(torch.minimum(delta + 2.5 * limit / steps * g.sign(), limit), -limit)
+        delta = torch.maximum(torch.minimum(delta + STEP_FACTOR * limit / steps * g.sign(), limit), -limit)
     return (q(z, a + delta.detach()) - base).pow(2).mean()
 
 
