@@ -305,3 +305,13 @@ def test_the_compile_cache_is_where_the_docs_say(tmp_path) -> None:
     env = {k: v for k, v in os.environ.items() if k != "TORCHINDUCTOR_CACHE_DIR"} | {"XDG_CACHE_HOME": str(tmp_path)}
     subprocess.run([sys.executable, "-c", code], env=env, check=True, timeout=600, capture_output=True)
     assert any((tmp_path / "qcsane" / "torch-compile").rglob("*"))
+
+
+def test_small_trips_of_a_first_hour(tmp_path, capsys) -> None:
+    """--resume of a folder that is not there; a YAML error in one line naming the file."""
+    assert main(["train", "--resume", str(tmp_path / "does_not_exist")]) == 2
+    assert "there is no run directory" in capsys.readouterr().err
+    (tmp_path / "c.yaml").write_text("gamma: [\n")
+    assert main(["train", "--env", "Pendulum-v1", "--config", str(tmp_path / "c.yaml")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and f'in "{tmp_path / "c.yaml"}"' in err and "<unicode string>" not in err

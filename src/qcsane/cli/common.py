@@ -83,16 +83,16 @@ def load_config_file(path: str) -> dict[str, Any]:
     p = Path(path)
     if not p.exists():
         raise CLIError(f"config file {path} does not exist")
-    text = p.read_text()
     try:
-        if p.suffix in (".yaml", ".yml"):
-            import yaml
+        with open(p) as fh:  # a stream: a YAML error names the file
+            if p.suffix in (".yaml", ".yml"):
+                import yaml
 
-            data = yaml.safe_load(text) or {}
-        else:
-            data = json.loads(text)
+                data = yaml.safe_load(fh) or {}
+            else:
+                data = json.load(fh)
     except Exception as exc:
-        raise CLIError(f"cannot parse config file {path}: {exc}") from exc
+        raise CLIError(f"cannot parse config file {path}: {' '.join(str(exc).split())}") from exc
     if isinstance(data, dict) and "config" in data and isinstance(data["config"], dict):
         data = data["config"]  # a run's config.json
     if not isinstance(data, dict):

@@ -101,10 +101,17 @@ def cmd_info(args: argparse.Namespace) -> int:
                 f"  {len(rows)} epochs, step {last['step']} of {budget}, "
                 f"{float(last['time_s']):.0f} s, {float(last['fps']):.0f} steps/s"
             )
+            heldout = f", held-out {float(last['eval_return_heldout']):.2f}" if "eval_return_heldout" in last else ""
             print(
-                f"  last test return {float(last['eval_return_selected']):.2f} (agent {last['selected_agent']}), "
+                f"  last test return {float(last['eval_return_selected']):.2f} (published metric: the selected "
+                f"agent {last['selected_agent']} on its selection episodes{heldout}), "
                 f"best {float(best['eval_return_selected']):.2f} at step {best['step']}"
             )
     for name in ("model_best.pt", "model_last.pt", "checkpoint.json"):
         print(f"  {name}: {'yes' if (run / name).exists() else 'missing'}")
+    from qcsane.train.lock import describe, lock_state
+
+    state, holder = lock_state(run)
+    if state == "live" and holder is not None:
+        print(f"  running now: held by {describe(holder)}")
     return 0

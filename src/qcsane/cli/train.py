@@ -65,8 +65,10 @@ def _resume_settings(args: argparse.Namespace) -> tuple[Config, Runtime, str, Pa
     if args.overwrite:
         raise CLIError("--resume and --overwrite exclude each other")
     info_file = run / "config.json"
+    if not run.is_dir():
+        raise CLIError(f"cannot resume: there is no run directory {run}")
     if not info_file.exists():
-        raise CLIError(f"cannot resume: {run} has no config.json")
+        raise CLIError(f"cannot resume: {run} is not a run directory (no config.json)")
     info = json.loads(info_file.read_text())
     recorded = Runtime(**info.get("runtime", {}))
     return Config.from_dict(info["config"]), runtime_from_args(args, recorded), info["env"]["env_id"], run

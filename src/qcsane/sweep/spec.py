@@ -304,9 +304,10 @@ def _read(p: Path, seen: tuple[Path, ...]) -> Any:
     if p.resolve() in seen:
         raise SpecError(f"extends: {p} extends itself")
     try:
-        data = yaml.safe_load(p.read_text())
+        with open(p) as fh:  # a stream, so that the error names the file, not "<unicode string>"
+            data = yaml.safe_load(fh)
     except yaml.YAMLError as exc:
-        raise SpecError(f"cannot parse {p}: {exc}") from None
+        raise SpecError(f"cannot parse {p}: {' '.join(str(exc).split())}") from None
     if not isinstance(data, dict) or "extends" not in data:
         return data
     parent_path = p.parent / str(data.pop("extends"))
