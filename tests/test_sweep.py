@@ -320,25 +320,27 @@ def test_sigterm_during_a_trials_studies_stops_it_there_and_a_rerun_finishes_the
 
 @pytest.mark.slow
 def test_a_larger_budget_continues_done_trials_exactly(tmp_path, tiny_spec) -> None:
-    for folder, epochs in ((tmp_path / "grow", 2), (tmp_path / "fresh", 3)):
+    # the budget as total_steps (as experiments/halfcheetah-100k.yaml raises it), the fresh run as epochs
+    for folder, key, value in ((tmp_path / "grow", "total_steps", None), (tmp_path / "fresh", "epochs", 3)):
         folder.mkdir()
         tiny_spec(folder, grid={"variant": ["qc-sane"], "seed": [0]})
         data = yaml.safe_load((folder / "sweep.yaml").read_text())
-        data["base"]["epochs"] = epochs
+        spe = int(data["base"]["steps_per_epoch"])
+        data["base"][key] = value if value is not None else 2 * spe
         (folder / "sweep.yaml").write_text(yaml.safe_dump(data))
         assert main(["sweep", str(folder / "sweep.yaml"), "--workers", "1"]) == 0
     grow = load_spec(tmp_path / "grow" / "sweep.yaml")
     run = grow.out / grow.trials()[0].dir
     evaluated = (run / "evaluate.json").stat().st_mtime_ns
     data = yaml.safe_load((tmp_path / "grow" / "sweep.yaml").read_text())
-    data["base"]["epochs"] = 3
+    data["base"]["total_steps"] = 3 * spe  # continues from the last checkpoint: not refused, not retrained
     (tmp_path / "grow" / "sweep.yaml").write_text(yaml.safe_dump(data))
     assert main(["sweep", str(tmp_path / "grow" / "sweep.yaml"), "--workers", "1"]) == 0
     fresh = load_spec(tmp_path / "fresh" / "sweep.yaml")
     assert _metrics(run / "metrics.csv") == _metrics(fresh.out / fresh.trials()[0].dir / "metrics.csv")
     assert (run / "evaluate.json").stat().st_mtime_ns != evaluated  # the study of the older model is redone
     assert json.loads((run / "config.json").read_text())["config"]["epochs"] == 3
-    data["base"].update(gamma=0.9, epochs=4)  # any other change is refused, naming the field
+    data["base"].update(gamma=0.9, total_steps=4 * spe)  # any other change is refused, naming the field
     (tmp_path / "grow" / "sweep.yaml").write_text(yaml.safe_dump(data))
     assert main(["sweep", str(tmp_path / "grow" / "sweep.yaml"), "--workers", "1"]) == 3
     assert "gamma (trained 0.99, spec 0.9)" in json.loads((run / "trial.json").read_text())["error"]
