@@ -155,9 +155,9 @@ def test_bad_input_is_refused_in_one_line(tiny_agent, tmp_path, capsys) -> None:
         (["attack", str(tmp_path / "m.pt"), "--agent", "1"], "agent must be in 0..0, got 1"),
         (["shift", str(tmp_path / "m.pt"), "--mass", "0.5", "--agent", "-1"], "agent must be in 0..0, got -1"),
     ):
-        assert main(argv) == 2
-        err = capsys.readouterr().err.strip()
-        assert message in err and len(err.splitlines()) == 1, err
+        assert main([*argv, "--allow-untrained"]) == 2  # an untrained tiny model: the subject is the input
+        lines = [line for line in capsys.readouterr().err.strip().splitlines() if not line.startswith("model ")]
+        assert len(lines) == 1 and message in lines[0], lines
 
 
 @pytest.mark.slow
@@ -165,6 +165,7 @@ def test_attack_command_writes_a_grid_and_a_rerun_computes_only_what_is_missing(
     agent = tiny_agent("qc-sane", max_ep_len=30)
     agent.save(tmp_path / "m.pt")
     base = ["attack", str(tmp_path / "m.pt"), "--episodes", "2", "--steps", "2", "--samples", "2", "--json"]
+    base.append("--allow-untrained")  # an untrained tiny model: the subject here is the grid's reuse
     assert main([*base, "--method", "random", "mad", "--eps", "0.05"]) == 0
     first = json.loads(capsys.readouterr().out)
     assert [(c["method"], c["eps"]) for c in first["cells"]] == [("clean", 0.0), ("random", 0.05), ("mad", 0.05)]
@@ -333,7 +334,7 @@ def test_a_shift_rerun_computes_only_the_missing_cells(tmp_path, capsys, tiny_ag
 
     agent = tiny_agent("sac", max_ep_len=20)
     agent.save(tmp_path / "m.pt")
-    base = ["shift", str(tmp_path / "m.pt"), "--episodes", "1", "--json"]
+    base = ["shift", str(tmp_path / "m.pt"), "--episodes", "1", "--json", "--allow-untrained"]
     assert main([*base, "--mass", "0.5"]) == 0
     first = json.loads(capsys.readouterr().out)["cells"]
     computed = []

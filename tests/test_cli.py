@@ -113,7 +113,7 @@ def test_flags_override_config_file_which_overrides_the_variant(tmp_path) -> Non
         (["train", "--env", "Nope-v0", "--out", "{tmp}/b"], "is not a registered Gymnasium id"),
         (["train", "--env", "InvertedPendulum-v5", "--n-agents", "0", "--out", "{tmp}/c"], "n_agents"),
         (["train", "--env", "InvertedPendulum-v5", "--quantiles", "0.1", "1.5", "--out", "{tmp}/d"], "quantiles"),
-        (["train", "--resume", "{tmp}/none"], "no config.json"),
+        (["train", "--resume", "{tmp}/none"], "there is no run directory"),
         (["evaluate", "{tmp}/none.pt"], "no model"),
         (["info", "{tmp}"], "not a run directory"),
         (["bench", "--batch", "0"], "--batch must be at least 1"),

@@ -292,7 +292,8 @@ def test_robustness_settings_and_summary_are_one_unit(tmp_path, tiny_agent, monk
     with pytest.raises(SystemExit):
         rb.run_robustness(run, second, workers=1, show_progress=False)
     assert rb.read_summary(run) == summary  # the committed grid, not the new CSV beside it
-    assert rb.cached_or_run(run, first, workers=1) == summary
+    assert rb.cached_or_run(run, first, 1, tmp_path / "elsewhere") == summary
+    assert not (tmp_path / "elsewhere").exists()  # the run's own grid: nothing computed
     assert {r["sigma"] for r in rb.read_csv(run / "robustness_summary.csv")} == {"0.0", "0.9"}  # the torn state
 
 

@@ -155,8 +155,9 @@ def test_machine_faults_are_one_line_and_exit_2_and_lose_nothing(tmp_path, capsy
     monkeypatch.setattr(files, "atomic_write", read_only)
     capsys.readouterr()
     assert main(["robustness", str(out), "--sigmas", "0.5", "--seeds", "1", "--episodes", "1", "--dims", "0"]) == 2
-    err = capsys.readouterr().err.strip()
-    assert "Read-only file system" in err and len(err.splitlines()) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[0].startswith("model ") and len(err) == 2  # which model it studies, then the fault in one line
+    assert "Read-only file system" in err[1] and "what was written before is intact" in err[1]
     # a reader that leaves (`qcsane info RUN | head -1`): a quiet exit, no traceback
     pipe = subprocess.Popen(
         [sys.executable, "-m", "qcsane", "info", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE

@@ -80,6 +80,7 @@ def test_the_sarsa_attack_on_a_model_and_its_reuse(tmp_path, capsys, tiny_agent)
     agent = tiny_agent("qc-sane", max_ep_len=30)
     agent.save(tmp_path / "m.pt")
     base = ["attack", str(tmp_path / "m.pt"), "--episodes", "2", "--steps", "2", "--samples", "2", "--json"]
+    base.append("--allow-untrained")  # an untrained tiny model: the subject is robust Sarsa
     small = ["--sarsa-episodes", "2", "--sarsa-iterations", "20"]
     assert main([*base, *small, "--method", "sarsa", "rs", "--objective", "sarsa", "--eps", "0", "0.05"]) == 0
     first = json.loads(capsys.readouterr().out)

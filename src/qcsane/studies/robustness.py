@@ -422,10 +422,13 @@ def cached_or_run(run: str | Path, params: dict[str, Any], workers: int | None, 
     """The run's robustness summary: its own grid when it was made with these settings on this very model
     (its SHA-256), else a grid computed into ``out`` (reused from there on a rerun). A study that compares
     runs never writes into them: a run's own (perhaps expensive) grid is never replaced."""
-    model_path, _ = resolve_model(run, params["model"])
-    digest = file_sha256(model_path)
+    try:
+        digest: str | None = file_sha256(resolve_model(run, params["model"])[0])
+    except StudyError:  # a study's small files keep the grid, not the model: the run's own grid is all there is
+        digest = None
     for folder in (Path(run), out):
         meta = read_meta(folder)
-        if meta is not None and meta.get("params") == params and meta.get("model_sha256") == digest:
+        same_model = meta is not None and (digest is None or meta.get("model_sha256") == digest)
+        if meta is not None and meta.get("params") == params and same_model:
             return read_summary(folder)
     return run_robustness(run, params, out, workers=workers, show_progress=False)["summary"]
