@@ -213,7 +213,7 @@ def test_a_stop_during_the_end_of_epoch_test_never_rewrites_the_live_checkpoint(
     trainer.test_envs[0].step = step  # type: ignore[method-assign]
     saves = []
     real_save = checkpoint.save
-    checkpoint.save = lambda t: (saves.append(t.t), real_save(t))[1]  # type: ignore[assignment]
+    checkpoint.save = lambda run_dir, state, *rest: (saves.append(state.t), real_save(run_dir, state, *rest))[1]  # type: ignore[assignment]
     try:
         trainer.run()
     finally:
@@ -234,20 +234,30 @@ def test_a_committed_folder_is_never_modified(tmp_path) -> None:
 def test_writes_are_durable_in_the_right_order(tmp_path, tiny_agent, monkeypatch) -> None:
     """Each file is fsynced before its rename, the directory after it; the old checkpoint goes last."""
     import shutil
+    import threading
 
     from qcsane.train import Trainer
 
-    events: list[tuple[str, str]] = []
+    # each event with its thread: the lease's heartbeat thread writes run.lease between the trainer's writes
+    # on a slow machine, and each thread's own order is what durability needs
+    threaded: list[tuple[int, str, str]] = []
     real_fsync, real_replace, real_rmtree = os.fsync, os.replace, shutil.rmtree
 
+    def note(kind: str, path: str) -> None:
+        threaded.append((threading.get_ident(), kind, path))
+
     def fsync(fd: int) -> None:
-        events.append(("fsync", os.readlink(f"/proc/self/fd/{fd}")))
+        note("fsync", os.readlink(f"/proc/self/fd/{fd}"))
         real_fsync(fd)
 
     monkeypatch.setattr(os, "fsync", fsync)
-    monkeypatch.setattr(os, "replace", lambda a, b: (events.append(("rename", str(b))), real_replace(a, b))[1])
-    monkeypatch.setattr(shutil, "rmtree", lambda p, **kw: (events.append(("remove", str(p))), real_rmtree(p, **kw))[1])
+    monkeypatch.setattr(os, "replace", lambda a, b: (note("rename", str(b)), real_replace(a, b))[1])
+    monkeypatch.setattr(shutil, "rmtree", lambda p, **kw: (note("remove", str(p)), real_rmtree(p, **kw))[1])
     Trainer(tiny_agent(epochs=2), run_dir=tmp_path / "run", tensorboard=False).run()
+    main_thread = threading.get_ident()
+    lease = [(k, p) for t, k, p in threaded if t != main_thread]
+    assert all(Path(p).name.startswith((".run.lease", "run.lease")) or p == str(tmp_path / "run") for _, p in lease)
+    events = [(k, p) for t, k, p in threaded if t == main_thread]
     run = str(tmp_path / "run")
     for i, (kind, path) in enumerate(events):
         if kind == "rename":

@@ -216,3 +216,60 @@ def test_the_progress_says_when_the_update_compiles_and_leaves_it_out_of_the_tim
     assert last and last[0].endswith(", done")  # no "time left known after it" at 100%
     agent.learn(150, progress=True)  # the same process: compiled already, nothing to announce
     assert "compiling the update" not in capsys.readouterr().out
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)):
+        return isinstance(b, (list, tuple)) and len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    if hasattr(a, "shape"):
+        return np.array_equal(np.asarray(a), np.asarray(b))
+    return a == b or (isinstance(a, float) and np.isnan(a) and np.isnan(b))
+
+
+def test_every_field_of_the_trainer_state_is_resumed(tiny_agent, tmp_path, monkeypatch) -> None:
+    """Trainer state is data: each field of TrainerState, taken mid-epoch (running episode, the epoch's sums),
+    comes back from the checkpoint as it was. A field that a save or a load forgot fails here by name."""
+    import threading
+    from dataclasses import fields
+
+    from qcsane.train.state import TrainerState
+
+    agent = tiny_agent("sac", epochs=2)
+    event = threading.Event()
+    trainer = Trainer(agent, run_dir=tmp_path / "run", tensorboard=False, stop=event)
+    real = trainer.logger.advance
+
+    def advance(step: int) -> None:  # stop in the middle of the second epoch, a training episode running
+        real(step)
+        if step == 213:
+            event.set()
+
+    monkeypatch.setattr(trainer.logger, "advance", advance)
+    trainer.run()
+    assert trainer.t == 213 and trainer.state.sums and trainer.state.episode_actions  # mid-epoch, mid-episode
+    saved = trainer.state
+    resumed = Trainer(tiny_agent("sac", epochs=2), run_dir=tmp_path / "run", resume=True, tensorboard=False)
+    names = [f.name for f in fields(TrainerState)]
+    assert {"t", "episode", "episode_actions", "obs", "rows", "sums", "rng", "best_return"} <= set(names)
+    for name in names:
+        assert _same(getattr(saved, name), getattr(resumed.state, name)), name
+
+
+def test_a_checkpoint_from_before_the_state_record_still_resumes() -> None:
+    """Format 1 (the trainer's attributes by name): what the HalfCheetah study's first checkpoints hold."""
+    from qcsane.train.state import TrainerState
+
+    old = {"format": 1, "t": 300, "episode": 2, "episode_actions": np.zeros((5, 3), np.float32), "ep_ret": 1.5}
+    old |= {"ep_len": 5, "obs": np.ones(4), "rows": [{"step": 300}], "epoch_sums": {"loss_q": 2.0}}
+    old |= {"epoch_updates": 50, "epoch_train_returns": [3.0], "best_return": 7.0, "elapsed": 9.0, "rng": {"x": 1}}
+    state = TrainerState.from_dict(old)
+    assert (state.t, state.sums, state.n_updates, state.train_returns, state.rng) == (
+        300,
+        {"loss_q": 2.0},
+        50,
+        [3.0],
+        {"x": 1},
+    )
+    assert len(state.episode_actions) == 5 and state.best_return == 7.0

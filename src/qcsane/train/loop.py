@@ -39,6 +39,7 @@ from qcsane.signals import STOP_SIGNALS, StopFlag, in_main_thread
 from qcsane.train import checkpoint, diagnostics
 from qcsane.train.lock import LEASE_NAME, LOCK_NAME, RunLock
 from qcsane.train.logger import RunLogger
+from qcsane.train.state import TrainerState
 
 SNAPSHOTS = "models"
 """What stops a run gracefully: the step finishes, the checkpoint is written, run() returns."""
@@ -115,18 +116,9 @@ class Trainer:
         self.sample_rng = np.random.default_rng(c.seed)
         np.random.seed(c.seed)
         random.seed(c.seed)
-        self.t = 0
-        self.episode = 0
-        self.episode_actions: list[np.ndarray] = []
-        self.ep_ret, self.ep_len = 0.0, 0
-        self.obs = self._reset(0)
-        self.rows: list[dict[str, Any]] = []
-        # running sums of the current epoch's update statistics (tensors: no device sync per update)
-        self.sums: dict[str, Any] = {}
-        self.n_updates = 0
-        self.train_returns: list[float] = []
-        self.best_return = -np.inf
-        self.elapsed = 0.0
+        # the run's progress, as one record (a resume restores it whole; sums hold tensors: no device sync)
+        self.state = TrainerState()
+        self.state.obs = self._reset(0)
         self.saved_at = -1  # the step of the last checkpoint this trainer wrote or resumed from
         self._rng: dict[str, Any] | None = None  # the random streams when the last run() returned
         self._stop = False
@@ -134,9 +126,10 @@ class Trainer:
         """The signal (SIGINT or SIGTERM) that stopped the last run(), None when none did."""
         self.logger = RunLogger(self.run_dir, progress=progress, tensorboard=tensorboard, guard=self._guard)
         if resume:
-            checkpoint.load(self)
+            assert self.run_dir is not None
+            self._restore(checkpoint.load(self.run_dir, self.config))
         elif self.run_dir is not None:
-            atomic_write_json(self.run_dir / "config.json", checkpoint.run_info(self))
+            atomic_write_json(self.run_dir / "config.json", self.run_info())
 
     # ------------------------------------------------------------------ main loop
     def run(self, total_steps: int | None = None, callback: Callable[[dict[str, Any]], Any] | None = None) -> None:
@@ -145,10 +138,10 @@ class Trainer:
         total = int(total_steps) if total_steps is not None else c.total_steps
         if total < 1:
             raise TrainingError(f"total_steps must be positive, got {total}")
-        last = int(self.rows[-1]["step"]) if self.rows else 0
-        if last == self.t and self.t % c.steps_per_epoch and total > self.t:
+        last = int(self.state.rows[-1]["step"]) if self.state.rows else 0
+        if last == self.state.t and self.state.t % c.steps_per_epoch and total > self.state.t:
             raise TrainingError(
-                f"this run's budget ended inside an epoch, with a test at step {self.t}; a run with a budget of "
+                f"this run's budget ended inside an epoch, with a test at step {self.state.t}; a run with a budget of "
                 f"{total} steps would not have tested there, so it cannot continue exactly: start a new run"
             )
         # Ctrl-C and SIGTERM (kill, Slurm preemption, docker stop) both stop after the current step
@@ -161,39 +154,41 @@ class Trainer:
         if self.lock is not None:
             self.lock.acquire()  # again, if run() is called a second time
         if self._rng is not None:  # a second run(): every random stream goes on where the first left it
-            checkpoint.set_rng_state(self, self._rng)
+            self._set_rng_state(self._rng)
         self._record_budget(total)
-        start, start_t = time.perf_counter(), self.t
-        run_start, base_elapsed = start, self.elapsed
-        self.logger.start(total, self.t, c.start_steps)
+        start, start_t = time.perf_counter(), self.state.t
+        run_start, base_elapsed = start, self.state.elapsed
+        self.logger.start(total, self.state.t, c.start_steps)
         crowded = oversubscription(torch.get_num_threads()) if model.device.type == "cpu" else None
         if crowded is not None and not getattr(Trainer, "_said_crowded", False):
             Trainer._said_crowded = True  # type: ignore[attr-defined]  # once per process
             self.logger.notice(crowded)
         try:
-            while self.t < total and not self._stop:
+            while self.state.t < total and not self._stop:
                 if self.stop_event is not None and self.stop_event.is_set():
                     self._stop = True
                     break
-                t = self.t
+                t = self.state.t
                 if t <= c.start_steps:
                     action = self.env.action_space.sample()
                 else:
-                    action = model.act_fast(model.normalizer.normalize(self.obs[None]), deterministic=False)[0]
+                    action = model.act_fast(model.normalizer.normalize(self.state.obs[None]), deterministic=False)[0]
                 next_obs, raw_reward, terminated, truncated, _ = self.env.step(action)
                 reward = float(raw_reward)
                 next_obs = checked_observation(next_obs, model.spec, f"at step {t + 1}")
                 self._check_finite(next_obs, reward, t)
                 # As the published loop: the step that reaches max_ep_len is never a terminal (d = 0),
                 # even when the environment also terminates there.
-                self.buffer.store(self.obs, action, reward, next_obs, terminated and self.ep_len + 1 != c.max_ep_len)
-                self.episode_actions.append(np.asarray(action, dtype=np.float32))
-                self.ep_ret += float(reward)
-                self.ep_len += 1
-                self.obs = next_obs
+                self.buffer.store(
+                    self.state.obs, action, reward, next_obs, terminated and self.state.ep_len + 1 != c.max_ep_len
+                )
+                self.state.episode_actions.append(np.asarray(action, dtype=np.float32))
+                self.state.ep_ret += float(reward)
+                self.state.ep_len += 1
+                self.state.obs = next_obs
                 if terminated or truncated:
-                    self.train_returns.append(self.ep_ret)
-                    self.logger.scalar("train/episode_return", self.ep_ret, t + 1)
+                    self.state.train_returns.append(self.state.ep_ret)
+                    self.logger.scalar("train/episode_return", self.state.ep_ret, t + 1)
                     self._new_episode()
                 if t >= c.update_after and t % c.update_every == 0:
                     compiling = self._announce_compile()
@@ -204,27 +199,27 @@ class Trainer:
                             self.logger.compiled(time.perf_counter() - began)
                             compiling = False
                         for k, v in stats.items():
-                            self.sums[k] = self.sums.get(k, 0.0) + v
-                    self.n_updates += c.update_every
+                            self.state.sums[k] = self.state.sums.get(k, 0.0) + v
+                    self.state.n_updates += c.update_every
                     model.updates = (model.updates or 0) + c.update_every
-                self.t = t + 1
-                model.steps_trained = self.t
-                self.logger.advance(self.t)
-                if self.t % c.steps_per_epoch == 0 or self.t == total:
+                self.state.t = t + 1
+                model.steps_trained = self.state.t
+                self.logger.advance(self.state.t)
+                if self.state.t % c.steps_per_epoch == 0 or self.state.t == total:
                     now = time.perf_counter()
-                    self.elapsed = base_elapsed + now - run_start
-                    fps = (self.t - start_t) / max(now - start, 1e-9)
+                    self.state.elapsed = base_elapsed + now - run_start
+                    fps = (self.state.t - start_t) / max(now - start, 1e-9)
                     row = self._end_epoch(fps)
-                    start, start_t = time.perf_counter(), self.t
+                    start, start_t = time.perf_counter(), self.state.t
                     if callback is not None and callback(row) is False:
                         break
             if self._stop and self.run_dir is not None:
-                if self.saved_at != self.t:  # else the epoch's checkpoint holds this very state: never rewrite it
-                    self.elapsed = base_elapsed + time.perf_counter() - run_start
+                if self.saved_at != self.state.t:  # else the epoch's checkpoint holds this very state: never rewrite it
+                    self.state.elapsed = base_elapsed + time.perf_counter() - run_start
                     self._save_checkpoint()
-                self.logger.message(f"interrupted at step {self.t}: checkpoint saved in {self.run_dir}")
+                self.logger.message(f"interrupted at step {self.state.t}: checkpoint saved in {self.run_dir}")
         finally:
-            self._rng = checkpoint.rng_state(self)  # what the process does between two runs is not the run's
+            self._rng = self._rng_state()  # what the process does between two runs is not the run's
             if in_main:
                 for s, handler in previous.items():
                     signal.signal(s, handler)
@@ -254,8 +249,8 @@ class Trainer:
     def _reset(self, episode: int) -> np.ndarray:
         """Reset the training env for episode ``episode`` (its seed is a function of it alone)."""
         obs = self.env.reset(seed=derive_seed(self.config.seed, SeedStream.TRAIN_EPISODE, episode))[0]
-        obs = checked_observation(obs, self.model.spec, f"at reset (step {self.t})")
-        self._check_finite(obs, 0.0, self.t)
+        obs = checked_observation(obs, self.model.spec, f"at reset (step {self.state.t})")
+        self._check_finite(obs, 0.0, self.state.t)
         return obs
 
     @staticmethod
@@ -265,17 +260,17 @@ class Trainer:
             raise TrainingError(f"environment returned a non-finite observation or reward at step {step}")
 
     def _new_episode(self) -> None:
-        self.episode += 1
-        self.episode_actions = []
-        self.ep_ret, self.ep_len = 0.0, 0
-        self.obs = self._reset(self.episode)
+        self.state.episode += 1
+        self.state.episode_actions = []
+        self.state.ep_ret, self.state.ep_len = 0.0, 0
+        self.state.obs = self._reset(self.state.episode)
 
     # ------------------------------------------------------------------ epochs
     def _end_epoch(self, fps: float) -> dict[str, Any]:
         c, model = self.config, self.model
-        sums, n_updates, train_returns = self.sums, self.n_updates, self.train_returns
-        self.sums, self.n_updates, self.train_returns = {}, 0, []
-        epoch = (self.t - 1) // c.steps_per_epoch
+        sums, n_updates, train_returns = self.state.sums, self.state.n_updates, self.state.train_returns
+        self.state.sums, self.state.n_updates, self.state.train_returns = {}, 0, []
+        epoch = (self.state.t - 1) // c.steps_per_epoch
         episodes = epoch_test_episodes(c.n_agents, c.num_test_episodes, c.seed, epoch)
         returns, _ = run_episodes(model, self.source, episodes, c.max_ep_len, envs=self.test_envs)
         per_agent = returns.reshape(c.n_agents, c.num_test_episodes).mean(1)
@@ -287,7 +282,12 @@ class Trainer:
         heldout_returns, _ = run_episodes(
             model, self.source, heldout, c.max_ep_len, envs=self.test_envs, observer=trajectories.observe
         )
-        row: dict[str, Any] = {"step": self.t, "epoch": epoch, "time_s": round(self.elapsed, 3), "fps": round(fps, 2)}
+        row: dict[str, Any] = {
+            "step": self.state.t,
+            "epoch": epoch,
+            "time_s": round(self.state.elapsed, 3),
+            "fps": round(fps, 2),
+        }
         for i, r in enumerate(per_agent):
             row[f"eval_return_agent{i}"] = float(r)
         row["eval_return_selected"] = float(per_agent[selected])
@@ -299,11 +299,11 @@ class Trainer:
             row[k] = float(v) / max(n_updates, 1)
         row["alpha"] = model.alpha
         row.update(diagnostics.epoch_diagnostics(model, self.buffer, trajectories, epoch))
-        self.rows.append(row)
+        self.state.rows.append(row)
         # the best model is chosen among models with gradient updates: never the untrained network by accident
-        improved = bool(model.updates) and row["eval_return_selected"] > self.best_return
+        improved = bool(model.updates) and row["eval_return_selected"] > self.state.best_return
         if improved:
-            self.best_return = row["eval_return_selected"]
+            self.state.best_return = row["eval_return_selected"]
         # metrics and models first, the checkpoint last: a crash in between resumes from the previous
         # checkpoint, which rewrites metrics.csv from its own rows and redoes this epoch. The lease is
         # checked before every write (the logger checks its own): a holder that lost it writes nothing.
@@ -312,7 +312,7 @@ class Trainer:
             for name, wanted in (
                 ("model_last.pt", True),
                 ("model_best.pt", improved),
-                (f"{SNAPSHOTS}/model_{self.t:09d}.pt", self.snapshots),
+                (f"{SNAPSHOTS}/model_{self.state.t:09d}.pt", self.snapshots),
             ):
                 if wanted:
                     self._guard()
@@ -339,14 +339,94 @@ class Trainer:
         self.logger.notice(f"compiling the update (torch.compile of the whole update; {how}) ...")
         return True
 
+    @property
+    def t(self) -> int:
+        """Environment steps taken (``state.t``)."""
+        return self.state.t
+
+    @property
+    def rows(self) -> list[dict[str, Any]]:
+        """Every finished epoch's metrics row (``state.rows``)."""
+        return self.state.rows
+
+    @property
+    def best_return(self) -> float:
+        """The best selected-agent test return among models with updates (``state.best_return``)."""
+        return self.state.best_return
+
     def _guard(self) -> None:
         if self.lock is not None:
             self.lock.check()
 
     def _save_checkpoint(self) -> None:
+        assert self.run_dir is not None
         self.logger.sync()  # the TensorBoard events up to this step are on disk before the checkpoint is
-        checkpoint.save(self)
-        self.saved_at = self.t
+        self._guard()
+        self.state.rng = self._rng_state()
+        model, spec = self.model, self.model.spec
+        checkpoint.save(self.run_dir, self.state, model.model_state(), self.buffer, self.config, spec.act_dim)
+        self.saved_at = self.state.t
+
+    def _restore(self, restored: checkpoint.Restored) -> None:
+        """Continue from a checkpoint: the model, the buffer, the state, every random stream, and the running
+        episode rebuilt by resetting with its seed and replaying its actions (MuJoCo is deterministic)."""
+        try:
+            self.model.load_model_state(restored.model_state)
+            self.buffer.load(restored.buffer)
+        except Exception as exc:
+            raise TrainingError(f"cannot resume from {self.run_dir}: checkpoint unreadable ({exc})") from exc
+        saved = restored.state
+        assert saved.rng is not None
+        self._set_rng_state(saved.rng)
+        obs = self.env.reset(seed=derive_seed(self.config.seed, SeedStream.TRAIN_EPISODE, saved.episode))[0]
+        for a in saved.episode_actions:
+            obs = self.env.step(a)[0]
+        if not np.array_equal(np.asarray(obs), saved.obs):
+            raise TrainingError(
+                "cannot resume: replaying the episode did not reproduce the saved observation "
+                "(is the environment deterministic given its reset seed?)"
+            )
+        saved.obs = obs
+        self.env.action_space.np_random.bit_generator.state = saved.rng["action_space"]  # after the replay
+        self.state = saved
+        self.saved_at = saved.t
+        self.logger.resume(saved.rows, saved.t)
+
+    def run_info(self) -> dict[str, Any]:
+        """What ``config.json`` records: the config, the environment's spaces, the runtime and provenance."""
+        from qcsane import __version__
+        from qcsane.files import git_commit
+
+        return {
+            "config": self.config.to_dict(),
+            "env": self.model.spec.to_dict(),
+            "runtime": self.model.runtime.to_dict(),
+            "qcsane_version": __version__,
+            "torch_version": torch.__version__,
+            "git_commit": git_commit(),
+            "observation_space": str(self.env.observation_space),
+            "action_space": str(self.env.action_space),
+        }
+
+    def _rng_state(self) -> dict[str, Any]:
+        """Every random stream a run draws from: the process's (torch, CUDA, NumPy, Python) and the trainer's own."""
+        return {
+            "torch": torch.get_rng_state(),
+            "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
+            "numpy": np.random.get_state(),
+            "python": random.getstate(),
+            "sample": self.sample_rng.bit_generator.state,
+            "action_space": self.env.action_space.np_random.bit_generator.state,
+        }
+
+    def _set_rng_state(self, rng: dict[str, Any]) -> None:
+        torch.set_rng_state(rng["torch"])
+        if rng["cuda"] is not None and torch.cuda.is_available():
+            torch.cuda.set_rng_state_all(rng["cuda"])
+        np.random.set_state(rng["numpy"])
+        random.setstate(rng["python"])
+        self.sample_rng.bit_generator.state = rng["sample"]
+        self.env.action_space.np_random.bit_generator.state = rng["action_space"]
 
 
 def _has_files(folder: Path, keep: tuple[str, ...]) -> bool:
