@@ -49,7 +49,9 @@ def cmd_report(args: argparse.Namespace) -> int:
         args.sweep, args.out, command_line(args), metric_column(args.metric), args.baseline, args.target
     )
     record_command(args.sweep, args)
-    print(f"wrote {path} (with returns.csv, curves.csv, curves.png and the robustness figures beside it)")
+    figures = sorted(p.name for p in path.parent.glob("*.png") if p.name != "curves.png")
+    extra = f" and {', '.join(figures)}" if figures else ""
+    print(f"wrote {path} (with returns.csv, curves.csv, curves.png{extra} beside it)")
     return 0
 
 
