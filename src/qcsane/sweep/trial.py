@@ -100,7 +100,7 @@ def identity_problem(run_dir: Path, trial: Trial) -> str | None:
     return None
 
 
-def unreadable(run_dir: Path, exc: BaseException) -> str:
+def _unreadable(run_dir: Path, exc: BaseException) -> str:
     why = str(exc) if isinstance(exc, QcsaneError) else f"{type(exc).__name__}: {exc}"
     return f"{run_dir} has unreadable files ({why}); repair or move it away, then rerun"
 
@@ -110,7 +110,7 @@ def _identity(run_dir: Path, trial: Trial) -> str | None:
     try:
         problem = identity_problem(run_dir, trial)
     except (QcsaneError, OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
-        return unreadable(run_dir, exc)
+        return _unreadable(run_dir, exc)
     return None if problem is None else f"{run_dir} holds a run {problem}; move it away or change the spec"
 
 

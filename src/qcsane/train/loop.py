@@ -41,6 +41,9 @@ from qcsane.train.lock import LEASE_NAME, LOCK_NAME, RunLock
 from qcsane.train.logger import RunLogger
 from qcsane.train.state import TrainerState
 
+_SAID = {"crowded": False}
+"""The notices a process gives once, whatever the number of trainers it makes."""
+
 SNAPSHOTS = "models"
 """What stops a run gracefully: the step finishes, the checkpoint is written, run() returns."""
 """The folder of a run directory that holds every epoch's model when the Trainer keeps snapshots."""
@@ -160,8 +163,8 @@ class Trainer:
         run_start, base_elapsed = start, self.state.elapsed
         self.logger.start(total, self.state.t, c.start_steps)
         crowded = oversubscription(torch.get_num_threads()) if model.device.type == "cpu" else None
-        if crowded is not None and not getattr(Trainer, "_said_crowded", False):
-            Trainer._said_crowded = True  # type: ignore[attr-defined]  # once per process
+        if crowded is not None and not _SAID["crowded"]:
+            _SAID["crowded"] = True  # once per process
             self.logger.notice(crowded)
         try:
             while self.state.t < total and not self._stop:
