@@ -80,7 +80,7 @@ def tiny_agent(tiny, cpu) -> Callable[..., Any]:
 HOLD = textwrap.dedent(
     """
     import sys, time
-    from qcsane.train.lock import RunLock
+    from qcsane.rundir.lock import RunLock
     lock = RunLock(sys.argv[1]).acquire()
     print("held", flush=True)
     time.sleep(120)

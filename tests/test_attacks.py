@@ -14,7 +14,7 @@ from qcsane.errors import StudyError
 from qcsane.evaluation import Episode, run_episodes
 from qcsane.seeds import SeedStream, derive_seed
 from qcsane.studies.attack_study import strongest
-from qcsane.studies.attacks import AttackSettings, attack_cell, model_functions, perturb
+from qcsane.studies.attacks import AttackSettings, attack_cell, perturb
 from qcsane.studies.shifts import SHIFTS, shift_cell, shift_grid, shifted
 
 W = torch.tensor([[0.5, -2.0, 1.0, -0.25]], dtype=torch.float64)  # one action, four observation dimensions
@@ -71,7 +71,7 @@ def test_gradient_free_finds_what_the_gradient_attack_finds_on_a_smooth_policy()
 def test_eps_bounds_every_attacked_observation_and_eps_zero_is_the_clean_return(tiny_agent) -> None:
     agent = tiny_agent("qc-sane", max_ep_len=40)
     settings = AttackSettings(steps=3, samples=4)
-    functions = model_functions(agent, agent.selected)
+    functions = agent.differentiable(agent.selected)
     seeds = [derive_seed(1, SeedStream.EVALUATE, j) for j in range(2)]
     clean, _ = run_episodes(agent, agent.env_id, [Episode(agent.selected, s) for s in seeds], 40)
     for method in ("critic", "mad", "spsa", "random", "rs"):

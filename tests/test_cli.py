@@ -216,11 +216,15 @@ def test_video_of_the_selected_agent(tmp_path) -> None:
     except Exception as exc:  # no EGL/OSMesa on this machine
         pytest.skip(f"MuJoCo cannot render here: {exc}")
     from qcsane import QCSANE, Config
-    from qcsane.studies.video import record_video
+    from qcsane.evaluation import evaluate_agents, evaluation_episodes
+    from qcsane.studies.video import ActionRecorder, record_video
 
     agent = QCSANE("InvertedPendulum-v5", Config.preset("sac", hidden_sizes=(8, 8), max_ep_len=20), device="cpu")
+    recorder = ActionRecorder(agent.selected * 2)
+    returns, _ = evaluate_agents(agent, agent.env_id, 2, 0, observer=recorder)
     path = tmp_path / "v.mp4"
-    record_video(agent, "InvertedPendulum-v5", path, seed=0)
+    replayed = record_video("InvertedPendulum-v5", recorder.actions, path, evaluation_episodes(1, 1, 0)[0].seed, 20)
+    assert replayed == returns[agent.selected][0] == recorder.total  # the video shows the evaluated episode
     assert path.stat().st_size > 1000
     import imageio.v2 as imageio
 
@@ -315,3 +319,16 @@ def test_small_trips_of_a_first_hour(tmp_path, capsys) -> None:
     assert main(["train", "--env", "Pendulum-v1", "--config", str(tmp_path / "c.yaml")]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and f'in "{tmp_path / "c.yaml"}"' in err and "<unicode string>" not in err
+
+
+def test_version_and_help_answer_without_importing_torch() -> None:
+    """`qcsane --version` took 4 s: every subcommand's parser is built without the heavy modules."""
+    import subprocess
+    import sys
+
+    probe = (
+        "import sys\nfrom qcsane.cli import build_parser\nbuild_parser()\n"
+        "heavy = sorted(m for m in ('torch', 'gymnasium', 'mujoco') if m in sys.modules)\nprint(heavy)"
+    )
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"

@@ -198,6 +198,7 @@ def test_metrics_csv_never_lags_the_checkpoint(tmp_path, tiny_agent) -> None:
 def test_a_stop_during_the_end_of_epoch_test_never_rewrites_the_live_checkpoint(tmp_path, tiny_agent) -> None:
     import signal
 
+    from qcsane import rundir
     from qcsane.train import Trainer, checkpoint
 
     trainer = Trainer(tiny_agent(epochs=2), run_dir=tmp_path / "run", tensorboard=False)
@@ -219,7 +220,7 @@ def test_a_stop_during_the_end_of_epoch_test_never_rewrites_the_live_checkpoint(
     finally:
         checkpoint.save = real_save  # type: ignore[assignment]
     assert trainer.t == 150 and saves == [150]  # the epoch's checkpoint, once; the stop found it current
-    where = checkpoint.latest(tmp_path / "run")
+    where = rundir.latest(tmp_path / "run")
     assert where is not None and where.folder.name == "checkpoint_000000150"
 
 
@@ -255,10 +256,14 @@ def test_writes_are_durable_in_the_right_order(tmp_path, tiny_agent, monkeypatch
     monkeypatch.setattr(shutil, "rmtree", lambda p, **kw: (note("remove", str(p)), real_rmtree(p, **kw))[1])
     Trainer(tiny_agent(epochs=2), run_dir=tmp_path / "run", tensorboard=False).run()
     main_thread = threading.get_ident()
-    lease = [(k, p) for t, k, p in threaded if t != main_thread]
-    assert all(Path(p).name.startswith((".run.lease", "run.lease")) or p == str(tmp_path / "run") for _, p in lease)
-    events = [(k, p) for t, k, p in threaded if t == main_thread]
     run = str(tmp_path / "run")
+    # only the run directory's events count: other threads of this process (torch's compile workers writing
+    # their cache) rename files elsewhere at any moment
+    ours = [(t, k, p) for t, k, p in threaded if p == run or p.startswith(run + "/")]
+    lease = [(k, p) for t, k, p in ours if t != main_thread]
+    stray = [e for e in lease if not (Path(e[1]).name.startswith((".run.lease", "run.lease")) or e[1] == run)]
+    assert not stray, f"another thread wrote into the run directory: {stray}"
+    events = [(k, p) for t, k, p in ours if t == main_thread]
     for i, (kind, path) in enumerate(events):
         if kind == "rename":
             before = events[:i]

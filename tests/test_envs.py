@@ -162,3 +162,18 @@ def test_predict_answers_in_the_envs_own_units_on_an_asymmetric_box(user_envs, t
     # SB3's evaluate_policy drives the raw env, which asserts its box
     env = DummyVecEnv([lambda: gym.make(f"{user_envs}:Asymmetric-v0")])
     evaluate_policy(agent, env, n_eval_episodes=1)
+
+
+def test_gymnasiums_own_mujoco_deprecation_is_not_printed_but_other_warnings_are(capfd) -> None:
+    """HalfCheetah's XML sets settotalmass: MuJoCo would print two lines each time one is made."""
+    import mujoco
+
+    from qcsane.envs import make_env
+
+    make_env("HalfCheetah-v5").close()
+    make_env("HalfCheetah-v5").close()
+    handler = mujoco.get_mju_user_warning()
+    assert handler is not None
+    handler("a warning about the user's own model")
+    err = capfd.readouterr().err
+    assert "settotalmass" not in err and "WARNING: a warning about the user's own model" in err

@@ -11,9 +11,9 @@ from pathlib import Path
 
 import pytest
 
+from qcsane import rundir
 from qcsane.cli import main
 from qcsane.files import MANIFEST, SEAL, atomic_dir, unseal, verify_dir
-from qcsane.train import checkpoint
 from tests.test_cli import TRAIN
 
 
@@ -54,7 +54,7 @@ def test_a_flipped_byte_in_a_model_or_a_checkpoint_is_refused_naming_the_file(tm
     assert main(["evaluate", str(out), "--episodes", "1"]) == 2
     err = capsys.readouterr().err.strip()
     assert "model_best.pt: its content does not match the SHA-256" in err and len(err.splitlines()) == 1
-    where = checkpoint.latest(out)
+    where = rundir.latest(out)
     assert where is not None
     flip(where.state)
     assert main(["train", "--resume", str(out), "--no-progress", "--total-steps", "300"]) == 2

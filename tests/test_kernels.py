@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 import torch.nn.functional as F
+from helpers import compile_failed, encoder_spikes, member_grad
 
 from qcsane import QCSANE, Config
 from qcsane.accelerate import set_mode
@@ -95,13 +96,13 @@ def test_layerwise_mean_path_gradients_match_the_stepwise_reference(compiled) ->
         for name, p in agent.named_parameters():
             if name.startswith(("log_std", "decoder")):  # not on the path to the rates
                 continue
-            torch.testing.assert_close(fast.member_grad(m, name), p.grad, rtol=1e-9, atol=1e-12, msg=name)
+            torch.testing.assert_close(member_grad(fast, m, name), p.grad, rtol=1e-9, atol=1e-12, msg=name)
 
 
 def test_receptive_fields_and_encoder_agree_with_the_reference() -> None:
     actor = SpikingActor(2, 4, 1, hidden_sizes=(8,)).double()
     obs = torch.randn(2, 6, 4, dtype=torch.float64)
-    spikes = actor.encoder_spikes(obs)
+    spikes = encoder_spikes(actor, obs)
     for m, agent in enumerate(reference_agents(actor)):
         torch.testing.assert_close(spikes[m], torch.stack(agent.encode(obs[m])).detach())
     assert receptive_fields(obs, actor.encoder_mean, actor.encoder_std).shape == (2, 6, 40)
@@ -146,7 +147,7 @@ def test_a_failing_compiler_warns_once_and_falls_back_to_eager(monkeypatch) -> N
     syn, bias = torch.randn(1, 3, 4, 5), torch.randn(1, 5)
     with pytest.warns(UserWarning, match="no C.. compiler"):
         spikes = spiking.lif_spikes(True, syn, bias, NEURONS)
-    assert kernels.compile_failed()
+    assert compile_failed()
     torch.testing.assert_close(spikes, spiking.lif_spikes.fn(syn, bias, NEURONS))
     import warnings
 
@@ -191,6 +192,6 @@ def test_compiled_kernels_serve_many_shapes_without_recompiling_each() -> None:
             }
         )
         counts.append(graphs())
-    assert not kernels.compile_failed()
+    assert not compile_failed()
     assert {"lif_forward", "lif_backward", "encoder_forward", "bias_selu", "bias_selu_backward"} <= set(counts[0])
     assert counts[1] == counts[0] == counts[2], counts

@@ -14,8 +14,8 @@ from pathlib import Path
 import pytest
 
 from qcsane.cli import main
+from qcsane.rundir.lock import LEASE_NAME, LOCK_NAME, RunDirLocked, RunLock, lock_state
 from qcsane.train import Trainer
-from qcsane.train.lock import LEASE_NAME, LOCK_NAME, RunDirLocked, RunLock, lock_state
 
 
 @pytest.mark.slow
@@ -97,7 +97,7 @@ def test_the_heartbeat_refreshes_the_lease(tmp_path) -> None:
 STRESS = textwrap.dedent(
     """
     import json, os, sys, time
-    from qcsane.train.lock import RunDirLocked, RunLock
+    from qcsane.rundir.lock import RunDirLocked, RunLock
     run, out, go = sys.argv[1], sys.argv[2], sys.argv[3]
     open(out + ".ready", "w").close()  # imported: a busy machine can take longer than the whole window
     while not os.path.exists(go) or not open(go).read():
@@ -174,7 +174,7 @@ def _files(run: Path) -> list[Path]:
 
 @pytest.mark.parametrize("value", ["5", "29.9", "nan", "soon"])
 def test_a_lease_timeout_shorter_than_three_heartbeats_is_refused(tmp_path, monkeypatch, value) -> None:
-    from qcsane.train.lock import lease_timeout
+    from qcsane.rundir.lock import lease_timeout
 
     monkeypatch.setenv("QCSANE_LEASE_TIMEOUT", value)
     with pytest.raises(Exception, match="QCSANE_LEASE_TIMEOUT must be"):

@@ -13,6 +13,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import torch
+from helpers import encoder_spikes, member_grad
 
 from qcsane.nn.actors import SpikingActor
 from qcsane.reference import PopSANAgent
@@ -88,7 +89,7 @@ def run_stacked(path: Path, members: int) -> None:
     mu, log_std = actor.mean_and_log_std(obs_n)
     action, logp = actor(obs_n, eps=eps_n)
     got = {
-        "encoder_spikes": actor.encoder_spikes(obs_n).permute(0, 2, 3, 1),  # [n, T, B, N] -> published [B, N, T]
+        "encoder_spikes": encoder_spikes(actor, obs_n).permute(0, 2, 3, 1),  # [n, T, B, N] -> published [B, N, T]
         "output_rates": actor.output_rates(obs_n),
         "mu": mu,
         "log_std": torch.clamp(log_std, -20.0, 2.0),
@@ -96,7 +97,7 @@ def run_stacked(path: Path, members: int) -> None:
         "action": action,
         "deterministic_action": actor(obs_n, deterministic=True, with_logprob=False)[0],
     }
-    check_outputs_and_gradients(path, data, got, members, actor.member_grad)
+    check_outputs_and_gradients(path, data, got, members, lambda m, name: member_grad(actor, m, name))
 
 
 @pytest.mark.parametrize("path", FILES, ids=[p.stem for p in FILES])

@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from qcsane import QCSANE, Config, Model
+from qcsane.parity import to_reference
 from qcsane.reference import ReferenceQCSANE
 
 
@@ -53,7 +54,7 @@ def test_stacked_update_equals_reference_update(walker_spec, batch, cpu, preset,
     )
     model = QCSANE(walker_spec, cfg, cpu).to(torch.float64)
     model.selected = cfg.n_agents - 1
-    ref = model.to_reference()
+    ref = to_reference(model)
     train_both(model, ref, batch)
     if auto:  # the learned alpha moved, and both moved it alike
         assert model.alpha != cfg.alpha and ref.log_alpha is not None
@@ -64,7 +65,7 @@ def test_stacked_update_equals_reference_update(walker_spec, batch, cpu, preset,
 def test_a_wrong_formula_is_caught(walker_spec, batch, cpu, change) -> None:
     """The comparison can fail: a reference computing another target or loss is told apart."""
     model = QCSANE(walker_spec, Config(hidden_sizes=(16, 16), batch_size=24, replay_size=32), cpu).to(torch.float64)
-    ref = model.to_reference()
+    ref = to_reference(model)
     ref.config = ref.config.replace(**change)
     ref.kappa = torch.tensor(ref.config.quantiles, dtype=torch.float64)
     with pytest.raises(AssertionError):
@@ -74,10 +75,39 @@ def test_a_wrong_formula_is_caught(walker_spec, batch, cpu, change) -> None:
 def test_a_wrong_entropy_target_is_caught(walker_spec, batch, cpu) -> None:
     cfg = Config(hidden_sizes=(16, 16), batch_size=24, replay_size=32, alpha_auto=True)
     model = QCSANE(walker_spec, cfg, cpu).to(torch.float64)
-    ref = model.to_reference()
+    ref = to_reference(model)
     ref.target_entropy += 1.0
     with pytest.raises(AssertionError):
         train_both(model, ref, batch)
+
+
+@pytest.mark.parametrize("preset, loss", [("qc-sane", "quantile"), ("qc-sane", "tqc"), ("sac", "mse")])
+def test_the_differentiable_policy_is_the_references_in_value_and_observation_gradient(
+    walker_spec, cpu, preset, loss
+) -> None:
+    """What the attacks follow: the fast path's gradient with respect to the observation is the reference's."""
+    cfg = Config.preset(preset, critic_loss=loss, hidden_sizes=(24, 20), batch_size=8, replay_size=32, seed=4)
+    model = QCSANE(walker_spec, cfg, cpu).to(torch.float64)
+    agent = cfg.n_agents - 1
+    ref = to_reference(model)
+    policy, value = model.differentiable(agent)
+    z = torch.randn(7, walker_spec.obs_dim, dtype=torch.float64, generator=torch.Generator().manual_seed(3))
+
+    def grads(pi, q):
+        x = z.clone().requires_grad_(True)
+        action = pi(x)
+        (g_pi,) = torch.autograd.grad(action.sum(), x)
+        x = z.clone().requires_grad_(True)
+        v = q(x, torch.tanh(x[:, : walker_spec.act_dim]))
+        (g_q,) = torch.autograd.grad(v.sum(), x)
+        return action.detach(), v.detach(), g_pi, g_q
+
+    got = grads(policy, value)
+    net = ref.agents[agent]
+    want = grads(lambda x: net(x, None)[0], lambda x, a: ref.actor_value([c(x, a) for c in ref.critics]))
+    for g, w, name in zip(got, want, ("action", "value", "d action / d obs", "d value / d obs")):
+        torch.testing.assert_close(g, w, rtol=1e-9, atol=1e-12, msg=name)
+    assert got[2].abs().sum() > 0 and all(p.grad is None for p in model.actor.parameters())
 
 
 # ---------------------------------------------------------------- the whole loop
@@ -99,7 +129,7 @@ def both_loops(cpu, tmp_path, total: int, change=None) -> tuple[list[dict], list
 
     cfg = Config.preset("qc-sane", **LOOP)
     model = QCSANE("InvertedPendulum-v5", cfg, cpu).to(torch.float64)
-    ref = model.to_reference()
+    ref = to_reference(model)
     if change is not None:
         change(ref)
     state = torch.get_rng_state()
@@ -137,13 +167,23 @@ def test_a_changed_reference_loop_is_caught(cpu, tmp_path) -> None:
 
 @pytest.mark.slow
 def test_the_reference_trains_on_its_own_from_the_command_line(tmp_path, capsys) -> None:
-    from qcsane.cli.reference import main
+    from qcsane.cli import main
 
-    argv = ["--env", "InvertedPendulum-v5", "--total-steps", "120", "--steps-per-epoch", "60", "--start-steps", "40"]
+    argv = [
+        "reference",
+        "--env",
+        "InvertedPendulum-v5",
+        "--total-steps",
+        "120",
+        "--steps-per-epoch",
+        "60",
+        "--start-steps",
+        "40",
+    ]
     argv += ["--update-after", "40", "--update-every", "40", "--batch-size", "16", "--hidden-sizes", "8", "8"]
     argv += ["--num-test-episodes", "1", "--max-ep-len", "30", "--out", str(tmp_path / "ref")]
     assert main(argv) == 0
     rows = (tmp_path / "ref" / "metrics.csv").read_text().splitlines()
     assert rows[0].startswith("step,epoch,time_s,eval_return_agent0") and len(rows) == 3
     assert "done: step 120" in capsys.readouterr().out
-    assert main(["--env", "InvertedPendulum-v5", "--total-steps", "0"]) == 2
+    assert main(["reference", "--env", "InvertedPendulum-v5", "--total-steps", "0"]) == 2

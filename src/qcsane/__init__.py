@@ -1,4 +1,13 @@
-"""qcsane: QC_SANE, robust continuous control with spiking actor ensembles and quantile critics."""
+"""qcsane: QC_SANE, robust continuous control with spiking actor ensembles and quantile critics.
+
+The public names load on first use (PEP 562), so ``qcsane --version`` and ``--help`` answer
+without importing torch.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
 
 __version__ = "0.1.0"
 
@@ -6,9 +15,30 @@ from qcsane.caches import use_compile_cache  # noqa: E402
 
 use_compile_cache()  # before torch compiles anything: Inductor reads its cache folder once
 
-from qcsane.algorithm import QCSANE  # noqa: E402
-from qcsane.config import Config, ConfigError  # noqa: E402
-from qcsane.model import Model, ModelError  # noqa: E402
-from qcsane.runtime import Runtime  # noqa: E402
+if TYPE_CHECKING:
+    from qcsane.algorithm import QCSANE
+    from qcsane.config import Config, ConfigError
+    from qcsane.model import Model, ModelError
+    from qcsane.runtime import Runtime
 
+_PUBLIC = {
+    "QCSANE": "qcsane.algorithm",
+    "Config": "qcsane.config",
+    "ConfigError": "qcsane.config",
+    "Model": "qcsane.model",
+    "ModelError": "qcsane.model",
+    "Runtime": "qcsane.runtime",
+}
 __all__ = ["QCSANE", "Config", "ConfigError", "Model", "ModelError", "Runtime", "__version__"]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _PUBLIC:
+        value = getattr(importlib.import_module(_PUBLIC[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'qcsane' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_PUBLIC})

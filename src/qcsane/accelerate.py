@@ -26,7 +26,7 @@ import torch
 from torch import Tensor
 
 from qcsane.caches import use_compile_cache
-from qcsane.fast.mode import Mode, update_scope
+from qcsane.fast.mode import Executes, Mode, update_scope
 from qcsane.model import Model
 from qcsane.runtime import Runtime, has_bf16_units
 
@@ -128,9 +128,7 @@ def accelerate(model: Model, runtime: Runtime) -> Model:
             "update is slower than fp32 (0.24x measured, docs/speed.md); use fp32 here",
             stacklevel=2,
         )
-    if runtime.precision == "tf32":  # a process-wide switch of torch's CUDA float32 products
-        torch.backends.cuda.matmul.allow_tf32 = True
-        torch.backends.cudnn.allow_tf32 = True
+    runtime.apply_precision()
     # compiled-update traces the eager kernels whole; compiled calls the per-kernel compiled ones
     mode = Mode(compiled=runtime.backend == "compiled", bf16=runtime.precision == "bf16")
     for net in (model.actor, model.critic, model.critic_target):
@@ -149,10 +147,19 @@ def accelerate(model: Model, runtime: Runtime) -> Model:
 
 
 def set_mode(net: torch.nn.Module, mode: Mode) -> torch.nn.Module:
-    """How every layer of ``net`` executes (its kernels eager or compiled, its products fp32 or bf16)."""
+    """How every layer of ``net`` executes (its kernels eager or compiled, its products fp32 or bf16).
+
+    A module that holds parameters but runs in no mode (not an :class:`~qcsane.fast.mode.Executes`)
+    is refused: it would silently keep computing in another precision.
+    """
     for module in net.modules():
-        if hasattr(module, "mode"):
-            module.mode = mode  # type: ignore[assignment]
+        if isinstance(module, Executes):
+            module.mode = mode
+        elif any(True for _ in module.parameters(recurse=False)):
+            raise TypeError(
+                f"{type(module).__name__} holds parameters but is not a qcsane.fast.mode.Executes: "
+                "it cannot follow the runtime's backend and precision"
+            )
     return net
 
 

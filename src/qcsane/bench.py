@@ -25,6 +25,7 @@ from qcsane.accelerate import accelerate
 from qcsane.config import Config
 from qcsane.envs import SpaceSpec
 from qcsane.model import Model
+from qcsane.parity import to_reference
 from qcsane.runtime import BACKENDS, CPU_FLAGS, Runtime, cpu_flags
 
 
@@ -227,7 +228,7 @@ def run_bench(
     first = next(iter(models.values()))
     dev = first.device
     if reference:
-        ref = Model(spec, config, Runtime(device=device).torch_device()).to_reference()
+        ref = to_reference(Model(spec, config, Runtime(device=device).torch_device()))
         tensors = first.batch_to_tensors(data)
         timed["reference"] = (lambda: ref.update(tensors, first.draw_noise(batch)), max(1, inner // 2))
     seconds = time_interleaved(timed, dev, repeats)

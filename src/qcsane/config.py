@@ -71,6 +71,8 @@ class Config:
     """Initial standard deviation of the encoder receptive fields."""
     spike_ts: int = 5
     """Spike time steps per forward pass."""
+    neuron: str = "lif"
+    """Neuron model of the spiking layers: 'lif' (published current-based LIF) or one registered (qcsane.neurons)."""
     hidden_sizes: tuple[int, ...] = (256, 256)
     """Hidden layer sizes of the spiking network, the log-std MLP and the critics."""
     activation: str = "selu"
@@ -140,6 +142,10 @@ class Config:
         for name, allowed in CHOICES.items():
             if getattr(self, name) not in allowed:
                 raise ConfigError(f"{name} must be one of {', '.join(allowed)}; got {getattr(self, name)!r}")
+        if self.actor == "spiking":
+            from qcsane.neurons import neuron_model
+
+            neuron_model(self.neuron)  # a ConfigError naming the registered models
         if not 0.0 <= self.gamma <= 1.0:
             raise ConfigError(f"gamma must be in [0, 1], got {self.gamma}")
         if not 0.0 < self.tau <= 1.0:

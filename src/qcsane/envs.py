@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import importlib
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -185,12 +186,35 @@ def make_env(env_id: str, max_episode_steps: int | None = None, rescale: bool = 
     ``max_episode_steps`` caps the registered time limit (it never extends it).
     """
     limit = episode_limit(env_id, max_episode_steps)
+    _quiet_known_mujoco_warning()
     try:
         env = gym.make(env_id, max_episode_steps=limit, **kwargs)
     except (gym.error.Error, ImportError) as exc:  # unknown id, missing extra, bad version
         raise EnvError(f"cannot make environment {env_id!r}: {exc}") from exc
     spec = space_spec(env, env_id)
     return _rescaled(env, spec) if rescale else env
+
+
+KNOWN_MUJOCO_WARNINGS = ("compiler attribute 'settotalmass' is deprecated",)
+"""MuJoCo warnings about Gymnasium's own model files (HalfCheetah's XML sets settotalmass), not about the
+user's: MuJoCo >= 3.3 prints them on stderr every time such an environment is made (24 times for a sweep's
+checks), burying what matters. Other warnings are printed as MuJoCo prints them."""
+
+
+def _quiet_known_mujoco_warning() -> None:
+    """Drop :data:`KNOWN_MUJOCO_WARNINGS`, once per process, only where nobody installed a warning handler."""
+    try:
+        import mujoco
+    except ImportError:
+        return
+    if mujoco.get_mju_user_warning() is not None:
+        return  # the user's (or ours, already): never replace it
+
+    def warn(message: str) -> None:
+        if not message.startswith(KNOWN_MUJOCO_WARNINGS):
+            print(f"WARNING: {message}", file=sys.stderr)
+
+    mujoco.set_mju_user_warning(warn)
 
 
 def prepare_env(env: gym.Env, max_episode_steps: int | None = None) -> gym.Env:

@@ -59,11 +59,15 @@ def evaluation_episodes(n_agents: int, num_episodes: int, seed: int) -> list[Epi
 
 
 def evaluate_agents(
-    model: Model, env: EnvLike | EnvSource, num_episodes: int, seed: int = 0
+    model: Model, env: EnvLike | EnvSource, num_episodes: int, seed: int = 0, observer: StepObserver | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """``qcsane evaluate``: returns and lengths of every agent, shaped [n_agents, num_episodes]."""
+    """``qcsane evaluate``: returns and lengths of every agent, shaped [n_agents, num_episodes].
+
+    Episode ``agent * num_episodes + k`` of the batch (what ``observer`` sees) is agent ``agent``'s k-th.
+    """
     n = model.config.n_agents
-    returns, lengths = run_episodes(model, env, evaluation_episodes(n, num_episodes, seed), model.config.max_ep_len)
+    episodes = evaluation_episodes(n, num_episodes, seed)
+    returns, lengths = run_episodes(model, env, episodes, model.config.max_ep_len, observer=observer)
     return returns.reshape(n, num_episodes), lengths.reshape(n, num_episodes)
 
 

@@ -14,27 +14,32 @@ import io
 import math
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, TypeVar
+from typing import Any, TypeVar
 
 import numpy as np
 import torch
 from torch import Tensor
+from torch.func import functional_call
 
 from qcsane import losses
 from qcsane.buffer import RunningNormalizer
 from qcsane.config import Config
 from qcsane.envs import EnvLike, SpaceSpec, spec_of
 from qcsane.errors import CorruptFileError, ModelError, StudyError
+from qcsane.fast.mode import plain_scope
 from qcsane.files import atomic_write_bytes, sealed, unseal
+from qcsane.neurons import neuron_model
 from qcsane.nn.actors import Actor, MLPActor, SpikingActor
 from qcsane.nn.critics import CriticEnsemble
+from qcsane.rundir.layout import MODEL_BEST
 from qcsane.runtime import Runtime
-
-if TYPE_CHECKING:
-    from qcsane.reference import ReferenceQCSANE
 
 MODEL_FORMAT = 1
 M = TypeVar("M", bound="Model")
+Policy = Callable[[Tensor], Tensor]
+"""Normalised observations [B, obs] -> actions [B, act] (:meth:`Model.differentiable`)."""
+Value = Callable[[Tensor, Tensor], Tensor]
+"""Normalised observations [B, obs] and actions [B, act] -> the critics' value [B]."""
 
 
 def build_actor(config: Config, spec: SpaceSpec) -> Actor:
@@ -54,6 +59,7 @@ def build_actor(config: Config, spec: SpaceSpec) -> Actor:
             config.mean_range,
             config.encoder_std,
             config.activation,
+            neuron_model(config.neuron),
         )
     return MLPActor(config.n_agents, spec.obs_dim, spec.act_dim, limit, config.hidden_sizes, config.activation)
 
@@ -301,25 +307,33 @@ class Model:
         action = self.spec.to_env_units(self.act_fast(batch, deterministic))
         return (action[0] if single else action), state
 
-    def to_reference(self) -> ReferenceQCSANE:
-        """A :class:`qcsane.reference.ReferenceQCSANE` holding these weights (and the selected agent).
+    def differentiable(self, agent: int | None = None) -> tuple[Policy, Value]:
+        """One agent's deterministic policy and the critics' value, as differentiable functions of the input.
 
-        The published layout of the same networks, for the equality tests, the bench's baseline and
-        the attacks' per-agent functions; the reference imports nothing of this module.
+        ``policy(z)``: normalised observations [B, obs] -> actions [B, act] in the policy's space;
+        ``value(z, a)``: the value the actor maximises (:func:`qcsane.losses.actor_values`) [B].
+        Gradients reach the observation (the spiking path's written-out backward carries it), never
+        the parameters (they enter as constants). Evaluated eagerly with float32 products
+        (:func:`qcsane.fast.mode.plain_scope`) in the model's dtype: what the attacks follow.
         """
-        from qcsane.reference import ReferenceQCSANE
+        idx = self.agent(agent)
+        frozen = {
+            name: {k: v.detach() for k, v in net.named_parameters()}
+            for name, net in (("actor", self.actor), ("critic", self.critic))
+        }
 
-        c, s = self.config, self.spec
-        param = next(self.actor.parameters())
-        ref = ReferenceQCSANE(s.obs_dim, s.act_dim, self.actor.act_limit, c, param.dtype, param.device)
-        ref.load_published(
-            [self.actor.member_state(i) for i in range(c.n_agents)],
-            [self.critic.member_state(j) for j in range(c.n_critics)],
-            [self.critic_target.member_state(j) for j in range(c.n_critics)],
-            None if self.log_alpha is None else float(self.log_alpha.detach()[0]),
-        )
-        ref.selected = self.selected
-        return ref
+        def policy(z: Tensor) -> Tensor:
+            with plain_scope():
+                x = z.to(self.dtype).unsqueeze(0)
+                kwargs = {"deterministic": True, "with_logprob": False, "member": idx}
+                return functional_call(self.actor, frozen["actor"], (x,), kwargs)[0][0]
+
+        def value(z: Tensor, action: Tensor) -> Tensor:
+            with plain_scope():
+                heads = functional_call(self.critic, frozen["critic"], (z.to(self.dtype), action.to(self.dtype)))
+            return losses.actor_values(heads, self.config.critic_loss)
+
+        return policy, value
 
     # ------------------------------------------------------------------ persistence
     def model_state(self) -> dict[str, Any]:
@@ -394,9 +408,9 @@ def read_model(path: str | Path, env: EnvLike | None = None) -> tuple[SpaceSpec,
     """(spaces, config, state) of a saved model; with ``env``, refuse one whose spaces differ."""
     path = Path(path)
     if path.is_dir():
-        if not (path / "model_best.pt").exists():
+        if not (path / MODEL_BEST).exists():
             raise ModelError(f"{path} has no model_best.pt (is it a run directory that finished an epoch?)")
-        path = path / "model_best.pt"
+        path = path / MODEL_BEST
     if not path.exists():
         raise ModelError(f"no model at {path}")
     try:

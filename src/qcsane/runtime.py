@@ -32,11 +32,12 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Any
-
-import torch
+from typing import TYPE_CHECKING, Any
 
 from qcsane.errors import ConfigError
+
+if TYPE_CHECKING:
+    import torch
 
 DEVICES = ("auto", "cpu", "cuda")
 BACKENDS = ("stacked", "compiled", "compiled-update")
@@ -72,6 +73,8 @@ class Runtime:
             raise ConfigError(f"threads must be a positive integer, got {self.threads!r}")
 
     def torch_device(self) -> torch.device:
+        import torch  # here, not at the top: `qcsane --version` and `--help` never load torch
+
         """'auto' -> CUDA when available, else CPU; 'cuda' without a GPU is an error; tf32 needs CUDA."""
         if self.device == "auto":
             device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -84,14 +87,18 @@ class Runtime:
         return device
 
     def apply_precision(self) -> None:
-        """tf32 is a process-wide switch of torch's CUDA float32 products."""
+        """Switch what precision needs process-wide (tf32: torch's CUDA float32 products); called by accelerate()."""
         if self.precision == "tf32":
+            import torch
+
             torch.backends.cuda.matmul.allow_tf32 = True
             torch.backends.cudnn.allow_tf32 = True
 
     def apply_threads(self) -> None:
         """Set torch's CPU thread count if one was chosen."""
         if self.threads is not None:
+            import torch
+
             torch.set_num_threads(self.threads)
 
     def replace(self, **overrides: Any) -> Runtime:

@@ -10,7 +10,7 @@ import sys
 import traceback
 
 from qcsane import __version__
-from qcsane.cli import attack, bench, energy, evaluate, export, report, studies, sweep, train
+from qcsane.cli import attack, bench, energy, evaluate, export, reference, report, studies, sweep, train
 from qcsane.errors import QcsaneError, Terminated
 from qcsane.signals import exit_status
 
@@ -26,7 +26,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"qcsane {__version__}")
     parser.add_argument("--debug", action="store_true", help="show the traceback of every error")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for module in (train, evaluate, bench, studies, attack, sweep, report, energy, export):
+    for module in (train, evaluate, bench, studies, attack, sweep, report, energy, export, reference):
         module.register(sub)
     _exact_flags(parser)
     return parser

@@ -14,10 +14,7 @@ if TYPE_CHECKING:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from qcsane.studies.attack_study import STANDARD_EPS
-    from qcsane.studies.attacks import METHODS, OBJECTIVES
-    from qcsane.studies.defaults import ATTACK, SHIFT
-    from qcsane.studies.shifts import SHIFTS
+    from qcsane.studies.defaults import ATTACK, METHODS, OBJECTIVES, SHIFT, SHIFTS, STANDARD_EPS
 
     standard = ", ".join(f"{k} {v:g}" for k, v in STANDARD_EPS.items())
 

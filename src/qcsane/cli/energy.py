@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 
 from qcsane.cli.common import CLIError, add_untrained_flag, check_trained
-from qcsane.deploy.energy import EnergyConstants
+from qcsane.deploy.constants import EnergyConstants
 
 ENERGY = EnergyConstants()
 
@@ -39,7 +39,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_energy(args: argparse.Namespace) -> int:
-    from qcsane.deploy.energy import EnergyConstants, energy_report, population_names, record_observations
+    from qcsane.deploy.energy import energy_report, population_names, record_observations
     from qcsane.files import atomic_write_json
     from qcsane.model import Model
     from qcsane.studies.plots import firing_rate_bars, spike_raster

@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 from qcsane.cli.common import CLIError, add_runtime_flags, runtime_from_args
+from qcsane.rundir.layout import CONFIG, METRICS, MODEL_BEST, MODEL_LAST, POINTER
 from qcsane.studies.defaults import EVALUATE
 
 
@@ -20,7 +21,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--seed", type=int, default=EVALUATE["seed"], help="seed of the episodes' resets (default %(default)s)"
     )
     p.add_argument("--env", help="evaluate on this environment id instead of the training one")
-    p.add_argument("--video", help="record the selected agent's first episode to this .mp4")
+    p.add_argument(
+        "--video", help="record the selected agent's first episode (the one in the table: same return) to this .mp4"
+    )
     p.add_argument(
         "--quantize",
         choices=["int8", "int4"],
@@ -45,18 +48,27 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     model = QCSANE.load(args.model, env=args.env, runtime=runtime_from_args(args))
     env_id = args.env or model.env_id
     n = model.config.n_agents
-    returns, lengths = evaluate_agents(model, env_id, args.episodes, args.seed)
+    recorder = None
+    if args.video:
+        from qcsane.studies.video import ActionRecorder
+
+        recorder = ActionRecorder(model.selected * args.episodes)  # the selected agent's first episode
+    returns, lengths = evaluate_agents(model, env_id, args.episodes, args.seed, observer=recorder)
     for i in range(n):
         mark = " (selected)" if i == model.selected else ""
         print(
             f"agent {i}{mark}: return {returns[i].mean():.2f} +- {returns[i].std():.2f} "
             f"over {args.episodes} episodes, mean length {lengths[i].mean():.0f}"
         )
-    if args.video:
+    if recorder is not None:
         from qcsane.studies.video import record_video
 
-        ret = record_video(model, env_id, args.video, seed=evaluation_episodes(1, 1, args.seed)[0].seed)
-        print(f"video of the selected agent (return {ret:.2f}) written to {args.video}")
+        seed = evaluation_episodes(1, 1, args.seed)[0].seed
+        ret = record_video(env_id, recorder.actions, args.video, seed, model.config.max_ep_len)
+        print(
+            f"video of the selected agent's first episode (return {ret:.2f}; "
+            f"{returns[model.selected][0]:.2f} above) written to {args.video}"
+        )
     summary = {"env": env_id, "selected": model.selected, "returns": returns.tolist()}
     summary |= {"mean": returns.mean(1).tolist(), "std": returns.std(1).tolist()}
     if args.quantize:
@@ -81,9 +93,9 @@ def cmd_info(args: argparse.Namespace) -> int:
     from qcsane.files import read_csv
 
     run = Path(args.run)
-    if not (run / "config.json").exists():
+    if not (run / CONFIG).exists():
         raise CLIError(f"{run} is not a run directory (no config.json)")
-    info = json.loads((run / "config.json").read_text())
+    info = json.loads((run / CONFIG).read_text())
     cfg = Config.from_dict(info["config"])
     print(f"run {run}: {info['env']['env_id']}, qcsane {info.get('qcsane_version')}, commit {info.get('git_commit')}")
     levels = f" {list(cfg.quantiles)}" if cfg.critic_loss.startswith("quantile") else ""
@@ -91,8 +103,8 @@ def cmd_info(args: argparse.Namespace) -> int:
         f"  actor {cfg.actor}, {cfg.n_agents} agents, critic loss {cfg.critic_loss}{levels}, "
         f"activation {cfg.activation}, seed {cfg.seed}"
     )
-    if (run / "metrics.csv").exists():
-        rows = read_csv(run / "metrics.csv")
+    if (run / METRICS).exists():
+        rows = read_csv(run / METRICS)
         if rows:
             best = max(rows, key=lambda r: float(r["eval_return_selected"]))
             last = rows[-1]
@@ -107,9 +119,9 @@ def cmd_info(args: argparse.Namespace) -> int:
                 f"agent {last['selected_agent']} on its selection episodes{heldout}), "
                 f"best {float(best['eval_return_selected']):.2f} at step {best['step']}"
             )
-    for name in ("model_best.pt", "model_last.pt", "checkpoint.json"):
+    for name in (MODEL_BEST, MODEL_LAST, POINTER):
         print(f"  {name}: {'yes' if (run / name).exists() else 'missing'}")
-    from qcsane.train.lock import describe, lock_state
+    from qcsane.rundir import describe, lock_state
 
     state, holder = lock_state(run)
     if state == "live" and holder is not None:

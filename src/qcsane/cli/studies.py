@@ -8,7 +8,6 @@ from typing import Any
 
 from qcsane.cli.common import add_untrained_flag, check_trained
 from qcsane.studies.defaults import ROBUSTNESS as GRID
-from qcsane.studies.robustness import grid_params
 
 
 def add_grid_flags(p: argparse.ArgumentParser) -> None:
@@ -32,6 +31,8 @@ def add_grid_flags(p: argparse.ArgumentParser) -> None:
 
 
 def params_from_args(args: argparse.Namespace) -> dict[str, Any]:
+    from qcsane.studies.robustness import grid_params
+
     return grid_params(
         sigmas=args.sigmas,
         seeds=args.seeds,

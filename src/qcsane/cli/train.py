@@ -17,6 +17,7 @@ from qcsane.cli.common import (
     runtime_from_args,
 )
 from qcsane.config import PRESETS, Config
+from qcsane.rundir.layout import CONFIG
 from qcsane.runtime import Runtime
 from qcsane.signals import exit_status
 
@@ -64,7 +65,7 @@ def _resume_settings(args: argparse.Namespace) -> tuple[Config, Runtime, str, Pa
         raise CLIError(f"--resume {run} continues in {run}; --out {args.out} names another directory")
     if args.overwrite:
         raise CLIError("--resume and --overwrite exclude each other")
-    info_file = run / "config.json"
+    info_file = run / CONFIG
     if not run.is_dir():
         raise CLIError(f"cannot resume: there is no run directory {run}")
     if not info_file.exists():

@@ -36,27 +36,17 @@ the MLP makes MACs. ``headline`` says both, with the counts, in one sentence.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from typing import Any
 
 import numpy as np
 
+from qcsane.deploy.constants import DEFAULT_ENERGY, EnergyConstants
 from qcsane.envs import EnvLike, EnvSource, env_source
 from qcsane.errors import StudyError
 from qcsane.model import Model
+from qcsane.neurons import neuron_model
 from qcsane.seeds import SeedStream, derive_seed
-
-
-@dataclass(frozen=True)
-class EnergyConstants:
-    """Energy per operation, in picojoules."""
-
-    e_ac: float = 0.9
-    """One 32-bit floating-point accumulate (a synaptic operation), 45 nm (Horowitz 2014)."""
-    e_mac: float = 4.6
-    """One 32-bit floating-point multiply-accumulate, 45 nm (Horowitz 2014)."""
-    e_read: float = 5.0
-    """One 32-bit weight read from an 8 KB SRAM, 45 nm (Horowitz 2014: 10 pJ per 64-bit word): the memory term."""
 
 
 def population_names(n_hidden: int) -> list[str]:
@@ -90,14 +80,22 @@ def mlp_macs(obs_dim: int, hidden_sizes: tuple[int, ...] | list[int], act_dim: i
 
 
 def totals(
-    layers: list[dict[str, Any]], host_macs: float, mlp: float, spike_ts: int, constants: EnergyConstants
+    layers: list[dict[str, Any]],
+    host_macs: float,
+    mlp: float,
+    spike_ts: int,
+    constants: EnergyConstants,
+    leak_ops_per_step: int = 2,
 ) -> dict[str, Any]:
-    """Operations and energy per action of the spiking actor and of both dense baselines; the four ratios."""
+    """Operations and energy per action of the spiking actor and of both dense baselines; the four ratios.
+
+    ``leak_ops_per_step``: the multiplications each spiking neuron makes per step (the LIF's two leaks).
+    """
     e_ac, e_mac = constants.e_ac, constants.e_mac
     sops = sum(r["sops_per_action"] for r in layers)
     dense_step = sum(r["dense_macs_per_step"] for r in layers)
     encoder, lif = layers[0]["neurons"], sum(r["neurons"] for r in layers[1:])
-    neuron_macs = float(2 * lif * spike_ts)  # current and voltage leaks of every LIF neuron, every step
+    neuron_macs = float(leak_ops_per_step * lif * spike_ts)  # e.g. the LIF's current and voltage leaks, every step
     neuron_acs = float((lif + encoder) * spike_ts)  # LIF bias additions, encoder accumulations
     neurons_pj = neuron_macs * e_mac + neuron_acs * e_ac
     spiking = sops * e_ac + host_macs * e_mac
@@ -169,7 +167,7 @@ def energy_report(
     agents: list[int] | None = None,
     episodes: int = 5,
     seed: int = 0,
-    constants: EnergyConstants = EnergyConstants(),
+    constants: EnergyConstants = DEFAULT_ENERGY,
 ) -> dict[str, Any]:
     """Spike statistics, operation counts and energy per action of each agent on real episodes."""
     if model.config.actor != "spiking":
@@ -187,11 +185,12 @@ def energy_report(
         trains = model.actor.numpy_policy(agent).spike_trains(obs)
         layers = count_operations(trains, fan_outs)
         mlp = mlp_macs(s.obs_dim, c.hidden_sizes, s.act_dim)
+        leaks = neuron_model(c.neuron).leak_ops_per_step
         per_agent.append(
             {
                 "agent": agent,
                 "layers": layers,
-                "totals": totals(layers, host_macs, mlp, c.spike_ts, constants),
+                "totals": totals(layers, host_macs, mlp, c.spike_ts, constants, leaks),
                 "episodes": {"count": episodes, "returns": returns, "actions": int(obs.shape[0])},
             }
         )

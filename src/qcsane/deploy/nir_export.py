@@ -31,6 +31,7 @@ a host loop of a few dozen NumPy lines that runs both files (tested).
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +42,7 @@ from qcsane.errors import StudyError
 from qcsane.fast.numpy_policy import SpikingArrays
 from qcsane.files import atomic_write_json
 from qcsane.model import Model
+from qcsane.neurons import Neuron, NeuronConstants
 
 DT = 1e-4
 """The Euler step the exported time constants are written for (snnTorch's NIR import assumes it)."""
@@ -51,7 +53,18 @@ def _spiking_arrays(model: Model, member: int) -> SpikingArrays:
         raise StudyError("NIR export needs a spiking actor (this model's actor is an MLP)")
     params = model.actor.numpy_policy(model.agent(member)).params
     assert isinstance(params, SpikingArrays)
+    neuron = params.neurons
+    if not _is_lif(neuron) and neuron.nir_node(1, DT) is None:
+        raise StudyError(
+            f"NIR export: the neuron model {neuron.name!r} has no NIR node (its nir_node returns None; NIR's "
+            "neurons are LIF, CubaLIF, IF, LI and I); export ONNX instead (qcsane export --format onnx)"
+        )
     return params
+
+
+def _is_lif(neuron: Neuron) -> bool:
+    """The published LIF, whose conventions the graph's metadata spells out."""
+    return isinstance(neuron, NeuronConstants) and neuron.fast
 
 
 def host_path(path: str | Path) -> Path:
@@ -66,6 +79,16 @@ def graph_metadata(model: Model, member: int) -> dict[str, Any]:
 
     c, s = model.config, model.spec
     neurons = _spiking_arrays(model, member).neurons
+    if not isinstance(neurons, NeuronConstants) or not _is_lif(neurons):  # a model with a NIR node of its own
+        return {
+            "producer": f"qcsane {__version__}",
+            "env_id": s.env_id,
+            "agent": member,
+            **deployment_facts(model),
+            "dt": DT,
+            "neuron": json.dumps(neurons.describe()),
+            "spike_ts": c.spike_ts,
+        }
     return {
         "producer": f"qcsane {__version__}",
         "env_id": s.env_id,
@@ -145,32 +168,12 @@ def build_graph(model: Model, member: int | None = None) -> Any:
     member = model.selected if member is None else member
     p = _spiking_arrays(model, member)
     c = p.neurons
-    syn_keep, mem_keep = c.current_decay, c.voltage_decay
     nodes: dict[str, Any] = {"input": nir.Input(input_type=np.array([p.snn[0][0].shape[1]]))}
     edges, previous = [], "input"
     names = [f"hidden{i}" for i in range(len(p.snn) - 1)] + ["out"]
     for name, (w, b) in zip(names, p.snn):
-        one = np.ones(w.shape[0], dtype=np.float32)
-        tau_syn, tau_mem = DT / (1.0 - syn_keep), DT / (1.0 - mem_keep)
         nodes[f"{name}.synapse"] = nir.Affine(weight=np.array(w, dtype=np.float32), bias=np.array(b, np.float32))
-        nodes[f"{name}.lif"] = nir.CubaLIF(
-            tau_syn=tau_syn * one,
-            tau_mem=tau_mem * one,
-            r=(tau_mem / DT) * one,
-            v_leak=0.0 * one,
-            v_threshold=c.threshold * one,
-            v_reset=0.0 * one,
-            w_in=(tau_syn / DT) * one,
-            metadata={
-                "dt": DT,
-                "integration": "forward Euler",
-                "update_order": "current, then voltage from the new current, then spike and reset",
-                "current_decay": float(syn_keep),
-                "voltage_decay": float(mem_keep),
-                "threshold": float(c.threshold),
-                "v_reset": 0.0,
-            },
-        )
+        nodes[f"{name}.lif"] = c.nir_node(w.shape[0], DT)
         edges += [(previous, f"{name}.synapse"), (f"{name}.synapse", f"{name}.lif")]
         previous = f"{name}.lif"
     act_dim, pop = p.decoder_weight.shape

@@ -38,7 +38,7 @@ from qcsane.deploy.facts import deployment_facts
 from qcsane.fast.numpy_policy import SpikingArrays
 from qcsane.files import atomic_write_bytes
 from qcsane.model import Model
-from qcsane.neurons import encoder_step, lif_step, population_decode, receptive_fields
+from qcsane.neurons import encoder_step, population_decode, receptive_fields
 
 OPSET = 18
 
@@ -110,11 +110,10 @@ class ActingGraph(nn.Module):
             volt, spike = encoder_step(volt, act, c)
             x.append(spike)
         for w, b in zip(self.weights, self.biases):
-            cur = torch.zeros(z.shape[0], w.shape[0], dtype=z.dtype)
-            volt, spike, out = torch.zeros_like(cur), torch.zeros_like(cur), []
+            state, out = c.initial(torch.zeros(z.shape[0], w.shape[0], dtype=z.dtype)), []
             for t in range(self.spike_ts):
-                cur, volt, spike = lif_step(cur, volt, spike, x[t] @ w.T + b, c)
-                out.append(spike)
+                state, fired = c.step(state, x[t] @ w.T + b)
+                out.append(fired)
             x = out
         rates = torch.stack(x).mean(0).reshape(z.shape[0], *self.dec_w.shape)
         return population_decode(rates, self.dec_w, self.dec_b)

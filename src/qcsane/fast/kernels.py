@@ -67,8 +67,3 @@ def kernel(fn: Callable[..., Any]) -> Kernel:
     k = Kernel(fn)
     KERNELS.append(k)
     return k
-
-
-def compile_failed() -> bool:
-    """Whether torch.compile has failed for any kernel in this process (those run eagerly)."""
-    return any(k.failed for k in KERNELS)

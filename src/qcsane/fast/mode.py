@@ -25,6 +25,7 @@ import torch
 from torch import Tensor
 
 _IN_UPDATE = contextvars.ContextVar("qcsane_in_update", default=False)
+_PLAIN = contextvars.ContextVar("qcsane_plain", default=False)
 
 
 @contextlib.contextmanager
@@ -35,6 +36,21 @@ def update_scope() -> Iterator[None]:
         yield
     finally:
         _IN_UPDATE.reset(token)
+
+
+@contextlib.contextmanager
+def plain_scope() -> Iterator[None]:
+    """Inside, every pass runs eagerly with float32 products, whatever mode a network holds.
+
+    For passes of arbitrary shapes that need gradients but are not the update (an attack's
+    gradient with respect to the observation): compiled kernels would compile again for each
+    shape, and bf16 would round the gradient the attack follows.
+    """
+    token = _PLAIN.set(True)
+    try:
+        yield
+    finally:
+        _PLAIN.reset(token)
 
 
 @dataclass(frozen=True)
@@ -53,6 +69,8 @@ class Mode:
 
     def active(self) -> Mode:
         """This pass's mode: compiled kernels only with gradient or inside :func:`update_scope`."""
+        if _PLAIN.get():
+            return EAGER
         if self.compiled and not (torch.is_grad_enabled() or _IN_UPDATE.get()):
             return dataclasses.replace(self, compiled=False)
         return self
@@ -76,3 +94,13 @@ class Mode:
 
 EAGER = Mode()
 """Eager kernels, float32 products."""
+
+
+class Executes:
+    """A network part that runs in a :class:`Mode`, set from above (:func:`qcsane.accelerate.set_mode`).
+
+    Every module that holds parameters is one (set_mode refuses a network with another), so no
+    layer can silently stay in another mode.
+    """
+
+    mode: Mode = EAGER

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from qcsane.functional import LOG_STD_MAX, LOG_STD_MIN, NUMPY_ACTIVATIONS
-from qcsane.neurons import NeuronConstants, encoder_step, lif_step, population_decode, receptive_fields
+from qcsane.neurons import Neuron, encoder_step, population_decode, receptive_fields
 
 Layer = tuple[np.ndarray, np.ndarray]  # weight [out, in], bias [out]
 
@@ -32,7 +32,7 @@ class SpikingArrays:
     decoder_bias: np.ndarray
     log_std: Sequence[Layer]
     spike_ts: int
-    neurons: NeuronConstants
+    neurons: Neuron
 
 
 @dataclass
@@ -65,13 +65,10 @@ class NumpyPolicy:
         trains = [x]
         for w, b in p.snn:
             syn = (w @ x.reshape(x.shape[0], T * B) + b[:, None]).reshape(-1, T, B)
-            cur = np.zeros_like(syn[:, 0])
-            volt = np.zeros_like(cur)
-            spike = np.zeros_like(cur)
+            state = c.initial(syn[:, 0])
             x = np.empty_like(syn)
             for t in range(T):
-                cur, volt, spike = lif_step(cur, volt, spike, syn[:, t], c)
-                x[:, t] = spike
+                state, x[:, t] = c.step(state, syn[:, t])
             trains.append(x)
         return trains
 

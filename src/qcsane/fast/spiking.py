@@ -18,7 +18,7 @@ from torch import Tensor
 
 from qcsane.fast.kernels import kernel
 from qcsane.fast.mode import EAGER, Mode
-from qcsane.neurons import NEURONS, NeuronConstants, encoder_step, lif_step, receptive_fields
+from qcsane.neurons import NEURONS, Neuron, NeuronConstants, encoder_step, lif_step, receptive_fields
 
 
 # ---------------------------------------------------------------------------- layerwise kernels
@@ -49,16 +49,18 @@ def encoder_step_weights(spike_ts: int, threshold: float) -> list[float]:
 
 
 @kernel
-def encoder_backward(d_act: Tensor, obs: Tensor, mean: Tensor, std: Tensor) -> tuple[Tensor, Tensor]:
-    """Gradients of the receptive-field means and widths given that of their activity d_act [n, B, obs * pop].
+def encoder_backward(d_act: Tensor, obs: Tensor, mean: Tensor, std: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Gradients of the receptive-field means and widths, and of the observations, given that of their
+    activity d_act [n, B, obs * pop].
 
-    a = :func:`~qcsane.neurons.receptive_fields`: da/dm = a (o - m) / s^2, da/ds = a (o - m)^2 / s^3.
+    a = :func:`~qcsane.neurons.receptive_fields`: da/dm = a (o - m) / s^2 = -da/do, da/ds = a (o - m)^2 / s^3.
+    The observations' gradient is what an attack on the network input follows.
     """
     diff = obs.unsqueeze(-1) - mean.unsqueeze(1)  # [n, B, obs_dim, pop]
     inv_var = 1.0 / std.unsqueeze(1).pow(2)
     act = receptive_fields(obs, mean, std).view_as(diff)
     d_mean = d_act.view_as(act) * act * diff * inv_var
-    return d_mean.sum(1), (d_mean * diff / std.unsqueeze(1)).sum(1)
+    return d_mean.sum(1), (d_mean * diff / std.unsqueeze(1)).sum(1), -d_mean.sum(-1)
 
 
 @kernel
@@ -180,7 +182,7 @@ class _LayerwiseMeanPath(torch.autograd.Function):
         T = saved[0].shape[1]
         # out = mean over T of the output spikes
         grad = (grad_out / T).unsqueeze(1).expand(-1, T, -1, -1)
-        grads: list[Tensor] = []
+        grads: list[Tensor | None] = []
         for i in reversed(range(n_layers)):
             weight, x, volts = params[2 * i], saved[2 * i], saved[2 * i + 1]
             n, T, B, K = x.shape
@@ -189,13 +191,16 @@ class _LayerwiseMeanPath(torch.autograd.Function):
                 mode.compiled, grad.contiguous(), volts, c, weights, mode.operand_dtype
             )
             rows = d_syn.view(n, T * B, -1)
-            grads = [mode.bmm(rows.transpose(1, 2), x.reshape(n, T * B, K)).to(weight.dtype), d_bias, *grads]
+            # a weight's gradient only where asked for: an attack differentiates in the observation alone
+            needs_w, needs_b = ctx.needs_input_grad[6 + 2 * i : 8 + 2 * i]
+            d_weight = mode.bmm(rows.transpose(1, 2), x.reshape(n, T * B, K)).to(weight.dtype) if needs_w else None
+            grads = [d_weight, d_bias if needs_b else None, *grads]
             if i > 0:
                 grad = mode.bmm(rows, weight).view(n, T, B, K)
         # the encoder only needs sum_t w_t dx_t = (sum_t w_t dI_t) W: one product over B rows, not T * B
         d_act = mode.bmm(weighted[0], params[0])
-        d_mean, d_std = encoder_backward(mode.compiled, d_act, obs, mean, std)
-        return None, d_mean, d_std, None, None, None, *grads
+        d_mean, d_std, d_obs = encoder_backward(mode.compiled, d_act, obs, mean, std)
+        return d_obs if ctx.needs_input_grad[0] else None, d_mean, d_std, None, None, None, *grads
 
 
 def layerwise_mean_path(
@@ -211,10 +216,60 @@ def layerwise_mean_path(
 
     obs [n, B, obs_dim]; mean, std [n, obs_dim, pop]; layers [(weight [n, out, in], bias [n, out])].
     Returns the output population's firing rates [n, B, out] and each layer's mean firing
-    rate [len(layers)] (no gradient). ``mode`` says how kernels and products execute.
+    rate [len(layers)] (no gradient). ``mode`` says how kernels and products execute. Differentiable
+    in the parameters and in ``obs``.
     """
     params = [t for layer in layers for t in layer]
-    if torch.is_grad_enabled() and any(t.requires_grad for t in (mean, std, *params)):
+    if torch.is_grad_enabled() and any(t.requires_grad for t in (obs, mean, std, *params)):
         return _LayerwiseMeanPath.apply(obs, mean, std, spike_ts, c, mode, *params)
     out, rates, _ = _layerwise(obs, mean, std, layers, spike_ts, c, mode, keep=False)
     return out, rates
+
+
+def autograd_mean_path(
+    obs: Tensor,
+    mean: Tensor,
+    std: Tensor,
+    layers: list[tuple[Tensor, Tensor]],
+    spike_ts: int,
+    neuron: Neuron,
+    mode: Mode = EAGER,
+) -> tuple[Tensor, Tensor]:
+    """The function of :func:`layerwise_mean_path` for any neuron model, written as plain time steps under autograd.
+
+    The gradient is autograd's through the neuron's own step and :func:`qcsane.neurons.fire`'s
+    surrogate; for the published LIF it is the fused path's (``tests/test_neurons.py``).
+    """
+    act = receptive_fields(obs, mean, std)
+    volt, trains = torch.zeros_like(act), []
+    for _ in range(spike_ts):
+        volt, fired = encoder_step(volt, act, neuron)
+        trains.append(fired)
+    x = torch.stack(trains, 1)
+    rates = []
+    for weight, bias in layers:
+        n, T, B, K = x.shape
+        syn = mode.bmm(x.reshape(n, T * B, K), weight.transpose(1, 2)).view(n, T, B, -1)
+        drive = syn + bias[:, None, None, :]
+        state, trains = neuron.initial(drive[:, 0]), []
+        for t in range(T):
+            state, fired = neuron.step(state, drive[:, t])
+            trains.append(fired)
+        x = torch.stack(trains, 1)
+        rates.append(_mean32(x.detach()))
+    return _mean32(x, 1), torch.stack(rates)
+
+
+def mean_path(
+    obs: Tensor,
+    mean: Tensor,
+    std: Tensor,
+    layers: list[tuple[Tensor, Tensor]],
+    spike_ts: int,
+    neuron: Neuron,
+    mode: Mode = EAGER,
+) -> tuple[Tensor, Tensor]:
+    """The spiking mean path: the fused one where the neuron model has it, else plain autograd (one switch)."""
+    if neuron.fast and isinstance(neuron, NeuronConstants):
+        return layerwise_mean_path(obs, mean, std, layers, spike_ts, neuron, mode)
+    return autograd_mean_path(obs, mean, std, layers, spike_ts, neuron, mode)

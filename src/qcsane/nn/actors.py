@@ -13,20 +13,21 @@ from typing import cast
 import torch
 from torch import Tensor, nn
 
-from qcsane.fast.mode import EAGER, Mode
+from qcsane.fast.mode import Executes
 from qcsane.fast.numpy_policy import MLPArrays, NumpyPolicy, SpikingArrays
-from qcsane.fast.spiking import encoder_forward, layerwise_mean_path
+from qcsane.fast.spiking import mean_path
 from qcsane.functional import squashed_gaussian
-from qcsane.neurons import NEURONS, NeuronConstants, population_decode
+from qcsane.neurons import NEURONS, Neuron, population_decode
 from qcsane.nn.stacked import Layout, Member, Stacked, StackedLinear, StackedMLP, pick
 
 
-class Actor(Stacked):
-    """Common interface of the actor ensembles: the mean path, the log-std path and sampling."""
+class Actor(Stacked, Executes):
+    """Common interface of the actor ensembles: the mean path, the log-std path and sampling.
+
+    Its ``mode`` says how it executes (set from above: :func:`qcsane.accelerate.accelerate`).
+    """
 
     act_limit: float | Tensor
-    mode: Mode = EAGER
-    """How the actor executes (set from above: :func:`qcsane.accelerate.accelerate`)."""
     activation: str
 
     def set_act_limit(self, act_limit: float | Tensor) -> None:
@@ -93,7 +94,8 @@ class SpikingActor(Actor):
     """PopSAN: population encoder -> LIF spiking MLP -> population decoder (mu); MLP log-std.
 
     Evaluated layer by layer (:mod:`qcsane.fast.spiking`): the function of the published
-    time-step-by-time-step order (:class:`qcsane.reference.PopSANAgent`).
+    time-step-by-time-step order (:class:`qcsane.reference.PopSANAgent`). ``neurons`` is the
+    neuron model of the hidden and output populations (:mod:`qcsane.neurons`).
     """
 
     def __init__(
@@ -109,7 +111,7 @@ class SpikingActor(Actor):
         mean_range: tuple[float, float] = (-3.0, 3.0),
         encoder_std: float = math.sqrt(0.15),
         activation: str = "selu",
-        neurons: NeuronConstants = NEURONS,
+        neurons: Neuron = NEURONS,
     ) -> None:
         super().__init__()
         self.members, self.obs_dim, self.act_dim = members, obs_dim, act_dim
@@ -137,17 +139,11 @@ class SpikingActor(Actor):
     def _receptive_fields(self, member: Member) -> tuple[Tensor, Tensor]:
         return pick(self.encoder_mean, member), pick(self.encoder_std, member)
 
-    @torch.no_grad()
-    def encoder_spikes(self, obs: Tensor, member: Member = None) -> Tensor:
-        """Encoder spike trains [members, T, B, obs_dim * pop] (for inspection; no gradient)."""
-        mean, std = self._receptive_fields(member)
-        return encoder_forward(False, obs, mean, std, self.spike_ts, self.neurons)
-
     def output_rates(self, obs: Tensor, member: Member = None) -> Tensor:
         """Firing rates [members, B, act_dim * pop] of the output population."""
         layers = [(pick(layer.weight, member), pick(layer.bias, member)) for layer in self.snn_layers]
         mean, std = self._receptive_fields(member)
-        out, layer_rates = layerwise_mean_path(obs, mean, std, layers, self.spike_ts, self.neurons, self.mode.active())
+        out, layer_rates = mean_path(obs, mean, std, layers, self.spike_ts, self.neurons, self.mode.active())
         self.last_firing_rates = list(layer_rates.unbind(0))
         return out
 

@@ -20,7 +20,7 @@ import torch
 from torch import Tensor, nn
 
 from qcsane.fast.dense import dense_layer
-from qcsane.fast.mode import EAGER, Mode
+from qcsane.fast.mode import Executes
 
 Layout = dict[str, tuple[Tensor, tuple[int, ...]]]
 """Published parameter name -> (stacked tensor, shape of one member in the published layout)."""
@@ -65,18 +65,12 @@ class Stacked(nn.Module):
                 raise ValueError(f"parameter {name} has shape {tuple(value.shape)}, expected {shape}")
             stacked[member].copy_(value.reshape(stacked.shape[1:]))
 
-    def member_grad(self, member: int, name: str) -> Tensor:
-        """Gradient of one member's parameter, reshaped to the published layout."""
-        stacked, shape = self.layout()[name]
-        assert stacked.grad is not None, f"no gradient for {name}"
-        return stacked.grad[member].reshape(shape)
 
+class StackedLinear(nn.Module, Executes):
+    """``members`` independent affine maps, weight [members, out, in] (nn.Linear layout per member).
 
-class StackedLinear(nn.Module):
-    """``members`` independent affine maps, weight [members, out, in] (nn.Linear layout per member)."""
-
-    mode: Mode = EAGER
-    """How its products execute (set from above: :func:`qcsane.accelerate.accelerate`)."""
+    Its ``mode`` says how its products execute (set from above: :func:`qcsane.accelerate.accelerate`).
+    """
 
     def __init__(self, members: int, in_features: int, out_features: int) -> None:
         super().__init__()
@@ -96,14 +90,12 @@ class StackedLinear(nn.Module):
         }
 
 
-class StackedMLP(nn.Module):
+class StackedMLP(nn.Module, Executes):
     """An ensemble of MLPs; hidden layers use ``activation``, the output is linear.
 
     ``mode`` says how it executes (:class:`~qcsane.fast.mode.Mode`, set from above): e.g. each
     hidden layer's bias and activation fused by torch.compile; the function is the same.
     """
-
-    mode: Mode = EAGER
 
     def __init__(self, members: int, sizes: Sequence[int], activation: str, final_activation: bool = False) -> None:
         super().__init__()

@@ -3,7 +3,7 @@
 * :mod:`.update`: one module per agent, time step by time step, one critic at a time, one
   Adam per agent, a Python Polyak loop; eq. (2)-(3) and Algorithm 1's update, every formula
   written out again, independently of the package (neurons, surrogate gradients, losses).
-* :mod:`.loop`: Algorithm 1 itself, top to bottom (``python -m qcsane.reference --env ...``).
+* :mod:`.loop`: Algorithm 1 itself, top to bottom (``qcsane reference --env ...``).
 
 It imports no network, kernel or model code of the package (only its Config, environment
 maker and seed streams), so it runs on its own. ``tests/test_reference.py`` holds

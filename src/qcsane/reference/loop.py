@@ -1,4 +1,4 @@
-"""Algorithm 1, plainly: the reference QC_SANE trains on its own (``python -m qcsane.reference --env ...``).
+"""Algorithm 1, plainly: the reference QC_SANE trains on its own (``qcsane reference --env ...``).
 
 In the style of CleanRL's single-file scripts, top to bottom as the paper's Algorithm 1:
 act (random for the first ``start_steps`` steps, then the selected agent's sampled action),

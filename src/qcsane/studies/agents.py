@@ -18,6 +18,7 @@ import numpy as np
 
 from qcsane.errors import StudyError
 from qcsane.files import atomic_write, read_csv
+from qcsane.rundir.layout import CONFIG, METRICS
 
 RANDOM = -1  # the "agent" of the random warm-up steps
 METHODS = ("tsne", "pca")
@@ -25,13 +26,13 @@ METHODS = ("tsne", "pca")
 
 def visited_states(run: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
     """(states [N, obs], step of each, acting agent of each (-1: random), config) of a run's buffer."""
-    from qcsane.train import checkpoint
+    from qcsane import rundir
 
     run = Path(run)
-    where = checkpoint.latest(run)
+    where = rundir.latest(run)
     if where is None:
         raise StudyError(f"{run} has no checkpoint (has it finished an epoch?)")
-    config = json.loads((run / "config.json").read_text())["config"]
+    config = json.loads((run / CONFIG).read_text())["config"]
     with np.load(where.buffer) as data:
         obs, ptr, capacity = data["obs"], int(data["ptr"]), int(data["capacity"])
     total = where.step
@@ -39,7 +40,7 @@ def visited_states(run: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray,
         steps = np.arange(len(obs))
     else:  # wrapped: the oldest transition sits at ptr
         steps = total - capacity + (np.arange(capacity) - ptr) % capacity
-    rows = read_csv(run / "metrics.csv")
+    rows = read_csv(run / METRICS)
     selected = [int(float(r["selected_agent"])) for r in rows]
     spe = int(config["steps_per_epoch"])
     epoch = steps // spe

@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from qcsane import rundir
 from qcsane.errors import StudyError
 from qcsane.files import read_csv
 
@@ -82,9 +83,9 @@ def find_runs(root: str | Path) -> list[Run]:
     if not root.is_dir():
         raise StudyError(f"no sweep directory at {root}")
     runs = []
-    for metrics in sorted(root.rglob("metrics.csv")):
+    for metrics in sorted(root.rglob(rundir.METRICS)):
         folder = metrics.parent
-        info_file = folder / "config.json"
+        info_file = folder / rundir.CONFIG
         rows = read_csv(metrics)
         if not info_file.exists() or not rows:
             continue
@@ -106,7 +107,7 @@ def _commits(folder: Path, info: dict[str, Any]) -> tuple[str, ...]:
     """config.json's commit (training began there) and the last checkpoint's (a resume may be later)."""
     found = [info.get("git_commit")]
     try:
-        found.append(json.loads((folder / "checkpoint.json").read_text()).get("git_commit"))
+        found.append(json.loads((folder / rundir.POINTER).read_text()).get("git_commit"))
     except (OSError, ValueError, AttributeError):
         pass  # the small files of a finished study keep no checkpoint
     return tuple(dict.fromkeys(c for c in found if isinstance(c, str) and c))

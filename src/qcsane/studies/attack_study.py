@@ -36,11 +36,9 @@ from qcsane.studies.attacks import (
     check_attack,
     method_of,
 )
+from qcsane.studies.defaults import STANDARD_EPS
 from qcsane.studies.robust_sarsa import SarsaSettings
 from qcsane.studies.subject import Subject
-
-STANDARD_EPS = {"HalfCheetah": 0.15, "Hopper": 0.075, "Walker2d": 0.05, "Humanoid": 0.075}
-"""The l_inf radius (normalised units) each MuJoCo task is attacked at in SA-PPO / SA-DDPG and ATLA."""
 
 
 def standard_eps(env_id: str) -> float:
@@ -202,5 +200,6 @@ def run_attack(subject: Subject, params: dict[str, Any]) -> dict:
     result = {**head, "cells": rows, "strongest": strongest(rows), "masking": masking(rows)}
     atomic_write_json(path, result)
     title = f"{model.env_id}, agent {agent}: attacks (l_inf, normalised units), {episodes} episodes per point"
-    return_lines(rows, "method", "eps", "eps (normalised units)", title, subject.out / "attack.png")
+    ylabel = f"mean return (+- std over {episodes} episodes)"
+    return_lines(rows, "method", "eps", "eps (normalised units)", title, subject.out / "attack.png", ylabel)
     return result

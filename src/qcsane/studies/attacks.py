@@ -48,17 +48,12 @@ from torch import Tensor
 from qcsane.envs import EnvLike, EnvSource, env_source
 from qcsane.errors import StudyError
 from qcsane.evaluation import Episode, run_episodes
-from qcsane.model import Model
+from qcsane.model import Model, Policy, Value
 from qcsane.seeds import SeedStream, derive_seed
-from qcsane.studies.defaults import ATTACK, STEP_FACTOR
+from qcsane.studies.defaults import ATTACK, GRADIENT_FREE, METHODS, OBJECTIVES, STEP_FACTOR
 from qcsane.studies.robust_sarsa import DEFAULT_SARSA, SarsaSettings, robust_sarsa_critic
 
-METHODS = ("random", "mad", "critic", "rs", "spsa", "sarsa")  # append only: the index keys the attacker's seed
-OBJECTIVES = ("mad", "critic", "sarsa")
-GRADIENT_FREE = {"rs", "spsa"}
-
-Policy = Callable[[Tensor], Tensor]  # z [B, obs] -> deterministic action [B, act], differentiable
-Critic = Callable[[Tensor, Tensor], Tensor]  # (z, action) -> value [B]
+Critic = Value  # (z, action) -> value [B]; z [B, obs] -> action [B, act] is a Policy
 Objective = Callable[[Tensor], Tensor]  # z~ [B, obs] -> what the attacker maximises [B]
 
 
@@ -245,22 +240,6 @@ def perturb(
     return (np.asarray(z, dtype=np.float64) + delta.double().numpy()).astype(np.asarray(z).dtype)
 
 
-def model_functions(model: Model, agent: int) -> tuple[Policy, Critic]:
-    """The agent's deterministic policy and the critics' value, as differentiable torch functions."""
-    ref = model.to_reference()
-    for module in [*ref.agents, *ref.critics]:
-        module.requires_grad_(False)
-    net, dtype = ref.agents[agent], next(ref.agents[agent].parameters()).dtype
-
-    def policy(z: Tensor) -> Tensor:
-        return net(z.to(dtype), None)[0]
-
-    def critic(z: Tensor, action: Tensor) -> Tensor:
-        return ref.actor_value([q(z.to(dtype), action) for q in ref.critics])
-
-    return policy, critic
-
-
 class Attacker:
     """A corruption of the network input (:class:`qcsane.evaluation.Episode`) that records its largest change."""
 
@@ -293,7 +272,7 @@ def attack_cell(
     functions: tuple[Policy, Critic] | None = None,
 ) -> dict[str, Any]:
     """Returns of ``episodes`` deterministic episodes of ``agent`` under one attack at one eps."""
-    policy, critic = functions or model_functions(model, agent)
+    policy, critic = functions or model.differentiable(agent)
     attacker = Attacker(method, eps, policy, critic, settings)
     micro = int(round(eps * 1e6))
     eps_of_method = [
@@ -346,7 +325,7 @@ def attack_grid(
     for setting in scan:
         setting.check()
     agent = model.selected if agent is None else agent
-    policy, critic = model_functions(model, agent)
+    policy, critic = model.differentiable(agent)
     learned: dict[int, tuple[Critic, dict[str, Any]]] = {}
 
     def critic_of(objective: str | None, index: int) -> tuple[Critic, dict[str, Any] | None]:

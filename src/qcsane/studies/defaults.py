@@ -66,3 +66,19 @@ SHIFT: dict[str, Any] = {
 STEP_FACTOR = 2.5
 """Projected signed steps of radius * STEP_FACTOR / steps (the attacks' PGD, robust Sarsa's action search): the
 iterate can cross the ball and come back within the steps given."""
+
+
+# ---------------------------------------------------------------- names the command line offers (no torch here)
+STANDARD_EPS = {"HalfCheetah": 0.15, "Hopper": 0.075, "Walker2d": 0.05, "Humanoid": 0.075}
+"""The l_inf radius (normalised units) each MuJoCo task is attacked at in SA-PPO / SA-DDPG and ATLA."""
+METHODS = ("random", "mad", "critic", "rs", "spsa", "sarsa")  # append only: the index keys the attacker's seed
+"""The attacks (:mod:`qcsane.studies.attacks`)."""
+OBJECTIVES = ("mad", "critic", "sarsa")
+"""What a gradient or search attack maximises."""
+GRADIENT_FREE = {"rs", "spsa"}
+"""The attacks that never follow the model's gradient."""
+SHIFTS = {"mass": ("body_mass", None), "friction": ("geom_friction", None), "gain": ("actuator_gear", 0)}
+"""Shift name -> (MuJoCo model field, column or None for the whole field) (:mod:`qcsane.studies.shifts`)."""
+ACTION_NOISE = "action_noise"
+KINDS = (*SHIFTS, ACTION_NOISE)
+"""Every shift a grid takes: the MuJoCo fields, then actuator noise."""

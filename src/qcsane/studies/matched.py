@@ -16,7 +16,8 @@ from pathlib import Path
 from typing import Any
 
 from qcsane.errors import StudyError
-from qcsane.train.loop import SNAPSHOTS
+from qcsane.rundir import SNAPSHOTS, snapshot
+from qcsane.rundir.layout import METRICS
 
 MATCHED = "matched"
 """The folder under a run directory that its matched-quality results go to."""
@@ -28,20 +29,16 @@ def nearest_snapshot(run_dir: Path, target: float) -> tuple[Path, dict[str, Any]
     """The snapshot whose held-out return is nearest ``target`` (the earlier step on a tie), and what matched."""
     if not math.isfinite(target):
         raise StudyError(f"the matched return must be finite, got {target}")
-    metrics = run_dir / "metrics.csv"
+    metrics = run_dir / METRICS
     if not metrics.exists():
         raise StudyError(f"matching a return needs a run directory with metrics.csv; {run_dir} has none")
     with metrics.open(newline="") as f:
         rows = [r for r in csv.DictReader(f) if r.get(COLUMN) not in (None, "")]
-    candidates = [
-        (int(r["step"]), float(r[COLUMN]))
-        for r in rows
-        if (run_dir / SNAPSHOTS / f"model_{int(r['step']):09d}.pt").exists()
-    ]
+    candidates = [(int(r["step"]), float(r[COLUMN])) for r in rows if snapshot(run_dir, int(r["step"])).exists()]
     if not candidates:
         raise StudyError(
             f"run {run_dir} has no snapshots ({SNAPSHOTS}/) with a held-out return; train it with snapshots kept"
         )
     step, value = min(candidates, key=lambda c: (abs(c[1] - target), c[0]))
     info = {"target": target, "step": step, COLUMN: value}
-    return run_dir / SNAPSHOTS / f"model_{step:09d}.pt", info
+    return snapshot(run_dir, step), info

@@ -47,13 +47,13 @@ def heatmaps(
         constrained_layout=True,
     )
     image = None
-    for ax, (title, dims, matrix) in zip(axes[0], panels):
+    for ax, (panel, dims, matrix) in zip(axes[0], panels):
         image = ax.imshow(matrix, cmap=cmap, vmin=vmin, vmax=vmax, aspect="auto")
         ax.set_xticks(range(len(sigmas)), [f"{s:g}" for s in sigmas])
         ax.set_yticks(range(len(dims)), [str(d) for d in dims])
         ax.set_xlabel(f"noise std sigma ({'raw sensor' if noise_space == 'raw' else 'normalised'} units)")
         ax.set_ylabel("state dimension")
-        ax.set_title(title, fontsize=10)
+        ax.set_title(textwrap.fill(panel, 28 * max(1, len(sigmas) // 4)), fontsize=10)
         mid = (vmin + vmax) / 2
         for i in range(matrix.shape[0]):
             for j in range(matrix.shape[1]):
@@ -67,8 +67,8 @@ def heatmaps(
                     color="black" if matrix[i, j] > mid else "white",
                 )
     fig.colorbar(image, ax=axes[0].tolist(), label=colorbar_label, shrink=0.9)
-    if title:
-        fig.suptitle(title, fontsize=11)
+    if title:  # the figure's own title, once (a panel's is its own)
+        fig.suptitle(textwrap.fill(title, int(9 * (1.1 * len(sigmas) * len(panels) + 1.8))), fontsize=11)
 
     def write(fh):
         fig.savefig(fh, format="png", dpi=130)
@@ -193,10 +193,14 @@ def return_lines(
     title: str,
     path: str | Path,
     ylabel: str = "mean return (+- std over episodes)",
+    neutral: dict[str, float] | None = None,
 ) -> Path:
     """Mean return (+- std over episodes) against ``x`` for each ``group`` (attacks by eps, shifts by factor).
 
     The row whose group is 'clean' is drawn as a dashed line: the return without attack or shift.
+    ``neutral`` maps a group to the x at which it equals the clean run (a field scaled by 1, action
+    noise of std 0): its line passes through the clean point there instead of joining the points
+    either side with a straight line.
     """
     from qcsane.files import atomic_write
 
@@ -206,13 +210,17 @@ def return_lines(
     if clean:
         ax.axhline(clean[0]["mean_return"], color="black", ls="--", lw=1, label="clean")
     for name in dict.fromkeys(r[group] for r in rows if r[group] != "clean"):
-        mine = sorted((r for r in rows if r[group] == name), key=lambda r: r[x])
+        mine = [r for r in rows if r[group] == name]
+        at = (neutral or {}).get(name)
+        if clean and at is not None and all(r[x] != at for r in mine):
+            mine.append({**clean[0], group: name, x: at})
+        mine.sort(key=lambda r: r[x])
         xs, ys = [r[x] for r in mine], np.array([r["mean_return"] for r in mine])
         sd = np.array([r["std_return"] for r in mine])
         ax.errorbar(xs, ys, yerr=sd, marker="o", capsize=3, label=name)
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
-    ax.set_title(title, fontsize=10)
+    ax.set_title(textwrap.fill(title, 70), fontsize=10)  # wrapped: a long title was cut at the right edge
     ax.legend(fontsize=8)
     out = atomic_write(Path(path), lambda fh: fig.savefig(fh, format="png", dpi=130))
     plt.close(fig)

@@ -272,7 +272,7 @@ def run_robustness(
     show_progress: bool = True,
 ) -> dict[str, Any]:
     """Run (and write) one robustness grid; returns its summary and metadata."""
-    from qcsane.train.lock import RunLock
+    from qcsane.rundir import RunLock
 
     model_path, folder = resolve_model(target, params["model"])
     out = Path(out) if out is not None else folder
@@ -316,7 +316,8 @@ def _run_locked(
         for m in members
     ]
     title = f"{model.env_id}: return with Gaussian noise on one state dimension"
-    heatmaps(panels, sigmas, out / "robustness_heatmap.png", noise_space=params["noise_space"], title=title)
+    label = f"mean return over {params['seeds']} seeds x {params['episodes']} episodes per cell"
+    heatmaps(panels, sigmas, out / "robustness_heatmap.png", label, noise_space=params["noise_space"], title=title)
     table = "".join(
         f"### agent {m}\n\n" * (len(members) > 1) + robustness_table(summary, sigmas, m) + "\n" for m in members
     )

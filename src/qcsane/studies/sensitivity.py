@@ -11,6 +11,7 @@ import numpy as np
 from qcsane.config import Config
 from qcsane.errors import StudyError
 from qcsane.files import atomic_write_bytes, write_csv
+from qcsane.rundir.layout import CONFIG
 from qcsane.studies.plots import heatmaps
 from qcsane.studies.robustness import CLEAN, cached_or_run
 from qcsane.studies.tables import latex_table, markdown_table, mean_std
@@ -20,7 +21,7 @@ def run_configs(runs: list[str | Path]) -> list[dict[str, Any]]:
     """Each run's config.json (config normalised to the current fields); refuses mixed environments."""
     infos = []
     for run in runs:
-        f = Path(run) / "config.json"
+        f = Path(run) / CONFIG
         if not f.exists():
             raise StudyError(f"{run} is not a run directory (no config.json)")
         info = json.loads(f.read_text())

@@ -27,13 +27,8 @@ from qcsane.evaluation import Episode, run_episodes
 from qcsane.files import atomic_write_json, earlier_cells, file_sha256
 from qcsane.model import Model
 from qcsane.seeds import SeedStream, derive_seed
+from qcsane.studies.defaults import ACTION_NOISE, KINDS, SHIFTS
 from qcsane.studies.subject import Subject
-
-SHIFTS = {"mass": ("body_mass", None), "friction": ("geom_friction", None), "gain": ("actuator_gear", 0)}
-"""Shift name -> (MuJoCo model field, column or None for the whole field)."""
-ACTION_NOISE = "action_noise"
-KINDS = (*SHIFTS, ACTION_NOISE)
-"""Every shift a grid takes: the MuJoCo fields, then actuator noise."""
 
 
 def mujoco_model(env: gym.Env, env_id: str = "") -> Any:
@@ -188,6 +183,13 @@ def run_shift(subject: Subject, params: dict[str, Any]) -> dict:
     rows = shift_grid(model, model.env_id, shifts, episodes, seed, agent, done, save)
     result["cells"] = rows
     atomic_write_json(path, result)
-    title = f"{model.env_id}, agent {agent}: dynamics shifts (field x factor; action noise: its std)"
-    return_lines(rows, "shift", "factor", "factor (action noise: std / bound)", title, subject.out / "shift.png")
+    title = f"{model.env_id}, agent {agent}: dynamics shifts, {episodes} episodes per point"
+    fields = [name for name in shifts if name in SHIFTS]
+    xlabel = "; ".join(
+        ([f"{', '.join(fields)}: factor x nominal"] if fields else [])
+        + (["action noise: std / action bound"] if ACTION_NOISE in shifts else [])
+    )
+    neutral = {name: (0.0 if name == ACTION_NOISE else 1.0) for name in shifts}
+    ylabel = f"mean return (+- std over {episodes} episodes)"
+    return_lines(rows, "shift", "factor", xlabel, title, subject.out / "shift.png", ylabel, neutral)
     return result

@@ -20,10 +20,10 @@ from typing import Any
 
 from qcsane.errors import ConfigError, QcsaneError, Terminated
 from qcsane.files import atomic_write_json
+from qcsane.rundir.lock import HEARTBEAT_S, RunDirLocked, lease_timeout
 from qcsane.signals import StopFlag, on_sigterm
 from qcsane.sweep.spec import Spec, SpecError, Trial
 from qcsane.sweep.trial import TrialInterrupted, TrialRefused, read_state, record_exit, run_trial, trial_status
-from qcsane.train.lock import HEARTBEAT_S, RunDirLocked, lease_timeout
 
 BACKENDS = ("local", "ray")
 

@@ -27,13 +27,14 @@ import traceback
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from qcsane import rundir
 from qcsane.config import Config
 from qcsane.errors import QcsaneError, TrainingError
 from qcsane.files import atomic_write_json
+from qcsane.rundir import RunDirLocked, RunLock, describe, lock_state
+from qcsane.rundir.layout import CONFIG
 from qcsane.signals import StopFlag
 from qcsane.sweep.spec import Spec, Trial
-from qcsane.train import checkpoint
-from qcsane.train.lock import RunDirLocked, RunLock, describe, lock_state
 
 if TYPE_CHECKING:
     from qcsane.studies.subject import Subject
@@ -68,7 +69,7 @@ def _normal(config: dict[str, Any]) -> dict[str, Any]:
 
 def identity_problem(run_dir: Path, trial: Trial) -> str | None:
     """Why the run in ``run_dir`` cannot be this trial, or None (no run yet, the same, or an exact extension)."""
-    info_file = run_dir / "config.json"
+    info_file = run_dir / CONFIG
     if not info_file.exists():
         return None
     try:
@@ -77,7 +78,7 @@ def identity_problem(run_dir: Path, trial: Trial) -> str | None:
             raise ValueError("not a run's config.json (no env and config)")
     except (OSError, ValueError, TypeError, KeyError) as exc:
         raise TrainingError(f"{info_file} is unreadable ({type(exc).__name__}: {exc})") from None
-    trained = checkpoint.trained_config(run_dir)  # what trained, if a checkpoint says so: config.json can be edited
+    trained = rundir.trained_config(run_dir)  # what trained, if a checkpoint says so: config.json can be edited
     recorded = trained.to_dict() if trained is not None else _normal(info.get("config") or {})
     wanted = _normal(trial.config)
     if info.get("env", {}).get("env_id") not in (None, trial.env):
@@ -86,7 +87,7 @@ def identity_problem(run_dir: Path, trial: Trial) -> str | None:
     if differing:
         fields = ", ".join(f"{k} (trained {recorded.get(k)!r}, spec {wanted.get(k)!r})" for k in differing)
         return f"trained with other settings: {fields}"
-    where = checkpoint.latest(run_dir)
+    where = rundir.latest(run_dir)
     step = where.step if where is not None else 0
     spe = int(wanted["steps_per_epoch"])
     if step > trial.total_steps:
@@ -190,7 +191,7 @@ def run_trial(spec: Spec, trial: Trial, show_progress: bool = False, stop: StopF
     :class:`TrialInterrupted`), and keeps a study that has not started from starting.
 
     Raises :class:`TrialInterrupted` on Ctrl-C (checkpoint saved),
-    :class:`~qcsane.train.lock.RunDirLocked` when another process holds the directory, and
+    :class:`~qcsane.rundir.RunDirLocked` when another process holds the directory, and
     :class:`TrialRefused` when it holds a run trained with other settings (recorded as failed).
     """
     run_dir = spec.out / trial.dir
@@ -250,29 +251,27 @@ def run_trial(spec: Spec, trial: Trial, show_progress: bool = False, stop: StopF
 
 def _train(spec: Spec, trial: Trial, run_dir: Path, show_progress: bool, stop: StopFlag | None) -> None:
     from qcsane.algorithm import QCSANE
-    from qcsane.train import Trainer
 
-    resume = checkpoint.latest(run_dir) is not None
+    resume = rundir.latest(run_dir) is not None
     if resume:  # a larger budget (identity_problem allowed it): the run's config.json says so
-        info = json.loads((run_dir / "config.json").read_text())
+        info = json.loads((run_dir / CONFIG).read_text())
         if info.get("config", {}).get("epochs") != trial.config["epochs"]:
-            atomic_write_json(run_dir / "config.json", {**info, "config": trial.config})
+            atomic_write_json(run_dir / CONFIG, {**info, "config": trial.config})
     model = QCSANE(trial.env, Config.from_dict(trial.config), spec.runtime)
     # no checkpoint yet means no epoch finished: nothing to keep, start afresh
-    trainer = Trainer(
-        model,
-        model.env_source,
+    model.learn(
         run_dir=run_dir,
         progress=show_progress,
+        until=trial.total_steps,
         resume=resume,
         overwrite=not resume,
         keep=(STATE,),
         snapshots=spec.snapshots,
         stop=stop,
     )
-    trainer.run(trial.total_steps)
-    if trainer.t < trial.total_steps:
-        raise TrialInterrupted(f"interrupted at step {trainer.t}; its checkpoint is saved and a rerun resumes it")
+    reached = model.trainer.t if model.trainer is not None else 0
+    if reached < trial.total_steps:
+        raise TrialInterrupted(f"interrupted at step {reached}; its checkpoint is saved and a rerun resumes it")
 
 
 def _evaluate(run_dir: Path, params: dict[str, Any]) -> None:

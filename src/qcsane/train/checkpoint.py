@@ -1,4 +1,4 @@
-"""Checkpoints of a training run, and exact resume; the one reader of their layout.
+"""Checkpoints of a training run, and exact resume (their layout and pointer: :mod:`qcsane.rundir.layout`).
 
 A checkpoint is a folder ``checkpoint_<step>/`` holding the model with its optimisers and
 the trainer's state (``state.pt``: step, running episode, the epoch's statistics, the rows
@@ -17,7 +17,6 @@ replaying its actions.
 from __future__ import annotations
 
 import io
-import json
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,59 +27,8 @@ import torch
 from qcsane.config import Config
 from qcsane.errors import TrainingError
 from qcsane.files import atomic_dir, atomic_write_json, git_commit, remove_tmp, verify_dir
+from qcsane.rundir.layout import BUFFER, POINTER, STATE, checkpoint_name, latest, trained_config
 from qcsane.train.state import TrainerState
-
-POINTER = "checkpoint.json"
-BUFFER, STATE = "buffer.npz", "state.pt"
-
-
-@dataclass(frozen=True)
-class Checkpoint:
-    """Where a run's latest checkpoint is and the step it was taken at."""
-
-    folder: Path
-    step: int
-
-    @property
-    def buffer(self) -> Path:
-        return self.folder / BUFFER
-
-    @property
-    def state(self) -> Path:
-        return self.folder / STATE
-
-
-def latest(run_dir: str | Path) -> Checkpoint | None:
-    """The checkpoint ``checkpoint.json`` names, or None when the run has none (or an unreadable pointer)."""
-    pointer = Path(run_dir) / POINTER
-    try:
-        where = json.loads(pointer.read_text())
-        return Checkpoint(Path(run_dir) / str(where["folder"]), int(where["step"]))
-    except FileNotFoundError:
-        return None
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise TrainingError(f"{pointer} is unreadable ({exc})") from exc
-
-
-def trained_config(run_dir: str | Path) -> Config | None:
-    """The config the run's latest checkpoint trained with (None: no checkpoint, or one from before it was recorded)."""
-    pointer = Path(run_dir) / POINTER
-    try:
-        recorded = json.loads(pointer.read_text()).get("config")
-    except FileNotFoundError:
-        return None
-    except (OSError, ValueError, AttributeError) as exc:
-        raise TrainingError(f"{pointer} is unreadable ({exc})") from exc
-    return None if recorded is None else Config.from_dict(recorded)
-
-
-def _free_name(run_dir: Path, step: int) -> str:
-    name = base = f"checkpoint_{step:09d}"
-    k = 0
-    while (run_dir / name).exists():  # a folder of this step exists (perhaps the live one): never touch it
-        k += 1
-        name = f"{base}.{k}"
-    return name
 
 
 def save(
@@ -97,7 +45,7 @@ def save(
     """
     blob = io.BytesIO()
     torch.save({"model": model_state, "trainer": state.to_dict(act_dim)}, blob)
-    name = _free_name(run_dir, state.t)
+    name = checkpoint_name(run_dir, state.t)
     atomic_dir(run_dir / name, {BUFFER: buffer.save, STATE: lambda fh: fh.write(blob.getvalue())})
     # the pointer also records what trained (config, code): a resume and `sweep status` trust it, not config.json
     pointer = {"folder": name, "step": state.t, "config": config.to_dict(), "git_commit": git_commit()}

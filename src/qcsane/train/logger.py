@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from qcsane.files import write_csv
+from qcsane.rundir.layout import METRICS
 
 
 class RunLogger:
@@ -71,9 +72,9 @@ class RunLogger:
         if self.run_dir is not None:
             self._check()
             if self.rows:
-                write_csv(self.run_dir / "metrics.csv", self.rows)
+                write_csv(self.run_dir / METRICS, self.rows)
             else:
-                (self.run_dir / "metrics.csv").unlink(missing_ok=True)
+                (self.run_dir / METRICS).unlink(missing_ok=True)
 
     def sync(self) -> None:
         """Flush the TensorBoard events and make them durable (fsync)."""
@@ -156,7 +157,7 @@ class RunLogger:
             self._check()
         self.rows.append(row)
         if self.run_dir is not None:
-            write_csv(self.run_dir / "metrics.csv", self.rows)
+            write_csv(self.run_dir / METRICS, self.rows)
         writer = self._tb()
         if writer is not None:
             for k, v in row.items():

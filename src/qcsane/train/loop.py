@@ -33,20 +33,17 @@ from qcsane.errors import TrainingError
 from qcsane.evaluation import epoch_test_episodes, heldout_test_episodes, run_episodes
 from qcsane.files import atomic_write_json, is_tmp
 from qcsane.model import Model
+from qcsane.rundir.layout import CONFIG, MODEL_BEST, MODEL_LAST, snapshot_name
+from qcsane.rundir.lock import LEASE_NAME, LOCK_NAME, RunLock
 from qcsane.runtime import oversubscription
 from qcsane.seeds import SeedStream, derive_seed
 from qcsane.signals import STOP_SIGNALS, StopFlag, in_main_thread
 from qcsane.train import checkpoint, diagnostics
-from qcsane.train.lock import LEASE_NAME, LOCK_NAME, RunLock
 from qcsane.train.logger import RunLogger
 from qcsane.train.state import TrainerState
 
 _SAID = {"crowded": False}
 """The notices a process gives once, whatever the number of trainers it makes."""
-
-SNAPSHOTS = "models"
-"""What stops a run gracefully: the step finishes, the checkpoint is written, run() returns."""
-"""The folder of a run directory that holds every epoch's model when the Trainer keeps snapshots."""
 
 
 class Trainer:
@@ -88,7 +85,7 @@ class Trainer:
                     f"run directory {self.run_dir} exists; continue it (--resume, resume=True) "
                     "or replace it (--overwrite, overwrite=True)"
                 )
-            if not (self.run_dir / "config.json").exists():
+            if not (self.run_dir / CONFIG).exists():
                 raise TrainingError(f"{self.run_dir} is not empty and not a run directory; refusing to delete it")
         if self.lock is not None:
             self.lock.acquire()
@@ -132,7 +129,7 @@ class Trainer:
             assert self.run_dir is not None
             self._restore(checkpoint.load(self.run_dir, self.config))
         elif self.run_dir is not None:
-            atomic_write_json(self.run_dir / "config.json", self.run_info())
+            atomic_write_json(self.run_dir / CONFIG, self.run_info())
 
     # ------------------------------------------------------------------ main loop
     def run(self, total_steps: int | None = None, callback: Callable[[dict[str, Any]], Any] | None = None) -> None:
@@ -231,11 +228,11 @@ class Trainer:
 
     def _record_budget(self, total: int) -> None:
         """config.json says how many steps the run is to last (what ``qcsane info`` shows)."""
-        if self.run_dir is None or not (self.run_dir / "config.json").exists():
+        if self.run_dir is None or not (self.run_dir / CONFIG).exists():
             return
-        info = json.loads((self.run_dir / "config.json").read_text())
+        info = json.loads((self.run_dir / CONFIG).read_text())
         if info.get("total_steps") != total:
-            atomic_write_json(self.run_dir / "config.json", {**info, "total_steps": total})
+            atomic_write_json(self.run_dir / CONFIG, {**info, "total_steps": total})
 
     def close(self) -> None:
         """Release the run directory (run() does this when it returns)."""
@@ -313,9 +310,9 @@ class Trainer:
         self.logger.epoch(row)
         if self.run_dir is not None:
             for name, wanted in (
-                ("model_last.pt", True),
-                ("model_best.pt", improved),
-                (f"{SNAPSHOTS}/model_{self.state.t:09d}.pt", self.snapshots),
+                (MODEL_LAST, True),
+                (MODEL_BEST, improved),
+                (snapshot_name(self.state.t), self.snapshots),
             ):
                 if wanted:
                     self._guard()

@@ -1,0 +1,88 @@
+"""The house's shape, read from the source: no circle between its parts, no arrow back up, studies off the trainer."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import qcsane
+
+ROOT = Path(qcsane.__file__).parent
+
+
+def imports() -> dict[str, set[str]]:
+    """Each module of qcsane -> the qcsane modules it imports (at the top or inside a function)."""
+    found: dict[str, set[str]] = {}
+    for file in ROOT.rglob("*.py"):
+        parts = file.relative_to(ROOT.parent).with_suffix("").parts
+        module = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+        targets = found.setdefault(module, set())
+        for node in ast.walk(ast.parse(file.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.level == 0 and (node.module or "").startswith("qcsane"):
+                base = str(node.module)
+                targets.update(f"{base}.{a.name}" if base == "qcsane" else base for a in node.names)
+            elif isinstance(node, ast.Import):
+                targets.update(a.name for a in node.names if a.name.startswith("qcsane"))
+    return found
+
+
+def part(module: str) -> str:
+    """The part of the house a module belongs to: qcsane.<part>[...]."""
+    return module.split(".")[1] if "." in module else module
+
+
+def arrows() -> dict[str, set[str]]:
+    out: dict[str, set[str]] = {}
+    for module, targets in imports().items():
+        for target in targets:
+            if part(module) != part(target):
+                out.setdefault(part(module), set()).add(part(target))
+    return out
+
+
+def test_the_parts_of_the_house_import_each_other_without_a_circle() -> None:
+    graph = arrows()
+    seen: dict[str, str] = {}
+
+    def visit(node: str, path: list[str]) -> None:
+        seen[node] = "open"
+        for nxt in sorted(graph.get(node, ())):
+            assert seen.get(nxt) != "open", f"import circle: {' -> '.join([*path, nxt])}"
+            if nxt not in seen:
+                visit(nxt, [*path, nxt])
+        seen[node] = "done"
+
+    for node in sorted(graph):
+        if node not in seen:
+            visit(node, [node])
+
+
+def test_nothing_below_the_command_line_imports_it() -> None:
+    assert [m for m, t in arrows().items() if "cli" in t and m not in ("__main__",)] == []
+
+
+def test_studies_sweeps_and_deployment_never_reach_into_the_trainer() -> None:
+    """They read run directories through qcsane.rundir; a sweep trains through QCSANE.learn."""
+    users = {m: sorted(t) for m, t in imports().items() if part(m) in ("studies", "sweep", "deploy")}
+    assert {
+        m: [t for t in ts if part(t) == "train"] for m, ts in users.items() if any(part(t) == "train" for t in ts)
+    } == {}
+
+
+def test_the_reference_is_independent_of_the_library_it_specifies() -> None:
+    """The specification imports only configuration, environments and seeds; the model never imports it."""
+    graph = arrows()
+    assert graph["reference"] <= {"config", "envs", "seeds"}, graph["reference"]
+    assert "reference" not in graph["model"] and "reference" not in graph.get("studies", set())
+
+
+def test_the_test_would_see_a_circle(tmp_path, monkeypatch) -> None:
+    """The circle check can fail: an added arrow back is found."""
+    real = arrows()
+    monkeypatch.setitem(globals(), "arrows", lambda: {**real, "config": {*real.get("config", ()), "model"}})
+    try:
+        test_the_parts_of_the_house_import_each_other_without_a_circle()
+    except AssertionError as exc:
+        assert "import circle" in str(exc)
+    else:
+        raise AssertionError("a circle config -> model -> config went unseen")
