@@ -63,7 +63,7 @@ def test_train_info_evaluate_resume(tmp_path, capsys) -> None:
     assert "agent 0 (selected)" in printed and json.loads(printed.strip().splitlines()[-1])["returns"]
     # an existing run directory is refused with one line
     assert main(TRAIN + ["--out", str(out)]) == 2
-    assert "exists; continue it (--resume, resume=True) or replace it (--overwrite" in capsys.readouterr().err
+    assert "exists; continue it (--resume) or replace it (--overwrite)" in capsys.readouterr().err
     # resume of a finished run trains no further and keeps its metrics
     metrics = read_csv(out / "metrics.csv")
     assert main(["train", "--resume", str(out), "--no-progress"]) == 0
@@ -332,3 +332,38 @@ def test_version_and_help_answer_without_importing_torch() -> None:
     )
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+
+
+BURST = r"""
+import argparse, atexit, os, signal, sys, time
+import qcsane.cli as cli
+atexit.register(lambda: time.sleep(4.0))  # an exit handler that takes a while (torch's, multiprocessing's)
+def interrupted(args):
+    os.kill(os.getpid(), signal.SIGINT)
+    time.sleep(5)
+real = cli.build_parser
+def build():
+    parser = real()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    sub.choices["info"].set_defaults(func=interrupted)
+    return parser
+cli.build_parser = build
+sys.argv = ["qcsane", "info", "x"]
+sys.exit(cli.main())
+"""
+
+
+@pytest.mark.slow
+def test_a_burst_of_ctrl_c_while_exiting_prints_nothing_more() -> None:
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-c", BURST], stderr=subprocess.PIPE, text=True)
+    time.sleep(2.5)  # interrupted, now in its exit handlers
+    for _ in range(5):
+        proc.send_signal(signal.SIGINT)
+        time.sleep(0.1)
+    err = proc.communicate(timeout=30)[1]
+    assert proc.returncode == 130 and err.strip() == "qcsane info: interrupted", err

@@ -112,7 +112,7 @@ def _train(run: Path, fields: dict[str, Any]) -> Callable[[], None]:
 
 
 @pytest.mark.slow
-def test_training_killed_at_every_write_point_resumes_to_the_same_run(tmp_path, tiny, capsys) -> None:
+def test_training_killed_at_every_write_point_resumes_to_the_same_run(tmp_path, tiny, record_property) -> None:
     fields = tiny(epochs=3, seed=5, hidden_sizes=(8, 8), num_test_episodes=1, update_after=120, spike_ts=3, **QUICK)
     code, writes = run_child(_train(tmp_path / "whole", fields), None, tmp_path)
     assert code == 0 and writes > 10
@@ -128,8 +128,7 @@ def test_training_killed_at_every_write_point_resumes_to_the_same_run(tmp_path, 
         for name in ("model_last.pt", "model_best.pt"):
             assert same_model(run / name, tmp_path / "whole" / name), (k, name)
         survived += 1
-    with capsys.disabled():
-        print(f"\ntraining: survived {survived} of {writes} write points")
+    record_property("write_points_survived", f"{survived} of {writes}")  # in the JUnit report, not the terminal
 
 
 # ---------------------------------------------------------------------- a sweep trial with its studies
@@ -146,7 +145,9 @@ def _trial(spec_file: Path) -> Callable[[], None]:
 
 
 @pytest.mark.slow
-def test_a_sweep_trial_killed_at_every_write_point_ends_like_an_uninterrupted_one(tmp_path, tiny_spec, capsys) -> None:
+def test_a_sweep_trial_killed_at_every_write_point_ends_like_an_uninterrupted_one(
+    tmp_path, tiny_spec, record_property
+) -> None:
     studies = {
         "evaluate": {"episodes": 1},
         "robustness": {"sigmas": [0.5], "seeds": 1, "episodes": 2, "dims": "0,1"},
@@ -176,8 +177,7 @@ def test_a_sweep_trial_killed_at_every_write_point_ends_like_an_uninterrupted_on
         assert json.loads((got / "trial.json").read_text())["status"] == "done"
         assert not (got / "robustness_partial.jsonl").exists()
         survived += 1
-    with capsys.disabled():
-        print(f"\nsweep trial: survived {survived} of {writes} write points")
+    record_property("write_points_survived", f"{survived} of {writes}")
 
 
 # ---------------------------------------------------------------------- the failures seen, one by one

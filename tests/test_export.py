@@ -232,3 +232,24 @@ def test_a_quantized_export_carries_its_values_and_scales(tmp_path, tiny_agent) 
     assert np.allclose(ints, np.round(ints), atol=1e-3) and np.abs(ints).max() <= 127.001
     host = json.loads((tmp_path / "actor.host.json").read_text())
     assert json.loads(host["quantization"])["format"] == "int8"
+
+
+def test_fixed_point_neuron_state_rounds_and_saturates_and_every_path_applies_it(tiny_agent) -> None:
+    from qcsane.deploy.quantize import FixedPointLIF, quantize_state
+
+    agent = with_statistics(tiny_agent(max_ep_len=60))
+    z = agent.normalizer.normalize(np.random.default_rng(0).normal(size=(16, agent.spec.obs_dim)))
+    exact = agent.act(z, deterministic=True)
+    register = FixedPointLIF(bits=8, frac=4).register
+    np.testing.assert_array_equal(
+        register(np.array([0.03, 0.04, -0.5, 100.0, -100.0])), [0.0, 0.0625, -0.5, 7.9375, -8]
+    )
+    record = quantize_state(agent, 32, 20)  # a fine grid: the function barely moves
+    assert record["state"].startswith("current and voltage in signed fixed point Q11.20 (32 bits)")
+    np.testing.assert_allclose(agent.act(z, deterministic=True), exact, atol=1e-3)
+    quantize_state(agent, 4, 1)  # a coarse one (resolution 0.5, range [-4, 3.5]): it does
+    coarse = agent.act(z, deterministic=True)
+    assert np.abs(coarse - exact).max() > 1e-3
+    numpy_path = agent.actor.numpy_policy(agent.selected).act(z.astype(np.float32))
+    np.testing.assert_allclose(numpy_path, coarse, atol=1e-5)  # acting on NumPy holds the same registers
+    assert agent.quantization is not None and agent.quantization["state_bits"] == 4

@@ -100,7 +100,7 @@ def test_ctrl_c_mid_epoch_saves_and_resume_continues_identically(tmp_path, tiny_
 def test_existing_run_directory_is_refused(tmp_path, tiny_agent) -> None:
     (tmp_path / "run").mkdir()
     (tmp_path / "run" / "metrics.csv").write_text("x")
-    with pytest.raises(TrainingError, match=r"exists; continue it \(--resume, resume=True\) or replace it"):
+    with pytest.raises(TrainingError, match=r"exists; continue it \(resume=True\) or replace it \(overwrite=True\)"):
         Trainer(tiny_agent(), run_dir=tmp_path / "run")
     with pytest.raises(TrainingError, match="not a run directory; refusing to delete it"):
         Trainer(tiny_agent(), run_dir=tmp_path / "run", overwrite=True)

@@ -84,6 +84,11 @@ class NumpyActing:
         """The live weights changed: refresh the CPU copy before the next action."""
         self.stale = self.mirror is not None
 
+    def rebuilt(self) -> None:
+        """The actor itself changed (e.g. its neuron model): make the CPU copy and the NumPy policies anew."""
+        self.mirror, self.stale = None, False
+        self.policies.clear()
+
     def _actor(self) -> Any:
         m = self.model
         if m.device.type == "cpu":

@@ -226,14 +226,25 @@ def population_decode(rates: Array, weight: Array, bias: Array) -> Array:
 
 
 def lif_step(
-    cur: Array, volt: Array, spike: Array, syn: Array, c: NeuronConstants = NEURONS
+    cur: Array,
+    volt: Array,
+    spike: Array,
+    syn: Array,
+    c: NeuronConstants = NEURONS,
+    register: Callable[[Array], Array] | None = None,
 ) -> tuple[Array, Array, Array]:
     """One step of the current-based LIF neuron as published; ``syn`` = W x_t + b.
 
     c_t = 0.5 c_{t-1} + syn_t;  v_t = 0.75 v_{t-1} (1 - s_{t-1}) + c_t;  s_t = H(v_t - 0.5).
     Returns the new (current, voltage, spike); under autograd the spike has the rectangular surrogate
     gradient and the reset carries gradient to s_{t-1}, as published (the fused kernels write it out).
+    ``register`` (None: exact) rounds the current and the voltage as they are stored, before the
+    threshold sees the voltage: a chip's fixed-point state (:mod:`qcsane.deploy.quantize`).
     """
     cur = cur * c.current_decay + syn
+    if register is not None:
+        cur = register(cur)
     volt = volt * c.voltage_decay * (1.0 - spike) + cur
+    if register is not None:
+        volt = register(volt)
     return cur, volt, fire(volt, c.threshold, c.surrogate_window)

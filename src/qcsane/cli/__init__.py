@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import errno
 import os
+import re
 import signal
 import sys
 import traceback
@@ -12,7 +14,7 @@ import traceback
 from qcsane import __version__
 from qcsane.cli import attack, bench, energy, evaluate, export, reference, report, studies, sweep, train
 from qcsane.errors import QcsaneError, Terminated
-from qcsane.signals import exit_status
+from qcsane.signals import STOP_SIGNALS, exit_status
 
 DESCRIPTION = (
     "QC_SANE: soft actor-critic with an ensemble of population-coded spiking actors, quantile "
@@ -55,17 +57,42 @@ def _silence_stdout() -> None:
         pass
 
 
+def _in_flags(message: str, parser: argparse.ArgumentParser, command: str) -> str:
+    """A library error names keyword arguments (``resume=True``, ``episodes``); on the command line say the flags."""
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices.get(command)
+    if sub is None:
+        return message
+    flags = {s for a in sub._actions for s in a.option_strings}
+
+    def flag(match: re.Match[str]) -> str:
+        name = "--" + match.group(1).replace("_", "-")
+        return name if name in flags else match.group(0)
+
+    return re.sub(r"\b([a-z_]+)=True\b", flag, message)
+
+
+def _ignore_further_stops() -> None:
+    """Once a stop is handled, the process only exits: more Ctrl-C (a burst of them) would interrupt the
+    interpreter's exit handlers (torch's, multiprocessing's) and print "Exception ignored in atexit"."""
+    for signum in STOP_SIGNALS:
+        with contextlib.suppress(ValueError, OSError):  # not the main thread: nothing to install
+            signal.signal(signum, signal.SIG_IGN)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one subcommand. Bad input: one line on stderr, exit 2. A bug: its traceback, exit 1."""
     parser = build_parser()
     args = parser.parse_args(argv)
     args.argv = list(sys.argv[1:] if argv is None else argv)  # what commands.log records
     try:
-        return int(args.func(args) or 0)
+        status = int(args.func(args) or 0)
+        if status in (exit_status(signal.SIGINT), exit_status(signal.SIGTERM)) and argv is None:
+            _ignore_further_stops()
+        return status
     except QcsaneError as exc:
         if args.debug:
             traceback.print_exc()
-        print(f"qcsane {args.command}: error: {exc}", file=sys.stderr)
+        print(f"qcsane {args.command}: error: {_in_flags(str(exc), parser, args.command)}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # `qcsane info RUN | head`: the reader left; nothing to say, and nowhere to say it
         _silence_stdout()
@@ -82,6 +109,8 @@ def main(argv: list[str] | None = None) -> int:
         )
         return 2
     except KeyboardInterrupt as exc:  # Ctrl-C (130) or, for a sweep, SIGTERM (143), as a shell reports them
+        if argv is None:  # the process's own command line (a caller passing argv keeps its handlers)
+            _ignore_further_stops()
         print(f"qcsane {args.command}: interrupted", file=sys.stderr)
         return exit_status(exc.signum if isinstance(exc, Terminated) else signal.SIGINT)
     except Exception as exc:  # noqa: BLE001 - anything else is a bug: show where it happened

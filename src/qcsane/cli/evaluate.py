@@ -30,6 +30,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="also evaluate the model with its acting path quantised (qcsane.deploy.quantize) on the same "
         "episodes, and report the return it keeps",
     )
+    p.add_argument(
+        "--state-bits",
+        type=int,
+        help="with --quantize: also hold the LIF neurons' current and voltage in signed fixed point of this width",
+    )
+    p.add_argument(
+        "--state-frac", type=int, default=8, help="fractional bits of --state-bits (default 8: resolution 1/256)"
+    )
     p.add_argument("--json", action="store_true", help="also print one JSON object")
     add_runtime_flags(p, threads=False)
     p.set_defaults(func=cmd_evaluate)
@@ -71,15 +79,21 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         )
     summary = {"env": env_id, "selected": model.selected, "returns": returns.tolist()}
     summary |= {"mean": returns.mean(1).tolist(), "std": returns.std(1).tolist()}
+    if args.state_bits is not None and not args.quantize:
+        raise CLIError("--state-bits needs --quantize (the weights' format)")
     if args.quantize:
-        from qcsane.deploy.quantize import quantize_actor
+        from qcsane.deploy.quantize import quantize_actor, quantize_state
 
         scheme = quantize_actor(model, args.quantize)
+        label = args.quantize
+        if args.state_bits is not None:
+            scheme = {**scheme, **quantize_state(model, args.state_bits, args.state_frac)}
+            label += f" + state Q{args.state_bits - args.state_frac - 1}.{args.state_frac}"
         quantized, _ = evaluate_agents(model, env_id, args.episodes, args.seed)  # the same reset seeds
         for i in range(n):
             kept = quantized[i].mean() / returns[i].mean() if returns[i].mean() > 0 else float("nan")
             print(
-                f"agent {i}, {args.quantize}: return {quantized[i].mean():.2f} +- {quantized[i].std():.2f} "
+                f"agent {i}, {label}: return {quantized[i].mean():.2f} +- {quantized[i].std():.2f} "
                 f"on the same episodes; kept {100 * kept:.1f}% of the float32 return"
             )
         summary[args.quantize] = {"returns": quantized.tolist(), "mean": quantized.mean(1).tolist(), **scheme}

@@ -100,8 +100,10 @@ def cmd_train(args: argparse.Namespace) -> int:
         return exit_status(trainer.stop_signal or signal.SIGINT)
     if trainer.rows:
         last = trainer.rows[-1]
+        heldout = f"; held-out {last['eval_return_heldout']:.2f}" if "eval_return_heldout" in last else ""
         print(
-            f"done: step {last['step']}, selected agent {last['selected_agent']}, "
-            f"test return {last['eval_return_selected']:.2f} (best {trainer.best_return:.2f}); run directory {out}"
+            f"done: step {last['step']}, selected agent {last['selected_agent']}, test return "
+            f"{last['eval_return_selected']:.2f} (the published metric: the selected agent on its selection "
+            f"episodes; best {trainer.best_return:.2f}){heldout}; run directory {out}"
         )
     return 0

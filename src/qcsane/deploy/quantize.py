@@ -12,7 +12,10 @@ Scheme (:func:`quantize_actor`), per layer and per agent, symmetric (no zero poi
   layer (``snn.*``) and the population decoder; MLP actor: its trunk and mean head. The
   normaliser, the receptive fields and the encoder stay in float on the host (they are the
   host part of the NIR export too); the log-std network is not used by a deterministic action.
-  Neuron state stays in float32 (fixed-point state is not modelled).
+* optionally (:func:`quantize_state`) the LIF neurons' current and voltage held in signed fixed
+  point, ``bits`` wide with ``frac`` fractional bits, rounded to nearest and saturating, each time
+  they are stored (before the threshold sees the voltage): a chip's state registers. Otherwise
+  neuron state stays in float32.
 
 The model is changed in place (the float weights are gone from it: quantise a loaded copy).
 ``qcsane evaluate --quantize int8`` measures the return kept; ``qcsane export --quantize int8``
@@ -21,12 +24,16 @@ writes the quantised values (``W_q * scale``, exact in float32) with their scale
 
 from __future__ import annotations
 
+from dataclasses import dataclass, replace
 from typing import Any
 
+import numpy as np
 import torch
 
 from qcsane.errors import ModelError
 from qcsane.model import Model
+from qcsane.neurons import Array, NeuronConstants, State, lif_step
+from qcsane.nn.actors import SpikingActor
 
 FORMATS = {"int8": 8, "int4": 4}
 """The ``--quantize`` choices and their bit widths."""
@@ -79,3 +86,51 @@ def quantize_actor(model: Model, fmt: str = "int8") -> dict[str, Any]:
         "max_abs_weight_change": changes,
     }
     return model.quantization
+
+
+@dataclass(frozen=True)
+class FixedPointLIF(NeuronConstants):
+    """The published LIF whose current and voltage live in signed fixed point (``bits`` wide, ``frac`` fractional)."""
+
+    bits: int = 16
+    """Width of the current and voltage registers, sign included."""
+    frac: int = 8
+    """Fractional bits: the state's resolution is 2^-frac (the threshold 0.5 is exact from frac 1)."""
+
+    name = "lif-fixed-point"
+
+    def register(self, x: Array) -> Array:
+        """x rounded to the grid 2^-frac and saturated to the register's range."""
+        one = float(2**self.frac)
+        top = float(2 ** (self.bits - 1) - 1)
+        if isinstance(x, torch.Tensor):
+            return torch.clamp(torch.round(x * one), -top - 1, top) / one
+        return np.clip(np.round(x * one), -top - 1, top) / one
+
+    def step(self, state: State, syn: Array) -> tuple[State, Array]:
+        cur, volt, fired = lif_step(state[0], state[1], state[2], syn, self, self.register)
+        return (cur, volt, fired), fired
+
+
+def quantize_state(model: Model, bits: int, frac: int) -> dict[str, Any]:
+    """Hold the spiking actor's LIF state in fixed point from now on (in place); returns what it records."""
+    actor = model.actor
+    neurons = getattr(actor, "neurons", None)
+    if not isinstance(actor, SpikingActor) or not isinstance(neurons, NeuronConstants):
+        raise ModelError("fixed-point neuron state needs a spiking actor of the published LIF neurons")
+    if not 2 <= bits <= 32 or not 0 <= frac < bits:
+        raise ModelError(f"state bits must be in [2, 32] and its fractional bits in [0, bits), got {bits}, {frac}")
+    constants = ("current_decay", "voltage_decay", "threshold", "surrogate_window", "encoder_threshold")
+    fixed = replace(FixedPointLIF(bits=bits, frac=frac), **{k: getattr(neurons, k) for k in constants})
+    actor.neurons = fixed  # type: ignore[assignment]  # nn.Module.__setattr__ is typed for tensors
+    if model.acting is not None:
+        model.acting.rebuilt()  # the NumPy policies hold the neuron model they were made with
+    record = {
+        "state_bits": bits,
+        "state_frac": frac,
+        "state": f"current and voltage in signed fixed point Q{bits - frac - 1}.{frac} ({bits} bits): rounded to "
+        f"nearest on the grid 2^-{frac} and saturated to [-{2 ** (bits - frac - 1)}, {2 ** (bits - frac - 1)} - "
+        f"2^-{frac}] each time they are stored, before the threshold sees the voltage",
+    }
+    model.quantization = {**(model.quantization or {}), **record}
+    return record

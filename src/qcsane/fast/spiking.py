@@ -13,6 +13,8 @@ are [n, T, B, N].
 
 from __future__ import annotations
 
+from typing import TypeGuard
+
 import torch
 from torch import Tensor
 
@@ -260,16 +262,6 @@ def autograd_mean_path(
     return _mean32(x, 1), torch.stack(rates)
 
 
-def mean_path(
-    obs: Tensor,
-    mean: Tensor,
-    std: Tensor,
-    layers: list[tuple[Tensor, Tensor]],
-    spike_ts: int,
-    neuron: Neuron,
-    mode: Mode = EAGER,
-) -> tuple[Tensor, Tensor]:
-    """The spiking mean path: the fused one where the neuron model has it, else plain autograd (one switch)."""
-    if neuron.fast and isinstance(neuron, NeuronConstants):
-        return layerwise_mean_path(obs, mean, std, layers, spike_ts, neuron, mode)
-    return autograd_mean_path(obs, mean, std, layers, spike_ts, neuron, mode)
+def fused(neuron: Neuron) -> TypeGuard[NeuronConstants]:
+    """Whether the fused kernels compute ``neuron`` (the published LIF); any other model runs on autograd."""
+    return neuron.fast and isinstance(neuron, NeuronConstants)

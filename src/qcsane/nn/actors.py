@@ -15,7 +15,7 @@ from torch import Tensor, nn
 
 from qcsane.fast.mode import Executes
 from qcsane.fast.numpy_policy import MLPArrays, NumpyPolicy, SpikingArrays
-from qcsane.fast.spiking import mean_path
+from qcsane.fast.spiking import autograd_mean_path, fused, layerwise_mean_path
 from qcsane.functional import squashed_gaussian
 from qcsane.neurons import NEURONS, Neuron, population_decode
 from qcsane.nn.stacked import Layout, Member, Stacked, StackedLinear, StackedMLP, pick
@@ -98,6 +98,8 @@ class SpikingActor(Actor):
     neuron model of the hidden and output populations (:mod:`qcsane.neurons`).
     """
 
+    neurons: Neuron
+
     def __init__(
         self,
         members: int,
@@ -143,7 +145,11 @@ class SpikingActor(Actor):
         """Firing rates [members, B, act_dim * pop] of the output population."""
         layers = [(pick(layer.weight, member), pick(layer.bias, member)) for layer in self.snn_layers]
         mean, std = self._receptive_fields(member)
-        out, layer_rates = mean_path(obs, mean, std, layers, self.spike_ts, self.neurons, self.mode.active())
+        c, mode = self.neurons, self.mode.active()
+        if fused(c):  # the one switch between the fused LIF and any neuron model on autograd
+            out, layer_rates = layerwise_mean_path(obs, mean, std, layers, self.spike_ts, c, mode)
+        else:
+            out, layer_rates = autograd_mean_path(obs, mean, std, layers, self.spike_ts, c, mode)
         self.last_firing_rates = list(layer_rates.unbind(0))
         return out
 

@@ -60,7 +60,7 @@ def embed(states: np.ndarray, method: str = "tsne", seed: int = 0) -> np.ndarray
     try:
         from sklearn.manifold import TSNE
     except ImportError as exc:
-        raise StudyError('t-SNE needs scikit-learn: pip install "qcsane[analysis]" (or use --method pca)') from exc
+        raise StudyError('t-SNE needs scikit-learn: pip install "qcsane[analysis]" (or choose the method pca)') from exc
     return TSNE(n_components=2, init="pca", perplexity=min(30.0, len(x) / 4), random_state=seed).fit_transform(x)
 
 

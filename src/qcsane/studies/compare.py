@@ -45,8 +45,8 @@ def compare(
         cleans.append(clean)
         panels.append((f"{name}, clean {clean:.0f}", *heatmap_matrix(summ, sigmas, sel)))
     title = f"{env_id}: selected agent of each run (clean and noisy episodes on held-out reset seeds)"
-    label = f"mean return over {params['seeds']} seeds x {params['episodes']} episodes per cell"
-    heatmaps(panels, sigmas, out / "compare_heatmap.png", label, noise_space=params["noise_space"], title=title)
+    title += f"; {params['seeds']} seeds x {params['episodes']} episodes per cell"
+    heatmaps(panels, sigmas, out / "compare_heatmap.png", noise_space=params["noise_space"], title=title)
     rows: list[list[Any]] = [["clean", *(f"{c:.1f}" for c in cleans), "—"]]
     for i, d in enumerate(panels[0][1]):
         noisy = [float(p[2][i].mean()) for p in panels]

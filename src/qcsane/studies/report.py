@@ -205,9 +205,8 @@ def robustness_section(runs: list[Run], out: Path) -> str:
             continue
         name = f"robustness_{_slug(env)}.png"
         per_cell = sorted({str(row[-1]) for row in rows})  # each run's seeds x episodes
-        label = f"mean over runs (n per panel) of {' or '.join(per_cell)} episodes per cell"
-        title = f"{env}: selected agents, mean over seeds"
-        heatmaps(panels, sigmas, out / name, label, noise_space=noise_space, title=title)
+        title = f"{env}: selected agents, mean over seeds (n per panel) of {' or '.join(per_cell)} episodes per cell"
+        heatmaps(panels, sigmas, out / name, noise_space=noise_space, title=title)
         header = [
             "variant",
             "seeds",

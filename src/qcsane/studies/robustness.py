@@ -316,8 +316,8 @@ def _run_locked(
         for m in members
     ]
     title = f"{model.env_id}: return with Gaussian noise on one state dimension"
-    label = f"mean return over {params['seeds']} seeds x {params['episodes']} episodes per cell"
-    heatmaps(panels, sigmas, out / "robustness_heatmap.png", label, noise_space=params["noise_space"], title=title)
+    title += f" ({params['seeds']} seeds x {params['episodes']} episodes per cell)"
+    heatmaps(panels, sigmas, out / "robustness_heatmap.png", noise_space=params["noise_space"], title=title)
     table = "".join(
         f"### agent {m}\n\n" * (len(members) > 1) + robustness_table(summary, sigmas, m) + "\n" for m in members
     )

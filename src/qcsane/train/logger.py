@@ -166,7 +166,8 @@ class RunLogger:
             self._check()
             writer.flush()
         returns = " ".join(f"{row[k]:.1f}" for k in row if k.startswith("eval_return_agent"))
-        info = f"returns [{returns}] selected {row['selected_agent']}"
+        heldout = f", held-out {row['eval_return_heldout']:.1f}" if "eval_return_heldout" in row else ""
+        info = f"test returns per agent [{returns}] (selection episodes), selected {row['selected_agent']}{heldout}"
         if self._progress is not None:
             self._progress.update(self._task, completed=row["step"], fps=f"{row['fps']:.0f}", info=info)
             self._progress.console.print(f"epoch {row['epoch']} step {row['step']}: {info}")

@@ -82,8 +82,7 @@ class Trainer:
         if self.run_dir is not None and _has_files(self.run_dir, keep) and not resume:
             if not overwrite:
                 raise TrainingError(
-                    f"run directory {self.run_dir} exists; continue it (--resume, resume=True) "
-                    "or replace it (--overwrite, overwrite=True)"
+                    f"run directory {self.run_dir} exists; continue it (resume=True) or replace it (overwrite=True)"
                 )
             if not (self.run_dir / CONFIG).exists():
                 raise TrainingError(f"{self.run_dir} is not empty and not a run directory; refusing to delete it")
