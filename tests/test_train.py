@@ -273,3 +273,18 @@ def test_a_checkpoint_from_before_the_state_record_still_resumes() -> None:
         {"x": 1},
     )
     assert len(state.episode_actions) == 5 and state.best_return == 7.0
+
+
+def test_the_line_at_the_end_of_the_warm_up_gives_no_time_left_from_its_rate(capsys, monkeypatch) -> None:
+    """The quickstart printed "5591 steps/s, about 0.0 min left" at step 1000: the warm-up's rate, not the run's."""
+    from qcsane.train.logger import RunLogger
+
+    monkeypatch.setattr("sys.stdout.isatty", lambda: False)
+    logger = RunLogger(None, progress=True, tensorboard=False)
+    logger.start(total=10_000, step=0, warmup=1_000)
+    for step in (500, 1_000, 1_500):
+        logger.advance(step)
+    lines = capsys.readouterr().out.splitlines()
+    assert [line.split(", ")[-1] for line in lines[:2]] == ["random warm-up: the time left is known after it"] * 2
+    assert lines[2].startswith("train: step 1500/10000") and "min left" in lines[2]
+

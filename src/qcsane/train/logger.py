@@ -119,7 +119,7 @@ class RunLogger:
             # so an interval of the warm-up says nothing of the time left
             # (a compile inside the interval is not a rate either: its seconds are left out)
             rate = (step - p["s0"]) / max(now - p["t0"] - p.pop("excluded", 0.0), 1e-9)
-            warm = step < p["warmup"]  # the interval that reaches the end of the warm-up is not one of it
+            warm = step <= p["warmup"]  # an interval ending where the warm-up ends was all warm-up: no rate of the rest
             p["t0"], p["s0"] = now, step
             left = (p["total"] - step) / max(rate, 1e-9)
             if step >= p["total"]:
