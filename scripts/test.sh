@@ -6,4 +6,4 @@ bash scripts/setup.sh
 .venv/bin/ruff check src tests experiments
 .venv/bin/ruff format --check src tests experiments
 .venv/bin/mypy
-MUJOCO_GL=${MUJOCO_GL:-egl} .venv/bin/python -m pytest tests "$@"
+MUJOCO_GL=${MUJOCO_GL:-egl} .venv/bin/python -m pytest tests --durations=15 "$@"

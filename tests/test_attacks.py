@@ -347,3 +347,25 @@ def test_a_shift_rerun_computes_only_the_missing_cells(tmp_path, capsys, tiny_ag
     assert computed == [("action_noise", 0.2)] and second[:2] == first
     assert main([*base, "--seed", "1", "--mass", "0.5"]) == 0  # other reset seeds: every cell again
     assert computed[1:] == [("action_noise", 0.0), ("mass", 0.5)]
+
+
+@pytest.mark.parametrize("method", ["random", "mad", "critic", "rs", "spsa"])
+def test_a_batch_of_episodes_is_attacked_as_each_episode_alone(tiny_agent, method) -> None:
+    """Episodes attacked together (one batched pass per step) get what each would get alone: row i draws
+    from episode i's stream; the batch is only faster."""
+    import torch
+
+    agent = tiny_agent(max_ep_len=30)
+    agent.to(torch.float64)
+    policy, critic = agent.differentiable(agent.selected)
+    z = np.random.default_rng(1).normal(size=(5, agent.spec.obs_dim))
+    settings = AttackSettings(steps=4, samples=6, restarts=2)
+    batched = perturb(method, z, 0.2, policy, critic, settings, [np.random.default_rng(100 + i) for i in range(5)])
+    alone = [
+        perturb(method, z[i : i + 1], 0.2, policy, critic, settings, np.random.default_rng(100 + i))[0]
+        for i in range(5)
+    ]
+    np.testing.assert_allclose(batched, np.stack(alone), rtol=0, atol=1e-12)
+    assert np.abs(batched - z).max() <= 0.2 + 1e-12 and not np.allclose(batched, z)
+    with pytest.raises(StudyError, match="one generator per row"):
+        perturb(method, z, 0.2, policy, critic, settings, [np.random.default_rng(0)] * 2)

@@ -208,3 +208,14 @@ def test_compare_keeps_most_is_the_share_of_the_clean_return(tmp_path) -> None:
     assert "| clean | 100.0 | 1000.0 | — |" in table
     assert "| 0 | 90.0 (90%) | 500.0 (50%) | small |" in table
     assert rb.kept([90.0], [100.0]) == pytest.approx(0.9) and np.isnan(rb.kept([1.0], [-5.0]))
+
+
+def test_dims_are_given_as_sigmas_are_or_as_one_comma_list() -> None:
+    from qcsane.cli import build_parser
+    from qcsane.cli.studies import params_from_args
+
+    parser = build_parser()
+    for given in (["0", "3"], ["0,3"]):
+        args = parser.parse_args(["robustness", "runs/x", "--dims", *given])
+        assert params_from_args(args)["dims"] == "0,3"
+    assert params_from_args(parser.parse_args(["robustness", "runs/x"]))["dims"] == "all"

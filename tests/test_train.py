@@ -287,4 +287,3 @@ def test_the_line_at_the_end_of_the_warm_up_gives_no_time_left_from_its_rate(cap
     lines = capsys.readouterr().out.splitlines()
     assert [line.split(", ")[-1] for line in lines[:2]] == ["random warm-up: the time left is known after it"] * 2
     assert lines[2].startswith("train: step 1500/10000") and "min left" in lines[2]
-

@@ -108,10 +108,7 @@ def run_episodes(
             idx = [int(i) for i in np.flatnonzero(active)]
             z = model.normalizer.normalize(obs[idx])
             if post_norm:  # corruptions of the network input, after the normaliser
-                for row, j in enumerate(idx):
-                    corruption = episodes[j].corruption
-                    if j in post_norm and corruption is not None:
-                        z[row] = corruption(z[row], rngs[j])
+                _corrupt(z, idx, episodes, rngs, post_norm)
             actions = _batched_actions(model, z, agents[idx], n_agents)
             for row, (a, j) in enumerate(zip(actions, idx)):
                 a = _actuate(a, episodes[j], rngs[j], model)
@@ -130,6 +127,25 @@ def run_episodes(
             for e in envs:
                 e.close()
     return returns, lengths
+
+
+def _corrupt(
+    z: np.ndarray, idx: list[int], episodes: Sequence[Episode], rngs: list[np.random.Generator], post_norm: set[int]
+) -> None:
+    """Corrupt the rows of z in place (row r is episode idx[r]); the episodes that share a corruption with a
+    ``batch(rows, rngs)`` method (an attack) are corrupted together in one call, each with its own stream."""
+    shared: dict[int, list[int]] = {}
+    for row, j in enumerate(idx):
+        corruption = episodes[j].corruption
+        if j not in post_norm or corruption is None:
+            continue
+        if hasattr(corruption, "batch"):
+            shared.setdefault(id(corruption), []).append(row)
+        else:
+            z[row] = corruption(z[row], rngs[j])
+    for rows in shared.values():
+        corruption = episodes[idx[rows[0]]].corruption
+        z[rows] = corruption.batch(z[rows], [rngs[idx[r]] for r in rows])  # type: ignore[union-attr]
 
 
 def _observe(raw: np.ndarray, ep: Episode, rng: np.random.Generator) -> np.ndarray:

@@ -141,7 +141,9 @@ def cmd_attack(args: argparse.Namespace) -> int:
         print(json.dumps(result))
         return 0
     rows = result["cells"]
-    head = f"{subject.model.env_id}, agent {subject.agent}, {params['episodes']} episodes per cell"
+    from qcsane.studies.tables import count
+
+    head = f"{subject.model.env_id}, agent {subject.agent}, {count(params['episodes'], 'episode')} per cell"
     print(f"{head}; eps in normalised units (l_inf)")
     print(f"  {'method':<16} {'eps':>7} {'return':>9} {'kept':>6} {'max |delta|':>11} {'changed':>8} {'no grad':>8}")
     for r in rows:
@@ -188,7 +190,9 @@ def cmd_shift(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(result))
         return 0
-    print(f"{subject.model.env_id}, agent {subject.agent}, {args.episodes} episodes per cell")
+    from qcsane.studies.tables import count
+
+    print(f"{subject.model.env_id}, agent {subject.agent}, {count(args.episodes, 'episode')} per cell")
     for r in result["cells"]:
         print(f"  {shift_label(r['shift'], r['factor']):<22} return {r['mean_return']:>9.1f}  kept {r['kept']:.2f}")
     print(f"wrote {subject.out / 'shift.json'} and {subject.out / 'shift.png'}")

@@ -86,9 +86,9 @@ def cmd_energy(args: argparse.Namespace) -> int:
             f"same-size MLP actor {t['energy_mlp_pj'] / 1e3:.1f} nJ ({x['mlp']:.2f}x; {x['mlp_with_neurons']:.2f}x)"
         )
         print(f"  headline: {t['headline']}")
-    written = "energy.json, energy_firing_rates.png" + (f" and {args.raster}" if args.raster else "")
+    raster = f", the raster to {args.raster}" if args.raster else ""
     print(
         f"constants: {args.e_ac} pJ per accumulate, {args.e_mac} pJ per MAC, {args.e_read} pJ per weight read; "
-        f"wrote {written} to {out}"
+        f"wrote energy.json and energy_firing_rates.png to {out}{raster}"
     )
     return 0

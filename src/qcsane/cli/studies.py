@@ -18,7 +18,12 @@ def add_grid_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--episodes", type=int, default=GRID["episodes"], help="episodes per seed and cell (default %(default)s)"
     )
-    g.add_argument("--dims", default=GRID["dims"], help="'all' or a comma list such as 0,3,5 (default %(default)s)")
+    g.add_argument(
+        "--dims",
+        nargs="+",
+        default=[GRID["dims"]],
+        help=f"'all' or state dimensions, as 0 3 5 or 0,3,5 (default {GRID['dims']})",
+    )
     g.add_argument(
         "--noise-space",
         choices=["raw", "normalized"],
@@ -37,7 +42,7 @@ def params_from_args(args: argparse.Namespace) -> dict[str, Any]:
         sigmas=args.sigmas,
         seeds=args.seeds,
         episodes=args.episodes,
-        dims=args.dims,
+        dims=",".join(args.dims),
         noise_space=args.noise_space,
         agent=args.agent,
         model=args.model,

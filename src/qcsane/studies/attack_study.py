@@ -39,6 +39,7 @@ from qcsane.studies.attacks import (
 from qcsane.studies.defaults import STANDARD_EPS
 from qcsane.studies.robust_sarsa import SarsaSettings
 from qcsane.studies.subject import Subject
+from qcsane.studies.tables import count
 
 
 def standard_eps(env_id: str) -> float:
@@ -199,7 +200,7 @@ def run_attack(subject: Subject, params: dict[str, Any]) -> dict:
     rows = attack_grid(model, model.env_id, methods, eps, episodes, seed, agent, settings, done, save, scan)
     result = {**head, "cells": rows, "strongest": strongest(rows), "masking": masking(rows)}
     atomic_write_json(path, result)
-    title = f"{model.env_id}, agent {agent}: attacks (l_inf, normalised units), {episodes} episodes per point"
-    ylabel = f"mean return (+- std over {episodes} episodes)"
+    title = f"{model.env_id}, agent {agent}: attacks (l_inf, normalised units), {count(episodes, 'episode')} per point"
+    ylabel = f"mean return (+- std over {count(episodes, 'episode')})"
     return_lines(rows, "method", "eps", "eps (normalised units)", title, subject.out / "attack.png", ylabel)
     return result

@@ -37,7 +37,7 @@ gradient attacks, the share where every gradient was exactly zero (the study's m
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -112,6 +112,28 @@ def make_objective(name: str, policy: Policy, critic: Critic | None, z: Tensor) 
     return lambda zt: -critic(z, policy(zt))  # critic and sarsa: the same objective, two value functions
 
 
+class RowNoise:
+    """Random draws for a batch of states, row i from generator i: a batch of episodes attacked together
+    draws for each episode what it would draw attacked alone (one generator per row)."""
+
+    def __init__(self, gens: Sequence[torch.Generator]) -> None:
+        self.gens = list(gens)
+
+    def uniform(self, z: Tensor) -> Tensor:
+        """Uniform in [-1, 1), shaped like z [B, obs]."""
+        rows = [torch.rand(z.shape[1:], generator=g, dtype=z.dtype) for g in self.gens]
+        return torch.stack(rows) * 2 - 1
+
+    def signs(self, z: Tensor) -> Tensor:
+        """Rademacher +-1, shaped like z."""
+        rows = [torch.randint(0, 2, z.shape[1:], generator=g, dtype=torch.int64) for g in self.gens]
+        return torch.stack(rows).to(z.dtype) * 2 - 1
+
+    def permutations(self, n: int) -> Tensor:
+        """One random order of 0..n-1 per row, [B, n]."""
+        return torch.stack([torch.randperm(n, generator=g) for g in self.gens])
+
+
 def project(delta: Tensor, eps: float) -> Tensor:
     return delta.clamp(-eps, eps)
 
@@ -122,7 +144,7 @@ def pgd(
     eps: float,
     steps: int,
     grad: Callable[[Tensor], Tensor],
-    gen: torch.Generator,
+    noise: RowNoise,
     restarts: int = 1,
     stats: dict[str, float] | None = None,
 ) -> Tensor:
@@ -137,7 +159,7 @@ def pgd(
         best, best_value = torch.zeros_like(z), objective(z)
     signal = torch.zeros(z.shape[0], dtype=torch.bool)
     for _ in range(restarts):
-        delta = eps * (torch.rand(z.shape, generator=gen, dtype=z.dtype) * 2 - 1)
+        delta = eps * noise.uniform(z)
         for _ in range(steps):
             g = grad(delta)
             signal |= (g != 0).any(-1)
@@ -161,7 +183,7 @@ def autograd(objective: Objective, z: Tensor) -> Callable[[Tensor], Tensor]:
     return grad
 
 
-def spsa_grad(objective: Objective, z: Tensor, eps: float, samples: int, gen: torch.Generator) -> Callable:
+def spsa_grad(objective: Objective, z: Tensor, eps: float, samples: int, noise: RowNoise) -> Callable:
     """SPSA's estimate of the objective's gradient at delta: Rademacher probes of size eps / 4."""
     c = eps / 4
 
@@ -169,7 +191,7 @@ def spsa_grad(objective: Objective, z: Tensor, eps: float, samples: int, gen: to
         est = torch.zeros_like(delta)
         with torch.no_grad():
             for _ in range(samples):
-                probe = torch.randint(0, 2, delta.shape, generator=gen, dtype=torch.int64).to(delta.dtype) * 2 - 1
+                probe = noise.signs(delta)
                 up, down = objective(z + delta + c * probe), objective(z + delta - c * probe)
                 est += ((up - down) / (2 * c))[:, None] * probe
         return est / samples
@@ -177,19 +199,20 @@ def spsa_grad(objective: Objective, z: Tensor, eps: float, samples: int, gen: to
     return grad
 
 
-def random_search(objective: Objective, z: Tensor, eps: float, samples: int, gen: torch.Generator) -> Tensor:
+def random_search(objective: Objective, z: Tensor, eps: float, samples: int, noise: RowNoise) -> Tensor:
     """The best of ``samples`` candidates without a gradient: first random vertices eps * sign(u) of the ball,
     then, from the best so far, one coordinate at a time flipped (kept where it raises the objective)."""
     with torch.no_grad():
         best, best_value = torch.zeros_like(z), objective(z)
-        half, order = (samples + 1) // 2, torch.randperm(z.shape[1], generator=gen)
+        half, order = (samples + 1) // 2, noise.permutations(z.shape[1])  # each row its own order
+        rows = torch.arange(z.shape[0])
         for k in range(samples):
             if k < half:
-                delta = eps * (torch.rand(z.shape, generator=gen, dtype=z.dtype) * 2 - 1).sign()
+                delta = eps * noise.uniform(z).sign()
             else:  # flip one coordinate of the best vertex, the coordinates in a random order
                 delta = best.clone()
-                dim = order[(k - half) % z.shape[1]]
-                delta[:, dim] = torch.where(delta[:, dim] == 0, eps, -delta[:, dim])
+                dim = order[:, (k - half) % z.shape[1]]
+                delta[rows, dim] = torch.where(delta[rows, dim] == 0, eps, -delta[rows, dim])
             value = objective(z + delta)
             better = value > best_value
             best[better], best_value = delta[better], torch.where(better, value, best_value)
@@ -203,13 +226,14 @@ def perturb(
     policy: Policy,
     critic: Critic | None,
     settings: AttackSettings,
-    rng: np.random.Generator,
+    rng: np.random.Generator | Sequence[np.random.Generator],
     stats: dict[str, float] | None = None,
 ) -> np.ndarray:
     """The attacked network input z~ for normalised observations z [B, obs] (eps = 0: z itself).
 
-    ``stats`` (optional) accumulates ``states``, ``changed`` (rows whose deterministic action the
-    attack changed) and, for the gradient attacks, ``zero_gradient`` (see :func:`pgd`).
+    ``rng``: one generator per row (a batch of episodes, each its own stream: each row is attacked as it
+    would be alone) or one for all. ``stats`` (optional) accumulates ``states``, ``changed`` (rows whose
+    deterministic action the attack changed) and, for the gradient attacks, ``zero_gradient`` (see :func:`pgd`).
     """
     base = method_of(method)
     if base not in METHODS:
@@ -219,19 +243,27 @@ def perturb(
     if eps == 0:
         return z
     x = torch.as_tensor(np.asarray(z, dtype=np.float64))  # the ball in float64; the networks cast to theirs
-    gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
+    rngs = [rng] * len(x) if isinstance(rng, np.random.Generator) else list(rng)
+    if len(rngs) != len(x):
+        raise StudyError(f"perturb: one generator per row, got {len(rngs)} for {len(x)} rows")
+    if isinstance(rng, np.random.Generator):  # one stream for the batch: one seed, the rows' generators from it
+        seed = int(rng.integers(2**62))
+        noise = RowNoise([torch.Generator().manual_seed(seed + i) for i in range(len(x))])
+    else:
+        noise = RowNoise([torch.Generator().manual_seed(int(r.integers(2**62))) for r in rngs])
     if base == "random":
-        delta = eps * (torch.rand(x.shape, generator=gen, dtype=x.dtype) * 2 - 1)
+        delta = eps * noise.uniform(x)
     else:
         name = objective_of(method, settings)
         assert name is not None
         objective = make_objective(name, policy, critic, x)
         if base == "rs":
-            delta = random_search(objective, x, eps, settings.samples, gen)
+            delta = random_search(objective, x, eps, settings.samples, noise)
         elif base == "spsa":
-            delta = pgd(objective, x, eps, settings.steps, spsa_grad(objective, x, eps, settings.samples, gen), gen)
+            estimate = spsa_grad(objective, x, eps, settings.samples, noise)
+            delta = pgd(objective, x, eps, settings.steps, estimate, noise)
         else:
-            delta = pgd(objective, x, eps, settings.steps, autograd(objective, x), gen, settings.restarts, stats)
+            delta = pgd(objective, x, eps, settings.steps, autograd(objective, x), noise, settings.restarts, stats)
     if stats is not None:
         with torch.no_grad():
             moved = (policy(x + delta) - policy(x)).abs().amax(-1) > 0
@@ -249,7 +281,12 @@ class Attacker:
         self.stats: dict[str, float] = {}
 
     def __call__(self, z: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        attacked = perturb(self.method, z[None], self.eps, self.policy, self.critic, self.settings, rng, self.stats)[0]
+        return self.batch(z[None], [rng])[0]
+
+    def batch(self, z: np.ndarray, rngs: Sequence[np.random.Generator]) -> np.ndarray:
+        """Rows z [k, obs] of k episodes at one step, row i with episode i's stream: one batched attack
+        (the networks' passes are bound by overhead at batch one: 17x cheaper per state for 20 episodes)."""
+        attacked = perturb(self.method, z, self.eps, self.policy, self.critic, self.settings, rngs, self.stats)
         self.largest = max(self.largest, float(np.abs(attacked.astype(np.float64) - z).max()))
         return attacked
 

@@ -12,7 +12,7 @@ from qcsane.files import atomic_write_bytes
 from qcsane.studies.plots import heatmaps
 from qcsane.studies.robustness import CLEAN, cached_or_run, heatmap_matrix, kept
 from qcsane.studies.sensitivity import run_configs
-from qcsane.studies.tables import markdown_table
+from qcsane.studies.tables import count, markdown_table
 
 
 def compare(
@@ -45,7 +45,7 @@ def compare(
         cleans.append(clean)
         panels.append((f"{name}, clean {clean:.0f}", *heatmap_matrix(summ, sigmas, sel)))
     title = f"{env_id}: selected agent of each run (clean and noisy episodes on held-out reset seeds)"
-    title += f"; {params['seeds']} seeds x {params['episodes']} episodes per cell"
+    title += f"; {count(params['seeds'], 'seed')} x {count(params['episodes'], 'episode')} per cell"
     heatmaps(panels, sigmas, out / "compare_heatmap.png", noise_space=params["noise_space"], title=title)
     rows: list[list[Any]] = [["clean", *(f"{c:.1f}" for c in cleans), "—"]]
     for i, d in enumerate(panels[0][1]):

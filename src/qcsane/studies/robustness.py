@@ -44,7 +44,7 @@ from qcsane.model import Model
 from qcsane.seeds import SeedStream, derive_seed
 from qcsane.studies import defaults
 from qcsane.studies.plots import heatmaps
-from qcsane.studies.tables import markdown_table, mean_std
+from qcsane.studies.tables import count, markdown_table, mean_std
 
 CLEAN = -1  # the "dimension" of the clean baseline rows
 
@@ -316,7 +316,7 @@ def _run_locked(
         for m in members
     ]
     title = f"{model.env_id}: return with Gaussian noise on one state dimension"
-    title += f" ({params['seeds']} seeds x {params['episodes']} episodes per cell)"
+    title += f" ({count(params['seeds'], 'seed')} x {count(params['episodes'], 'episode')} per cell)"
     heatmaps(panels, sigmas, out / "robustness_heatmap.png", noise_space=params["noise_space"], title=title)
     table = "".join(
         f"### agent {m}\n\n" * (len(members) > 1) + robustness_table(summary, sigmas, m) + "\n" for m in members

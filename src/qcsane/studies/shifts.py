@@ -29,6 +29,7 @@ from qcsane.model import Model
 from qcsane.seeds import SeedStream, derive_seed
 from qcsane.studies.defaults import ACTION_NOISE, KINDS, SHIFTS
 from qcsane.studies.subject import Subject
+from qcsane.studies.tables import count
 
 
 def mujoco_model(env: gym.Env, env_id: str = "") -> Any:
@@ -183,13 +184,13 @@ def run_shift(subject: Subject, params: dict[str, Any]) -> dict:
     rows = shift_grid(model, model.env_id, shifts, episodes, seed, agent, done, save)
     result["cells"] = rows
     atomic_write_json(path, result)
-    title = f"{model.env_id}, agent {agent}: dynamics shifts, {episodes} episodes per point"
+    title = f"{model.env_id}, agent {agent}: dynamics shifts, {count(episodes, 'episode')} per point"
     fields = [name for name in shifts if name in SHIFTS]
     xlabel = "; ".join(
         ([f"{', '.join(fields)}: factor x nominal"] if fields else [])
         + (["action noise: std / action bound"] if ACTION_NOISE in shifts else [])
     )
     neutral = {name: (0.0 if name == ACTION_NOISE else 1.0) for name in shifts}
-    ylabel = f"mean return (+- std over {episodes} episodes)"
+    ylabel = f"mean return (+- std over {count(episodes, 'episode')})"
     return_lines(rows, "shift", "factor", xlabel, title, subject.out / "shift.png", ylabel, neutral)
     return result

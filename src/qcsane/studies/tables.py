@@ -23,3 +23,8 @@ def latex_table(header: Sequence[Any], rows: Sequence[Sequence[Any]]) -> str:
     lines = ["\\begin{tabular}{l" + "c" * (len(header) - 1) + "}", "\\hline", " & ".join(map(str, header)) + " \\\\"]
     lines += ["\\hline"] + [" & ".join(map(str, row)) + " \\\\" for row in rows] + ["\\hline", "\\end{tabular}"]
     return "\n".join(lines) + "\n"
+
+
+def count(n: int, noun: str) -> str:
+    """``n`` and the noun, singular for one: "1 episode", "20 episodes"."""
+    return f"{n} {noun}" + ("" if n == 1 else "s")
