@@ -144,7 +144,8 @@ def cmd_attack(args: argparse.Namespace) -> int:
     from qcsane.studies.tables import count
 
     head = f"{subject.model.env_id}, agent {subject.agent}, {count(params['episodes'], 'episode')} per cell"
-    print(f"{head}; eps in normalised units (l_inf)")
+    print(f"{head} on the reset seeds of `qcsane evaluate --seed {params['seed']}` (the clean row is its return)")
+    print("  eps in normalised units (l_inf)")
     print(f"  {'method':<16} {'eps':>7} {'return':>9} {'kept':>6} {'max |delta|':>11} {'changed':>8} {'no grad':>8}")
     for r in rows:
         share = lambda v: "—" if v is None else f"{100 * v:.0f}%"  # noqa: E731
@@ -192,7 +193,10 @@ def cmd_shift(args: argparse.Namespace) -> int:
         return 0
     from qcsane.studies.tables import count
 
-    print(f"{subject.model.env_id}, agent {subject.agent}, {count(args.episodes, 'episode')} per cell")
+    print(
+        f"{subject.model.env_id}, agent {subject.agent}, {count(args.episodes, 'episode')} per cell on the reset "
+        f"seeds of `qcsane evaluate --seed {args.seed}` (the clean row is its return)"
+    )
     for r in result["cells"]:
         print(f"  {shift_label(r['shift'], r['factor']):<22} return {r['mean_return']:>9.1f}  kept {r['kept']:.2f}")
     print(f"wrote {subject.out / 'shift.json'} and {subject.out / 'shift.png'}")

@@ -84,7 +84,8 @@ def cmd_robustness(args: argparse.Namespace) -> int:
     print(
         f"{meta['episodes']} episodes, {meta['steps']} steps in {meta['seconds']:.1f} s; "
         "wrote robustness.csv, robustness_summary.csv, robustness_heatmap.png, robustness_table.md and "
-        f"robustness.json (settings and summary) to {result['out']}"
+        f"robustness.json (settings and summary) to {result['out']}; its clean and noisy episodes use the grid's "
+        "own reset seeds (--seeds x --episodes), not those of evaluate, attack and shift: its clean return differs"
     )
     return 0
 
