@@ -337,7 +337,10 @@ def test_version_and_help_answer_without_importing_torch() -> None:
 BURST = r"""
 import argparse, atexit, os, signal, sys, time
 import qcsane.cli as cli
-atexit.register(lambda: time.sleep(4.0))  # an exit handler that takes a while (torch's, multiprocessing's)
+def slow_exit():  # an exit handler that takes a while (torch's, multiprocessing's); it says when it starts
+    print("exiting", flush=True)
+    time.sleep(4.0)
+atexit.register(slow_exit)
 def interrupted(args):
     os.kill(os.getpid(), signal.SIGINT)
     time.sleep(5)
@@ -360,8 +363,8 @@ def test_a_burst_of_ctrl_c_while_exiting_prints_nothing_more() -> None:
     import sys
     import time
 
-    proc = subprocess.Popen([sys.executable, "-c", BURST], stderr=subprocess.PIPE, text=True)
-    time.sleep(2.5)  # interrupted, now in its exit handlers
+    proc = subprocess.Popen([sys.executable, "-c", BURST], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert proc.stdout is not None and proc.stdout.readline().strip() == "exiting"  # interrupted, now exiting
     for _ in range(5):
         proc.send_signal(signal.SIGINT)
         time.sleep(0.1)
