@@ -337,6 +337,8 @@ def test_version_and_help_answer_without_importing_torch() -> None:
 BURST = r"""
 import argparse, atexit, os, signal, sys, time
 import qcsane.cli as cli
+# as from a terminal: a shell starts background jobs with SIGINT ignored, and Python then installs no handler
+signal.signal(signal.SIGINT, signal.default_int_handler)
 def slow_exit():  # an exit handler that takes a while (torch's, multiprocessing's); it says when it starts
     print("exiting", flush=True)
     time.sleep(4.0)
