@@ -92,28 +92,28 @@ def test_an_edited_config_is_refused_on_resume_and_by_sweep_status(tmp_path, cap
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("damage", ["empty checkpoint.json", "empty config.json"])
-def test_one_bad_trial_is_failed_with_its_reason_and_the_rest_of_the_sweep_runs(tmp_path, capsys, tiny_spec, damage):
+def test_one_bad_trial_is_failed_with_its_reason_and_the_rest_of_the_sweep_runs(tmp_path, capsys, tiny_spec):
     from qcsane.sweep.spec import load_spec
 
     tiny_spec(tmp_path, grid={"variant": ["sac"], "seed": [0, 1, 2]})
     path = tmp_path / "sweep.yaml"
     spec = load_spec(path)
-    first, *rest = spec.trials()
+    *damaged, redo = spec.trials()
     assert main(["sweep", str(path), "--workers", "1"]) == 0
     import shutil
 
-    for t in rest:  # two trials to do again; the first one is damaged
-        shutil.rmtree(spec.out / t.dir)
-    (spec.out / first.dir / damage.split()[1]).write_text("")
+    shutil.rmtree(spec.out / redo.dir)  # a trial to do again; the two others are damaged, one file each
+    for trial, name in zip(damaged, ("checkpoint.json", "config.json")):
+        (spec.out / trial.dir / name).write_text("")
     capsys.readouterr()
     assert main(["sweep", "status", str(path)]) == 3
     out = capsys.readouterr().out
-    assert "1 failed" in out and "has unreadable files" in out and damage.split()[1] in out
-    assert main(["sweep", str(path), "--workers", "1"]) == 3  # the others ran; the final state is not all done
+    assert "2 failed" in out and out.count("has unreadable files") == 2
+    assert "checkpoint.json" in out and "config.json" in out
+    assert main(["sweep", str(path), "--workers", "1"]) == 3  # the other ran; the final state is not all done
     out = capsys.readouterr().out
-    assert "2 done, 0 running, 1 failed, 0 pending" in out and "Traceback" not in out
-    assert all((spec.out / t.dir / "trial.json").exists() for t in rest)
+    assert "1 done, 0 running, 2 failed, 0 pending" in out and "Traceback" not in out
+    assert (spec.out / redo.dir / "trial.json").exists()
 
 
 def _qcsane(*argv: str, limit_bytes: int | None = None, **kw) -> subprocess.CompletedProcess:

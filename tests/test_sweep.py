@@ -347,6 +347,25 @@ def test_a_larger_budget_continues_done_trials_exactly(tmp_path, tiny_spec) -> N
 
 
 @pytest.mark.slow
+def test_a_worker_forked_from_the_server_trains_as_a_spawned_one(tmp_path, tiny_spec, monkeypatch, capsys) -> None:
+    runs = {}
+    for method in ("forkserver", "spawn"):
+        (tmp_path / method).mkdir()
+        tiny_spec(tmp_path / method, grid={"variant": ["qc-sane"], "seed": [0]}, studies={})
+        monkeypatch.setenv("QCSANE_SWEEP_START", method)
+        assert main(["sweep", str(tmp_path / method / "sweep.yaml"), "--workers", "1"]) == 0
+        spec = load_spec(tmp_path / method / "sweep.yaml")
+        runs[method] = _metrics(spec.out / spec.trials()[0].dir / "metrics.csv")
+    assert runs["forkserver"] == runs["spawn"] and runs["spawn"]
+    monkeypatch.setenv("QCSANE_SWEEP_START", "threads")
+    (tmp_path / "bad").mkdir()
+    tiny_spec(tmp_path / "bad", grid={"variant": ["qc-sane"], "seed": [0]}, studies={})
+    capsys.readouterr()
+    assert main(["sweep", str(tmp_path / "bad" / "sweep.yaml"), "--workers", "1"]) == 2
+    assert "QCSANE_SWEEP_START='threads'" in capsys.readouterr().err
+
+
+@pytest.mark.slow
 def test_a_finished_trial_with_other_settings_in_the_spec_is_refused_not_reported_done(tmp_path, tiny_spec, capsys):
     tiny_spec(tmp_path, grid={"variant": ["sac"], "seed": [0]})
     path = tmp_path / "sweep.yaml"

@@ -43,8 +43,11 @@ EXIT_DONE, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_LOCKED, EXIT_REFUSED = 0, 3, 4, 5
 """How a worker says how its attempt ended; any other exit (a signal, a crash) is recorded by the sweep."""
 
 
-def _child(spec: Spec, trial: Trial, stop: StopFlag) -> None:
+def _child(spec: Spec, trial: Trial, stop: StopFlag, environ: dict[str, str]) -> None:
     """One attempt in a fresh process; its exit status says how it ended (EXIT_*).
+
+    ``environ`` is the sweep's environment when it started the attempt: a process forked from
+    the server has the server's, which may be older.
 
     ``stop`` (an Event the sweep sets before it sends SIGINT) is checked between training steps
     and before each study: a SIGINT that arrives before any handler is installed, while SIGINT
@@ -53,6 +56,8 @@ def _child(spec: Spec, trial: Trial, stop: StopFlag) -> None:
     # Its own process group: a Ctrl-C at the terminal reaches the sweep alone, which passes one
     # SIGINT on (a second one would abort the trainer mid-step instead of checkpointing).
     os.setpgrp()
+    os.environ.clear()
+    os.environ.update(environ)
     signal.signal(signal.SIGINT, signal.default_int_handler)  # KeyboardInterrupt in the studies too
     import torch
 
@@ -80,7 +85,7 @@ def run_local(
 
 
 def _run_local(spec: Spec, trials: list[Trial], workers: int, report: Callable[[Outcome], None]) -> list[Outcome]:
-    ctx = mp.get_context("spawn")  # a fresh interpreter per attempt: no torch state shared
+    ctx = _context()
     queue = [(t, 1) for t in trials]
     live: dict[Any, tuple[Trial, int]] = {}
     stop = ctx.Event()
@@ -89,8 +94,9 @@ def _run_local(spec: Spec, trials: list[Trial], workers: int, report: Callable[[
         while queue or live:
             while queue and len(live) < workers:
                 trial, attempt = queue.pop(0)
-                proc = ctx.Process(target=_child, args=(spec, trial, stop), name=f"qcsane-trial:{trial.dir}")
-                _start(proc, int(spec.resources["cpus"]))
+                environ = _environ(int(spec.resources["cpus"]))
+                proc = ctx.Process(target=_child, args=(spec, trial, stop, environ), name=f"qcsane-trial:{trial.dir}")
+                _start(proc, environ)
                 live[proc] = (trial, attempt)
             time.sleep(0.2)
             for proc in [p for p in live if not p.is_alive()]:
@@ -131,20 +137,46 @@ def _end(proc: Any, grace: float) -> None:
         proc.join(timeout=30)
 
 
-def _start(proc: Any, threads: int) -> None:
-    """Start a worker whose OpenMP/BLAS pools (read at its imports) have ``threads`` threads."""
-    names = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
-    saved = {k: os.environ.get(k) for k in names}
-    for k in names:
-        os.environ.setdefault(k, str(threads))
+PRELOAD = ("torch", "gymnasium", "qcsane.algorithm", "qcsane.sweep.trial")
+"""What the server that forks the workers imports once, so that no attempt imports it again (about
+2 s each on this project's machines, docs/speed.md); it runs nothing, so a worker shares no state."""
+
+
+def _context() -> Any:
+    """Workers forked from a server process that imported :data:`PRELOAD` and did nothing else.
+
+    Each attempt is still a process of its own (a crash or a leaked thread touches no other trial),
+    as with ``spawn``, without importing torch again. ``QCSANE_SWEEP_START=spawn`` starts each worker
+    as a new interpreter instead (where ``fork`` is unavailable).
+    """
+    method = os.environ.get("QCSANE_SWEEP_START", "forkserver")
+    if method not in mp.get_all_start_methods():
+        raise ConfigError(
+            f"QCSANE_SWEEP_START={method!r}: this platform starts processes by {mp.get_all_start_methods()}"
+        )
+    ctx = mp.get_context(method)
+    if method == "forkserver":
+        ctx.set_forkserver_preload(list(PRELOAD))
+    return ctx
+
+
+def _environ(threads: int) -> dict[str, str]:
+    """The environment of a worker: the sweep's, with OpenMP/BLAS pools of ``threads`` threads unless set."""
+    environ = dict(os.environ)
+    for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        environ.setdefault(k, str(threads))
+    return environ
+
+
+def _start(proc: Any, environ: dict[str, str]) -> None:
+    """Start a worker; a spawned one, or the fork server started now, reads the pool sizes at its imports."""
+    added = [k for k in environ if k not in os.environ]
+    os.environ.update({k: environ[k] for k in added})
     try:
         proc.start()
     finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
+        for k in added:
+            os.environ.pop(k, None)
 
 
 def _outcome(spec: Spec, trial: Trial, attempt: int, code: int | None) -> Outcome:

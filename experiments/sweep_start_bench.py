@@ -1,0 +1,67 @@
+#!/usr/bin/env python
+"""How long a local sweep of short trials takes when each worker is forked from a server that imported
+torch once (the default) against each worker started as a new interpreter (``QCSANE_SWEEP_START=spawn``).
+
+Usage: python experiments/sweep_start_bench.py [TRIALS] [REPEATS] (default 6 trials, 3 repeats). Each repeat
+runs the same sweep of TRIALS Pendulum trials of 300 steps (hidden 24x24, one worker) both ways, alternating,
+into fresh folders; it prints the wall time of each and the median per trial.
+"""
+
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import yaml
+
+BASE = dict(
+    env="Pendulum-v1",
+    hidden_sizes=[24, 24],
+    steps_per_epoch=150,
+    epochs=2,
+    start_steps=100,
+    update_after=100,
+    update_every=25,
+    batch_size=32,
+    replay_size=1000,
+    num_test_episodes=1,
+    max_ep_len=40,
+)
+
+
+def run(method: str, trials: int, folder: Path) -> float:
+    spec = {
+        "out": "out",
+        "base": BASE,
+        "runtime": {"backend": "stacked"},
+        "grid": {"variant": ["sac"], "seed": list(range(trials))},
+    }
+    (folder / "sweep.yaml").write_text(yaml.safe_dump(spec))
+    env = {**os.environ, "QCSANE_SWEEP_START": method}
+    start = time.perf_counter()
+    cmd = [sys.executable, "-m", "qcsane", "sweep", str(folder / "sweep.yaml"), "--workers", "1"]
+    subprocess.run(cmd, env=env, check=True, capture_output=True)
+    return time.perf_counter() - start
+
+
+def main() -> None:
+    trials = int(sys.argv[1]) if len(sys.argv) > 1 else 6
+    repeats = int(sys.argv[2]) if len(sys.argv) > 2 else 3
+    times: dict[str, list[float]] = {"forkserver": [], "spawn": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        for r in range(repeats):
+            for method in times:
+                folder = Path(tmp) / f"{method}{r}"
+                folder.mkdir()
+                times[method].append(run(method, trials, folder))
+                print(f"{method:10s} repeat {r}: {times[method][-1]:.1f} s", flush=True)
+    for method, t in times.items():
+        print(f"{method:10s} median {statistics.median(t):.1f} s, {statistics.median(t) / trials:.2f} s per trial")
+    print(f"spawn / forkserver: {statistics.median(times['spawn']) / statistics.median(times['forkserver']):.2f}x")
+
+
+if __name__ == "__main__":
+    main()
