@@ -187,6 +187,11 @@ def test_export_command_verifies_both_formats(tmp_path, capsys, tiny_agent) -> N
         == 2
     )
     assert "agent must be in 0..2" in capsys.readouterr().err
+    argv = ["export", str(tmp_path / "run"), "--format", "nir", "--out", str(tmp_path / "b/"), "--bias", "neuron"]
+    assert main(argv + ["--verify", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["actions_within_1e-5"] == 1.0
+    assert main(argv[:3] + ["onnx"] + argv[4:]) == 2
+    assert "--bias neuron is for --format nir" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("preset", ["qc-sane", "sac"])
@@ -253,3 +258,45 @@ def test_fixed_point_neuron_state_rounds_and_saturates_and_every_path_applies_it
     numpy_path = agent.actor.numpy_policy(agent.selected).act(z.astype(np.float32))
     np.testing.assert_allclose(numpy_path, coarse, atol=1e-5)  # acting on NumPy holds the same registers
     assert agent.quantization is not None and agent.quantization["state_bits"] == 4
+
+
+@pytest.mark.parametrize("quantize", [False, True])
+def test_bias_neurons_leave_every_affine_bias_zero_and_act_as_predict(tmp_path, tiny_agent, monkeypatch, quantize):
+    """--bias neuron: biases become weights from always-on units; the documented host loop acts as predict."""
+    import re
+    from pathlib import Path
+
+    import nir
+    import torch
+
+    from qcsane.deploy.nir_export import export_nir
+    from qcsane.deploy.quantize import quantize_actor
+
+    agent = with_statistics(tiny_agent(max_ep_len=60))
+    with torch.no_grad():  # biases beyond the largest weight: a quantised layer needs several bias columns
+        for name, param in agent.actor.named_parameters():
+            if name.endswith("bias"):
+                param.add_(torch.randn_like(param, generator=torch.Generator().manual_seed(1)))
+    if quantize:
+        quantize_actor(agent, "int8")
+    elif agent.acting is not None:
+        agent.acting.updated()
+    export_nir(agent, tmp_path / "affine" / "actor.nir")
+    export_nir(agent, tmp_path / "actor.nir", bias="neuron")
+    graph, plain = nir.read(str(tmp_path / "actor.nir")), nir.read(str(tmp_path / "affine" / "actor.nir"))
+    affine = [n for n in graph.nodes if isinstance(graph.nodes[n], nir.Affine)]
+    assert all(not np.asarray(graph.nodes[n].bias).any() for n in affine)
+    for n in affine if quantize else []:  # every weight within the layer's range: on its int8 grid
+        largest = np.abs(plain.nodes[n].weight).max()
+        assert np.abs(graph.nodes[n].weight).max() <= largest * (1 + 1e-6)
+    inputs = int(graph.metadata["bias_inputs"])
+    assert (inputs > 1) == quantize and json.loads((tmp_path / "actor.host.json").read_text())["bias_inputs"] == inputs
+    doc = (Path(__file__).parents[1] / "docs" / "deploy.md").read_text()
+    code = re.search(r"<!-- host-loop -->\n```python\n(.*?)```", doc, re.S)
+    assert code is not None
+    monkeypatch.chdir(tmp_path)
+    scope: dict = {}
+    exec(code.group(1), scope)
+    raw, _ = record_observations(agent, agent.env_id, agent.selected, 2, 0, raw=True)
+    want = agent.predict(raw, deterministic=True)[0]
+    assert np.abs(np.array([scope["act"](o) for o in raw]) - want).max() < 1e-5

@@ -36,6 +36,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="round the acting path's weights and biases to a signed integer grid per layer first "
         "(qcsane.deploy.quantize); the files hold the quantised values and their scales",
     )
+    p.add_argument(
+        "--bias",
+        choices=["affine", "neuron"],
+        default="affine",
+        help="nir: each layer's bias in its Affine node (default), or as weights from always-on neurons with every "
+        "Affine bias zero (for importers that refuse biases, e.g. NIR's Lava example); docs/deploy.md",
+    )
     p.add_argument("--json", action="store_true", help="print the verification as one JSON object")
     add_untrained_flag(p)
     p.set_defaults(func=cmd_export)
@@ -62,6 +69,8 @@ def cmd_export(args: argparse.Namespace) -> int:
 
     if args.episodes < 1:
         raise CLIError("--episodes must be at least 1")
+    if args.bias != "affine" and args.format != "nir":
+        raise CLIError("--bias neuron is for --format nir (the ONNX graph computes in float on the host)")
     out = export_path(args.out, args.format)
     model_path, _ = resolve_model(args.target)
     model = Model.load(model_path, device="cpu")
@@ -80,7 +89,7 @@ def cmd_export(args: argparse.Namespace) -> int:
         require("nir")
         from qcsane.deploy.nir_export import export_nir, verify_nir
 
-        path = export_nir(model, out, member)
+        path = export_nir(model, out, member, args.bias)
     if not args.verify:
         print(f"wrote {path} (agent {member} of {model_path})")
         return 0

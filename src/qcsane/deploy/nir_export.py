@@ -161,46 +161,115 @@ def host_part(model: Model, member: int) -> dict[str, Any]:
     }
 
 
-def build_graph(model: Model, member: int | None = None) -> Any:
-    """The NIR graph of agent ``member``'s spiking layers and decoder (default: the selected agent)."""
+BIASES = ("affine", "neuron")
+"""Where a layer's bias goes: the ``Affine`` node's bias (the default), or weights from always-on neurons."""
+
+
+def build_graph(model: Model, member: int | None = None, bias: str = "affine") -> Any:
+    """The NIR graph of agent ``member``'s spiking layers and decoder (default: the selected agent).
+
+    ``bias="neuron"``: every ``Affine`` bias is zero (what importers such as NIR's Lava example
+    require) and each bias is a weight column from *always-on* units instead: the graph's input
+    ends in ``bias_inputs`` entries the host sets to 1 every step, and each spiking layer ends in
+    neurons that fire every step (their input current exceeds the threshold from the first step),
+    feeding the next layer's bias. Exact, as a spike is 1. In a quantised model every added weight
+    stays within the layer's largest weight (on its grid): a bias beyond it is split over several
+    columns, and enough always-on units drive the next ones.
+    """
     import nir
 
     member = model.selected if member is None else member
     p = _spiking_arrays(model, member)
     c = p.neurons
-    nodes: dict[str, Any] = {"input": nir.Input(input_type=np.array([p.snn[0][0].shape[1]]))}
+    act_dim, pop = p.decoder_weight.shape
+    blocks = np.zeros((act_dim, act_dim * pop))
+    for a in range(act_dim):  # action a reads neurons a * pop .. (a + 1) * pop - 1
+        blocks[a, a * pop : (a + 1) * pop] = p.decoder_weight[a] / p.spike_ts
+    layers = [(np.asarray(w, np.float64), np.asarray(b, np.float64)) for w, b in p.snn]
+    layers.append((blocks, np.asarray(p.decoder_bias, np.float64) / p.spike_ts))
+    if bias == "neuron":
+        layers, bias_inputs = _bias_neurons(layers, c, model.quantization is not None)
+    elif bias == "affine":
+        bias_inputs = 0
+    else:
+        raise StudyError(f"bias must be one of {', '.join(BIASES)}, got {bias!r}")
+    nodes: dict[str, Any] = {"input": nir.Input(input_type=np.array([layers[0][0].shape[1]]))}
     edges, previous = [], "input"
     names = [f"hidden{i}" for i in range(len(p.snn) - 1)] + ["out"]
-    for name, (w, b) in zip(names, p.snn):
-        nodes[f"{name}.synapse"] = nir.Affine(weight=np.array(w, dtype=np.float32), bias=np.array(b, np.float32))
+    for name, (w, b) in zip(names, layers):
+        nodes[f"{name}.synapse"] = nir.Affine(weight=w.astype(np.float32), bias=b.astype(np.float32))
         nodes[f"{name}.lif"] = c.nir_node(w.shape[0], DT)
         edges += [(previous, f"{name}.synapse"), (f"{name}.synapse", f"{name}.lif")]
         previous = f"{name}.lif"
-    act_dim, pop = p.decoder_weight.shape
-    blocks = np.zeros((act_dim, act_dim * pop), dtype=np.float32)
-    for a in range(act_dim):  # action a reads neurons a * pop .. (a + 1) * pop - 1
-        blocks[a, a * pop : (a + 1) * pop] = p.decoder_weight[a] / p.spike_ts
+    w, b = layers[-1]
     nodes["decoder"] = nir.Affine(
-        weight=blocks,
-        bias=np.asarray(p.decoder_bias, dtype=np.float32) / p.spike_ts,
+        weight=w.astype(np.float32),
+        bias=b.astype(np.float32),
         metadata={"role": "population decoder, per step: its outputs summed over spike_ts steps give mu"},
     )
     edges += [(previous, "decoder"), ("decoder", "output")]
     nodes["output"] = nir.Output(output_type=np.array([act_dim]))
-    return nir.NIRGraph(nodes=nodes, edges=edges, metadata=graph_metadata(model, member))
+    meta = graph_metadata(model, member)
+    if bias == "neuron":
+        meta.update(
+            bias="neuron: every Affine bias is zero; the input's last bias_inputs entries are 1 at every step and "
+            "each spiking layer's last neurons fire at every step, their weights into the next layer being its bias",
+            bias_inputs=bias_inputs,
+        )
+    return nir.NIRGraph(nodes=nodes, edges=edges, metadata=meta)
 
 
-def export_nir(model: Model, path: str | Path, member: int | None = None) -> Path:
+Arrays = list[tuple[np.ndarray, np.ndarray]]
+
+
+def _bias_neurons(layers: Arrays, neuron: Neuron, quantized: bool) -> tuple[Arrays, int]:
+    """``layers`` (spiking ones, then the decoder) rewritten with zero biases; and the count of bias inputs."""
+    if not _is_lif(neuron):
+        raise StudyError("bias neurons are built for the published LIF (they must fire at every step)")
+    assert isinstance(neuron, NeuronConstants)
+    limits = [float(np.abs(w).max()) if quantized else np.inf for w, _ in layers]
+    columns = [_split(b, limit) for (_, b), limit in zip(layers, limits)]
+    # always-on units into each layer: enough for its bias columns and, but for the decoder's, to drive
+    # the always-on neurons it feeds forward (their current from the first step above the threshold)
+    drive = [1.0 if np.isinf(limit) else limit for limit in limits]
+    ones = [max(cols.shape[1], int(neuron.threshold // d) + 1) for cols, d in zip(columns[:-1], drive)]
+    ones.append(columns[-1].shape[1])
+    out: Arrays = []
+    for i, ((w, _), cols) in enumerate(zip(layers, columns)):
+        n_out, n_in = w.shape
+        later = ones[i + 1] if i + 1 < len(layers) else 0  # always-on neurons this layer adds
+        full = np.zeros((n_out + later, n_in + ones[i]))
+        full[:n_out, :n_in] = w
+        full[:n_out, n_in : n_in + cols.shape[1]] = cols
+        full[n_out:, n_in:] = drive[i]
+        out.append((full, np.zeros(n_out + later)))
+    return out, ones[0]
+
+
+def _split(b: np.ndarray, limit: float) -> np.ndarray:
+    """``b`` as columns whose entries stay within ``limit`` (one column when there is no limit)."""
+    if np.isinf(limit):
+        return b[:, None]
+    count = max(1, int(np.ceil(np.abs(b).max() / limit - 1e-9)))  # the 1e-9: a bias at the limit is one column
+    parts, rest = [], b.copy()
+    for _ in range(count):
+        parts.append(np.clip(rest, -limit, limit))
+        rest = rest - parts[-1]
+    return np.stack(parts, 1)
+
+
+def export_nir(model: Model, path: str | Path, member: int | None = None, bias: str = "affine") -> Path:
     """Write agent ``member``'s graph as a NIR file (HDF5) and its host part beside it (``<stem>.host.json``)."""
     import nir
 
     member = model.selected if member is None else member
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    host = host_part(model, member)
+    graph = build_graph(model, member, bias)
+    host = host_part(model, member) | {"bias_inputs": int(graph.metadata.get("bias_inputs", 0))}
     tmp = path.with_name(f".{path.name}.tmp")
     try:
-        nir.write(str(tmp), build_graph(model, member))
+        nir.write(str(tmp), graph)
         atomic_write_json(host_path(path), host)
         tmp.replace(path)
     finally:
@@ -236,9 +305,11 @@ def verify_nir(model: Model, path: str | Path, observations: np.ndarray, member:
         if hasattr(module, "reset_mem"):
             module.reset_mem()  # every observation is one action: spike_ts steps from rest
     mu = np.zeros((obs.shape[0], p.decoder_weight.shape[0]))
+    ones = np.ones((obs.shape[0], int(graph.metadata.get("bias_inputs", 0))), dtype=np.float32)
     with torch.no_grad():
         for t in range(int(graph.metadata.get("spike_ts", p.spike_ts))):
-            result = net(torch.from_numpy(np.ascontiguousarray(trains[0][:, t].T)))[0]
+            step = np.concatenate([trains[0][:, t].T, ones], axis=1)
+            result = net(torch.from_numpy(np.ascontiguousarray(step)))[0]
             mu += (result[0] if isinstance(result, tuple) else result).numpy()
     actions = policy.act_limit * np.tanh(mu)
     want = policy.act(obs)
