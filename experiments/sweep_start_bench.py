@@ -3,8 +3,8 @@
 torch once (the default) against each worker started as a new interpreter (``QCSANE_SWEEP_START=spawn``).
 
 Usage: python experiments/sweep_start_bench.py [TRIALS] [REPEATS] (default 6 trials, 3 repeats). Each repeat
-runs the same sweep of TRIALS Pendulum trials of 300 steps (hidden 24x24, one worker) both ways, alternating,
-into fresh folders; it prints the wall time of each and the median per trial.
+runs the same sweep of TRIALS trials (SAC on halfcheetah.yaml's smoke form, one worker) both ways,
+alternating, into fresh folders; it prints the wall time of each and the median per trial.
 """
 
 import os
@@ -17,28 +17,14 @@ from pathlib import Path
 
 import yaml
 
-BASE = dict(
-    env="Pendulum-v1",
-    hidden_sizes=[24, 24],
-    steps_per_epoch=150,
-    epochs=2,
-    start_steps=100,
-    update_after=100,
-    update_every=25,
-    batch_size=32,
-    replay_size=1000,
-    num_test_episodes=1,
-    max_ep_len=40,
-)
+SMOKE = Path(__file__).parent / "halfcheetah.yaml"
+"""The trials: this spec's smoke form (HalfCheetah-v5, 400 steps, hidden 16x16), SAC, one per seed."""
 
 
 def run(method: str, trials: int, folder: Path) -> float:
-    spec = {
-        "out": "out",
-        "base": BASE,
-        "runtime": {"backend": "stacked"},
-        "grid": {"variant": ["sac"], "seed": list(range(trials))},
-    }
+    data = yaml.safe_load(SMOKE.read_text())
+    base = {**data["base"], **data["smoke"]["base"], "variant": "sac"}
+    spec = {"out": "out", "base": base, "runtime": data["smoke"]["runtime"], "grid": {"seed": list(range(trials))}}
     (folder / "sweep.yaml").write_text(yaml.safe_dump(spec))
     env = {**os.environ, "QCSANE_SWEEP_START": method}
     start = time.perf_counter()
