@@ -300,3 +300,12 @@ def test_bias_neurons_leave_every_affine_bias_zero_and_act_as_predict(tmp_path, 
     raw, _ = record_observations(agent, agent.env_id, agent.selected, 2, 0, raw=True)
     want = agent.predict(raw, deterministic=True)[0]
     assert np.abs(np.array([scope["act"](o) for o in raw]) - want).max() < 1e-5
+
+
+def test_always_on_units_clearly_exceed_the_threshold_where_float_division_rounds_down() -> None:
+    from qcsane.deploy.nir_export import _above
+
+    for weight in (0.1, 0.05, 0.25, 0.5, 0.004, 1.0):  # 0.5 // 0.1 is 4.0 in floats, and 5 x 0.1 is not above 0.5
+        count = _above(0.5, weight)
+        assert count * weight > 0.5 and (count - 1) * weight <= 0.5 * (1 + 1e-5)
+        assert (np.float32(weight) * np.ones(count, np.float32)).sum(dtype=np.float32) > np.float32(0.5)

@@ -232,7 +232,7 @@ def _bias_neurons(layers: Arrays, neuron: Neuron, quantized: bool) -> tuple[Arra
     # always-on units into each layer: enough for its bias columns and, but for the decoder's, to drive
     # the always-on neurons it feeds forward (their current from the first step above the threshold)
     drive = [1.0 if np.isinf(limit) else limit for limit in limits]
-    ones = [max(cols.shape[1], int(neuron.threshold // d) + 1) for cols, d in zip(columns[:-1], drive)]
+    ones = [max(cols.shape[1], _above(neuron.threshold, d)) for cols, d in zip(columns[:-1], drive)]
     ones.append(columns[-1].shape[1])
     out: Arrays = []
     for i, ((w, _), cols) in enumerate(zip(layers, columns)):
@@ -244,6 +244,14 @@ def _bias_neurons(layers: Arrays, neuron: Neuron, quantized: bool) -> tuple[Arra
         full[n_out:, n_in:] = drive[i]
         out.append((full, np.zeros(n_out + later)))
     return out, ones[0]
+
+
+def _above(threshold: float, weight: float) -> int:
+    """The fewest inputs of ``weight`` whose sum is clearly above ``threshold`` (in float32 too)."""
+    count = int(threshold / weight) + 1
+    while count * weight <= threshold * (1 + 1e-5):
+        count += 1
+    return count
 
 
 def _split(b: np.ndarray, limit: float) -> np.ndarray:
