@@ -20,6 +20,20 @@ def with_statistics(agent):
     return agent
 
 
+def host_loop(folder, monkeypatch) -> dict:
+    """docs/deploy.md's host loop, executed as written in ``folder`` (its actor.nir and actor.host.json)."""
+    import re
+    from pathlib import Path
+
+    doc = (Path(__file__).parents[1] / "docs" / "deploy.md").read_text()
+    code = re.search(r"<!-- host-loop -->\n```python\n(.*?)```", doc, re.S)
+    assert code is not None, "docs/deploy.md lost its host loop"
+    monkeypatch.chdir(folder)
+    scope: dict = {}
+    exec(code.group(1), scope)
+    return scope
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("preset", ["qc-sane", "sac"])
 def test_onnx_graph_acts_like_predict(tmp_path, tiny_agent, preset) -> None:
@@ -127,20 +141,13 @@ def test_nir_graph_maps_the_neuron_states_its_conventions_and_snntorch_reproduce
 
 def test_the_documented_host_loop_runs_the_exported_files_as_predict_does(tmp_path, tiny_agent, monkeypatch) -> None:
     """docs/deploy.md's host loop, executed as written on the two exported files alone (NumPy and nir)."""
-    import re
-    from pathlib import Path
 
     from qcsane.deploy.nir_export import export_nir
 
     agent = with_statistics(tiny_agent(max_ep_len=60))
     agent.select([0.0, 2.0, 1.0])
     export_nir(agent, tmp_path / "actor.nir")
-    doc = (Path(__file__).parents[1] / "docs" / "deploy.md").read_text()
-    code = re.search(r"<!-- host-loop -->\n```python\n(.*?)```", doc, re.S)
-    assert code is not None, "docs/deploy.md lost its host loop"
-    monkeypatch.chdir(tmp_path)
-    scope: dict = {}
-    exec(code.group(1), scope)
+    scope = host_loop(tmp_path, monkeypatch)
     raw, _ = record_observations(agent, agent.env_id, agent.selected, 2, 0, raw=True)
     want = agent.predict(raw, deterministic=True)[0]
     got = np.array([scope["act"](o) for o in raw])
@@ -158,8 +165,7 @@ def test_the_documented_host_loop_runs_the_exported_files_as_predict_does(tmp_pa
     assert graph.metadata["integration"].startswith("forward Euler") and graph.metadata["current_decay"] == 0.5
     graph.metadata["dt"] = 1e-3
     nir.write(str(tmp_path / "actor.nir"), graph)
-    scope = {}
-    exec(code.group(1), scope)
+    scope = host_loop(tmp_path, monkeypatch)
     assert np.abs(np.array([scope["act"](o) for o in raw]) - want).max() > 1e-2
 
 
@@ -263,8 +269,6 @@ def test_fixed_point_neuron_state_rounds_and_saturates_and_every_path_applies_it
 @pytest.mark.parametrize("quantize", [False, True])
 def test_bias_neurons_leave_every_affine_bias_zero_and_act_as_predict(tmp_path, tiny_agent, monkeypatch, quantize):
     """--bias neuron: biases become weights from always-on units; the documented host loop acts as predict."""
-    import re
-    from pathlib import Path
 
     import nir
     import torch
@@ -291,12 +295,7 @@ def test_bias_neurons_leave_every_affine_bias_zero_and_act_as_predict(tmp_path, 
         assert np.abs(graph.nodes[n].weight).max() <= largest * (1 + 1e-6)
     inputs = int(graph.metadata["bias_inputs"])
     assert (inputs > 1) == quantize and json.loads((tmp_path / "actor.host.json").read_text())["bias_inputs"] == inputs
-    doc = (Path(__file__).parents[1] / "docs" / "deploy.md").read_text()
-    code = re.search(r"<!-- host-loop -->\n```python\n(.*?)```", doc, re.S)
-    assert code is not None
-    monkeypatch.chdir(tmp_path)
-    scope: dict = {}
-    exec(code.group(1), scope)
+    scope = host_loop(tmp_path, monkeypatch)
     raw, _ = record_observations(agent, agent.env_id, agent.selected, 2, 0, raw=True)
     want = agent.predict(raw, deterministic=True)[0]
     assert np.abs(np.array([scope["act"](o) for o in raw]) - want).max() < 1e-5
