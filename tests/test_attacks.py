@@ -369,3 +369,37 @@ def test_a_batch_of_episodes_is_attacked_as_each_episode_alone(tiny_agent, metho
     assert np.abs(batched - z).max() <= 0.2 + 1e-12 and not np.allclose(batched, z)
     with pytest.raises(StudyError, match="one generator per row"):
         perturb(method, z, 0.2, policy, critic, settings, [np.random.default_rng(0)] * 2)
+
+
+def staircase(z: torch.Tensor) -> torch.Tensor:
+    """Piecewise constant in z, two actions: candidates tie often, so the order a search keeps them in shows."""
+    return torch.round(4 * z.to(torch.float64) @ torch.cat([W, W.flip(1)]).T) / 4
+
+
+@pytest.mark.parametrize("method", ["mad", "critic", "rs", "spsa"])
+@pytest.mark.parametrize("net", ["agent", "staircase"])
+def test_the_batched_searches_are_the_plain_ones(tiny_agent, monkeypatch, method, net) -> None:
+    """PGD's restarts, SPSA's probes and random search's vertices in one pass each give what the plain
+    form (one candidate per pass) gives: the same draws, the same arithmetic, the first of equal values."""
+    if net == "agent":
+        agent = tiny_agent(max_ep_len=30)
+        agent.to(torch.float64)
+        policy, critic = agent.differentiable(agent.selected)
+        z = np.random.default_rng(1).normal(size=(5, agent.spec.obs_dim))
+    else:
+        policy = staircase
+        critic = lambda z, a: (a * torch.tensor([1.0, -0.5], dtype=a.dtype)).sum(-1)  # noqa: E731
+        z = np.random.default_rng(1).normal(size=(5, 4))
+    settings = AttackSettings(steps=4, samples=7, restarts=3)
+    found = {}
+    for form in ("plain", "batched"):
+        monkeypatch.setenv("QCSANE_ATTACK_SEARCH", form)
+        stats: dict[str, float] = {}
+        rngs = [np.random.default_rng(100 + i) for i in range(5)]
+        found[form] = perturb(method, z, 0.3, policy, critic, settings, rngs, stats), stats
+    (plain, plain_stats), (batched, batched_stats) = found["plain"], found["batched"]
+    np.testing.assert_allclose(batched, plain, rtol=0, atol=1e-12)
+    assert batched_stats == plain_stats and not np.allclose(batched, z)
+    monkeypatch.setenv("QCSANE_ATTACK_SEARCH", "fast")
+    with pytest.raises(StudyError, match="QCSANE_ATTACK_SEARCH must be batched or plain"):
+        perturb(method, z, 0.3, policy, critic, settings, np.random.default_rng(0))

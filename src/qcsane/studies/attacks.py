@@ -30,6 +30,8 @@ gradient-free twin on the same objective (rs, spsa) and :func:`strongest` report
 objective and eps, the lower return of the two. Cost per action: mad, critic and sarsa
 ``steps`` forward and backward passes (sarsa after its fit, once per grid); rs ``samples``
 forward passes; spsa ``steps * 2 * samples`` forward passes (:meth:`AttackSettings.passes`).
+The searches themselves are in :mod:`qcsane.studies.search` (each step's candidates in one pass)
+and :mod:`qcsane.studies.search_plain` (one candidate per pass: the same attack, to read).
 Each cell records the share of attacked states whose action the attack changed and, for the
 gradient attacks, the share where every gradient was exactly zero (the study's masking check,
 :mod:`qcsane.studies.attack_study`, which also runs grids on a model and picks the strongest).
@@ -37,8 +39,10 @@ gradient attacks, the share where every gradient was exactly zero (the study's m
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from types import ModuleType
 from typing import Any
 
 import numpy as np
@@ -50,11 +54,12 @@ from qcsane.errors import StudyError
 from qcsane.evaluation import Episode, run_episodes
 from qcsane.model import Model, Policy, Value
 from qcsane.seeds import SeedStream, derive_seed
-from qcsane.studies.defaults import ATTACK, GRADIENT_FREE, METHODS, OBJECTIVES, STEP_FACTOR
+from qcsane.studies import search, search_plain
+from qcsane.studies.defaults import ATTACK, GRADIENT_FREE, METHODS, OBJECTIVES
 from qcsane.studies.robust_sarsa import DEFAULT_SARSA, SarsaSettings, robust_sarsa_critic
+from qcsane.studies.search import Objective, RowNoise, autograd, tile
 
 Critic = Value  # (z, action) -> value [B]; z [B, obs] -> action [B, act] is a Policy
-Objective = Callable[[Tensor], Tensor]  # z~ [B, obs] -> what the attacker maximises [B]
 
 
 @dataclass(frozen=True)
@@ -102,121 +107,24 @@ def objective_of(method: str, settings: AttackSettings) -> str | None:
 
 
 def make_objective(name: str, policy: Policy, critic: Critic | None, z: Tensor) -> Objective:
+    """The objective at the states z [B, obs], of k copies of perturbed states [k * B, obs] (copy-major)."""
     with torch.no_grad():
         clean = policy(z)
     if name == "mad":
-        return lambda zt: (policy(zt) - clean).pow(2).sum(-1)
+        return lambda zt: (policy(zt) - tile(clean, len(zt))).pow(2).sum(-1)
     if critic is None:
         need = "the model's critics" if name == "critic" else "robust Sarsa's learned Q"
         raise StudyError(f"the {name} attack needs {need}")
-    return lambda zt: -critic(z, policy(zt))  # critic and sarsa: the same objective, two value functions
+    return lambda zt: -critic(tile(z, len(zt)), policy(zt))  # critic and sarsa: one objective, two value functions
 
 
-class RowNoise:
-    """Random draws for a batch of states, row i from generator i: a batch of episodes attacked together
-    draws for each episode what it would draw attacked alone (one generator per row)."""
-
-    def __init__(self, gens: Sequence[torch.Generator]) -> None:
-        self.gens = list(gens)
-
-    def uniform(self, z: Tensor) -> Tensor:
-        """Uniform in [-1, 1), shaped like z [B, obs]."""
-        rows = [torch.rand(z.shape[1:], generator=g, dtype=z.dtype) for g in self.gens]
-        return torch.stack(rows) * 2 - 1
-
-    def signs(self, z: Tensor) -> Tensor:
-        """Rademacher +-1, shaped like z."""
-        rows = [torch.randint(0, 2, z.shape[1:], generator=g, dtype=torch.int64) for g in self.gens]
-        return torch.stack(rows).to(z.dtype) * 2 - 1
-
-    def permutations(self, n: int) -> Tensor:
-        """One random order of 0..n-1 per row, [B, n]."""
-        return torch.stack([torch.randperm(n, generator=g) for g in self.gens])
-
-
-def project(delta: Tensor, eps: float) -> Tensor:
-    return delta.clamp(-eps, eps)
-
-
-def pgd(
-    objective: Objective,
-    z: Tensor,
-    eps: float,
-    steps: int,
-    grad: Callable[[Tensor], Tensor],
-    noise: RowNoise,
-    restarts: int = 1,
-    stats: dict[str, float] | None = None,
-) -> Tensor:
-    """Projected signed ascent from ``restarts`` random points of the ball (at delta = 0 the MAD objective
-    has no gradient); the best iterate (by the objective) per row over all of them, delta = 0 included.
-
-    ``stats["zero_gradient"]`` counts the rows whose every gradient was exactly zero: the attack had
-    no signal there (a spiking net whose perturbations flip no spike), so it is a random point.
-    """
-    size = STEP_FACTOR * eps / steps
-    with torch.no_grad():
-        best, best_value = torch.zeros_like(z), objective(z)
-    signal = torch.zeros(z.shape[0], dtype=torch.bool)
-    for _ in range(restarts):
-        delta = eps * noise.uniform(z)
-        for _ in range(steps):
-            g = grad(delta)
-            signal |= (g != 0).any(-1)
-            delta = project(delta + size * g.sign(), eps)
-            with torch.no_grad():
-                value = objective(z + delta)
-            better = value > best_value
-            best[better], best_value = delta[better], torch.where(better, value, best_value)
-    if stats is not None:
-        stats["zero_gradient"] = stats.get("zero_gradient", 0.0) + float((~signal).sum())
-    return best
-
-
-def autograd(objective: Objective, z: Tensor) -> Callable[[Tensor], Tensor]:
-    def grad(delta: Tensor) -> Tensor:
-        d = delta.detach().requires_grad_(True)
-        with torch.enable_grad():
-            (g,) = torch.autograd.grad(objective(z + d).sum(), d)
-        return g
-
-    return grad
-
-
-def spsa_grad(objective: Objective, z: Tensor, eps: float, samples: int, noise: RowNoise) -> Callable:
-    """SPSA's estimate of the objective's gradient at delta: Rademacher probes of size eps / 4."""
-    c = eps / 4
-
-    def grad(delta: Tensor) -> Tensor:
-        est = torch.zeros_like(delta)
-        with torch.no_grad():
-            for _ in range(samples):
-                probe = noise.signs(delta)
-                up, down = objective(z + delta + c * probe), objective(z + delta - c * probe)
-                est += ((up - down) / (2 * c))[:, None] * probe
-        return est / samples
-
-    return grad
-
-
-def random_search(objective: Objective, z: Tensor, eps: float, samples: int, noise: RowNoise) -> Tensor:
-    """The best of ``samples`` candidates without a gradient: first random vertices eps * sign(u) of the ball,
-    then, from the best so far, one coordinate at a time flipped (kept where it raises the objective)."""
-    with torch.no_grad():
-        best, best_value = torch.zeros_like(z), objective(z)
-        half, order = (samples + 1) // 2, noise.permutations(z.shape[1])  # each row its own order
-        rows = torch.arange(z.shape[0])
-        for k in range(samples):
-            if k < half:
-                delta = eps * noise.uniform(z).sign()
-            else:  # flip one coordinate of the best vertex, the coordinates in a random order
-                delta = best.clone()
-                dim = order[:, (k - half) % z.shape[1]]
-                delta[rows, dim] = torch.where(delta[rows, dim] == 0, eps, -delta[rows, dim])
-            value = objective(z + delta)
-            better = value > best_value
-            best[better], best_value = delta[better], torch.where(better, value, best_value)
-    return best
+def search_forms() -> ModuleType:
+    """The searches :func:`perturb` runs: batched (the default) or ``QCSANE_ATTACK_SEARCH=plain``, one
+    candidate per pass (:mod:`qcsane.studies.search_plain`); the two give the same attack."""
+    name = os.environ.get("QCSANE_ATTACK_SEARCH", "batched")
+    if name not in ("batched", "plain"):
+        raise StudyError(f"QCSANE_ATTACK_SEARCH must be batched or plain, got {name!r}")
+    return search if name == "batched" else search_plain
 
 
 def perturb(
@@ -251,6 +159,7 @@ def perturb(
         noise = RowNoise([torch.Generator().manual_seed(seed + i) for i in range(len(x))])
     else:
         noise = RowNoise([torch.Generator().manual_seed(int(r.integers(2**62))) for r in rngs])
+    forms = search_forms()
     if base == "random":
         delta = eps * noise.uniform(x)
     else:
@@ -258,12 +167,13 @@ def perturb(
         assert name is not None
         objective = make_objective(name, policy, critic, x)
         if base == "rs":
-            delta = random_search(objective, x, eps, settings.samples, noise)
+            delta = forms.random_search(objective, x, eps, settings.samples, noise)
         elif base == "spsa":
-            estimate = spsa_grad(objective, x, eps, settings.samples, noise)
-            delta = pgd(objective, x, eps, settings.steps, estimate, noise)
+            estimate = forms.spsa_grad(objective, x, eps, settings.samples, noise)
+            delta = forms.pgd(objective, x, eps, settings.steps, estimate, noise)
         else:
-            delta = pgd(objective, x, eps, settings.steps, autograd(objective, x), noise, settings.restarts, stats)
+            gradient = autograd(objective, x)
+            delta = forms.pgd(objective, x, eps, settings.steps, gradient, noise, settings.restarts, stats)
     if stats is not None:
         with torch.no_grad():
             moved = (policy(x + delta) - policy(x)).abs().amax(-1) > 0
