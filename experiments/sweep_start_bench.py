@@ -22,13 +22,12 @@ SMOKE = Path(__file__).parent / "halfcheetah.yaml"
 
 
 def run(method: str, trials: int, folder: Path) -> float:
-    data = yaml.safe_load(SMOKE.read_text())
-    base = {**data["base"], **data["smoke"]["base"], "variant": "sac"}
-    spec = {"out": "out", "base": base, "runtime": data["smoke"]["runtime"], "grid": {"seed": list(range(trials))}}
+    smoke = {"out": "out", "grid": {"seed": list(range(trials)), "variant": ["sac"]}}
+    spec = {"extends": str(SMOKE.resolve()), "smoke": smoke}  # the spec loader's own merge of the smoke form
     (folder / "sweep.yaml").write_text(yaml.safe_dump(spec))
     env = {**os.environ, "QCSANE_SWEEP_START": method}
     start = time.perf_counter()
-    cmd = [sys.executable, "-m", "qcsane", "sweep", str(folder / "sweep.yaml"), "--workers", "1"]
+    cmd = [sys.executable, "-m", "qcsane", "sweep", str(folder / "sweep.yaml"), "--smoke", "--workers", "1"]
     subprocess.run(cmd, env=env, check=True, capture_output=True)
     return time.perf_counter() - start
 

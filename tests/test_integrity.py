@@ -203,6 +203,10 @@ def test_updates_are_recorded_and_an_untrained_model_is_refused_unless_asked(tmp
     assert "fresh.pt: step 0, 0 gradient updates" in err and "has had no gradient update" in err
     assert "--allow-untrained" in err
     assert main(["attack", str(tmp_path / "fresh.pt"), "--method", "random", "--eps", "0.1", "--episodes", "1"]) == 2
+    robustness = ["robustness", str(tmp_path / "fresh.pt"), "--out", str(tmp_path / "rob"), "--seeds", "1"]
+    capsys.readouterr()
+    assert main([*robustness, "--episodes", "1"]) == 2 and not (tmp_path / "rob").exists()
+    assert "has had no gradient update" in capsys.readouterr().err
     assert main(["energy", str(tmp_path / "fresh.pt"), "--episodes", "1", "--allow-untrained", "--json"]) == 0
     assert "step 0, 0 gradient updates" in capsys.readouterr().err
     # files from before updates were recorded: derived from the step and the schedule

@@ -72,14 +72,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_robustness(args: argparse.Namespace) -> int:
-    from qcsane.model import Model
-    from qcsane.studies.robustness import resolve_model, run_robustness
+    from qcsane.studies.robustness import run_robustness
 
     params = params_from_args(args)
-    model_path, _ = resolve_model(args.target, params["model"])
-    check_trained(Model.load(model_path, device="cpu"), model_path, args.allow_untrained)
     out = Path(args.out) if args.out else None
-    result = run_robustness(args.target, params, out, args.workers, not args.no_progress)
+    check = lambda model, path: check_trained(model, path, args.allow_untrained)  # noqa: E731
+    result = run_robustness(args.target, params, out, args.workers, not args.no_progress, check)
     meta = result["meta"]
     print(
         f"{meta['episodes']} episodes, {meta['steps']} steps in {meta['seconds']:.1f} s; "

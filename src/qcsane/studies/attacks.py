@@ -106,10 +106,9 @@ def objective_of(method: str, settings: AttackSettings) -> str | None:
     return None if base == "random" else settings.objective if base in GRADIENT_FREE else base
 
 
-def make_objective(name: str, policy: Policy, critic: Critic | None, z: Tensor) -> Objective:
-    """The objective at the states z [B, obs], of k copies of perturbed states [k * B, obs] (copy-major)."""
-    with torch.no_grad():
-        clean = policy(z)
+def make_objective(name: str, policy: Policy, critic: Critic | None, z: Tensor, clean: Tensor) -> Objective:
+    """The objective at the states z [B, obs] (clean: policy(z)), of k copies of perturbed states [k * B, obs]
+    (copy-major)."""
     if name == "mad":
         return lambda zt: (policy(zt) - tile(clean, len(zt))).pow(2).sum(-1)
     if critic is None:
@@ -154,18 +153,17 @@ def perturb(
     rngs = [rng] * len(x) if isinstance(rng, np.random.Generator) else list(rng)
     if len(rngs) != len(x):
         raise StudyError(f"perturb: one generator per row, got {len(rngs)} for {len(x)} rows")
-    if isinstance(rng, np.random.Generator):  # one stream for the batch: one seed, the rows' generators from it
-        seed = int(rng.integers(2**62))
-        noise = RowNoise([torch.Generator().manual_seed(seed + i) for i in range(len(x))])
-    else:
-        noise = RowNoise([torch.Generator().manual_seed(int(r.integers(2**62))) for r in rngs])
+    seeds = [int(r.integers(2**62)) for r in rngs]  # one stream for the batch: each row's seed drawn from it
+    noise = RowNoise([torch.Generator().manual_seed(seed) for seed in seeds])
     forms = search_forms()
+    with torch.no_grad():
+        clean = policy(x) if base != "random" or stats is not None else None
     if base == "random":
         delta = eps * noise.uniform(x)
     else:
         name = objective_of(method, settings)
-        assert name is not None
-        objective = make_objective(name, policy, critic, x)
+        assert name is not None and clean is not None
+        objective = make_objective(name, policy, critic, x, clean)
         if base == "rs":
             delta = forms.random_search(objective, x, eps, settings.samples, noise)
         elif base == "spsa":
@@ -175,8 +173,9 @@ def perturb(
             gradient = autograd(objective, x)
             delta = forms.pgd(objective, x, eps, settings.steps, gradient, noise, settings.restarts, stats)
     if stats is not None:
+        assert clean is not None
         with torch.no_grad():
-            moved = (policy(x + delta) - policy(x)).abs().amax(-1) > 0
+            moved = (policy(x + delta) - clean).abs().amax(-1) > 0
         stats["states"] = stats.get("states", 0.0) + len(x)
         stats["changed"] = stats.get("changed", 0.0) + float(moved.sum())
     return (np.asarray(z, dtype=np.float64) + delta.double().numpy()).astype(np.asarray(z).dtype)

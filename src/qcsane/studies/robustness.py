@@ -270,20 +270,24 @@ def run_robustness(
     out: Path | None = None,
     workers: int | None = None,
     show_progress: bool = True,
+    check: Callable[[Model, Path], None] | None = None,
 ) -> dict[str, Any]:
-    """Run (and write) one robustness grid; returns its summary and metadata."""
+    """Run (and write) one robustness grid; returns its summary and metadata. ``check(model, path)`` (the
+    command line's refusal of an untrained model) sees the model before anything is written."""
     from qcsane.rundir import RunLock
 
     model_path, folder = resolve_model(target, params["model"])
+    model = Model.load(model_path, device="cpu")
+    if check is not None:
+        check(model, model_path)
     out = Path(out) if out is not None else folder
     with RunLock(out):
-        return _run_locked(model_path, out, params, workers, show_progress)
+        return _run_locked(model, model_path, out, params, workers, show_progress)
 
 
 def _run_locked(
-    model_path: Path, out: Path, params: dict[str, Any], workers: int | None, show_progress: bool
+    model: Model, model_path: Path, out: Path, params: dict[str, Any], workers: int | None, show_progress: bool
 ) -> dict[str, Any]:
-    model = Model.load(model_path, device="cpu")
     dims = parse_dims(params["dims"], model.spec.obs_dim)
     cells = grid_cells(dims, params["sigmas"], params["seeds"], params["episodes"])
     members = list(range(model.config.n_agents)) if params["agent"] == "all" else [model.selected]
