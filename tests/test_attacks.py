@@ -296,7 +296,12 @@ def test_a_sweep_runs_attacks_and_shifts_after_training(tmp_path, tiny_spec) -> 
     lowest = min(float(r["eval_return_heldout"]) for r in csv.DictReader((run / "metrics.csv").open()))
     assert matched["matched"]["eval_return_heldout"] == lowest and "models/model_" in matched["model"]
     assert json.loads((run / "matched" / "shift.json").read_text())["matched"] == matched["matched"]
+    from qcsane.files import git_commit
+
+    commit = git_commit()
+    assert commit and {c["git_commit"] for c in attack["cells"] + shift["cells"]} == {commit}
     report = build_report(spec.out).read_text()
+    assert report.count(f"| {commit[:7]} |") >= 3  # the attack, matched and shift tables name the cells' code
     assert "### At matched quality" in report
     assert "## Adversarial observations" in report and "eps 0.05: strongest" in report
     assert "## Dynamics shifts" in report and "mass x0.5" in report and "action noise 0.2" in report

@@ -50,7 +50,7 @@ def attack_section(runs: list[Run], folder: Path) -> str:
         title = f"{env}: " + ("strongest attack per eps" if method == STRONGEST else f"the {method} attack")
         return_lines(points, "variant", "eps", xlabel, title, folder / f"{name}.png", ylabel)
         text += f"![{title}]({name}.png)\n\n"
-    header = ["env", "variant", "seeds", "clean return (median)"] + [
+    header = ["env", "variant", "seeds", "commits", "clean return (median)"] + [
         f"eps {e:g}: strongest, median model (mean; kept; method; masking)" for e in eps_all
     ]
     intro = (
@@ -58,12 +58,13 @@ def attack_section(runs: list[Run], folder: Path) -> str:
         "sarsa and each setting of a robust Sarsa scan, rs, spsa) of each seed's model; the median over seeds (the "
         "median model, SA-DDPG's convention), the mean beside it; kept = the median / the median clean return; "
         "'gradient-free stronger' counts the seeds where a gradient-free attack beat every gradient attack (a sign "
-        "of gradient masking). Settings in each run's attack.json.\n\n"
+        "of gradient masking); commits: the code that computed the cells (each cell's git_commit). Settings in "
+        "each run's attack.json.\n\n"
     )
     out = intro + markdown_table(header, best) + "\n" + text + masking_section(runs, "attack.json")
     matched, _, eps_matched = _attack_rows(runs, f"{MATCHED}/attack.json", with_step=True)
     if matched:
-        header = ["env", "variant", "seeds", "target", "snapshot steps", "clean return"] + [
+        header = ["env", "variant", "seeds", "commits", "target", "snapshot steps", "clean return"] + [
             f"eps {e:g}: strongest (kept; method; masking)" for e in eps_matched
         ]
         out += (
@@ -92,7 +93,7 @@ def _attack_rows(
     lines: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for (env, group), results in loaded.items():
         clean = np.array([next(c for c in r["cells"] if c["method"] == "clean")["mean_return"] for r in results])
-        row: list[Any] = [env, group, len(results)]
+        row: list[Any] = [env, group, len(results), cell_commits(results)]
         if with_step:
             matched = [r.get("matched", {}) for r in results]
             row.append(", ".join(sorted({f"{m['target']:g}" for m in matched if "target" in m})))
@@ -119,6 +120,12 @@ def _attack_rows(
             points.append({"variant": group, "eps": eps, "mean_return": values.mean(), "std_return": values.std()})
         rows.append(row)
     return rows, dict(sorted(lines.items(), key=lambda kv: (kv[0][0], kv[0][1] != STRONGEST))), eps_all
+
+
+def cell_commits(results: list[dict[str, Any]]) -> str:
+    """The commits (short) that computed a study's cells; 'unrecorded' for cells from before cells named theirs."""
+    found = {str(c["git_commit"])[:7] if c.get("git_commit") else "unrecorded" for r in results for c in r["cells"]}
+    return ", ".join(sorted(found))
 
 
 def masking_section(runs: list[Run], name: str) -> str:
@@ -175,11 +182,10 @@ def shift_section(runs: list[Run]) -> str:
             np.mean([next(c["mean_return"] for c in r["cells"] if (c["shift"], c["factor"]) == k) for r in runs_of])
             for k in keys
         ]
-        rows.append([env, group, len(runs_of), *(f"{m:.1f}" for m in means)])
-    header = ["env", "variant", "seeds", *(shift_label(s, f) for s, f in keys)]
+        rows.append([env, group, len(runs_of), cell_commits(runs_of), *(f"{m:.1f}" for m in means)])
+    header = ["env", "variant", "seeds", "commits", *(shift_label(s, f) for s, f in keys)]
     return (
         "Mean return over seeds with one MuJoCo field scaled for whole episodes (restored after each), or "
-        "Gaussian actuator noise (std / action bound); the cells every run has.\n\n"
-        + markdown_table(header, rows)
-        + "\n"
+        "Gaussian actuator noise (std / action bound); the cells every run has; commits: the code that computed "
+        "the cells.\n\n" + markdown_table(header, rows) + "\n"
     )

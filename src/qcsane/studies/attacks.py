@@ -52,6 +52,7 @@ from torch import Tensor
 from qcsane.envs import EnvLike, EnvSource, env_source
 from qcsane.errors import StudyError
 from qcsane.evaluation import Episode, run_episodes
+from qcsane.files import git_commit
 from qcsane.model import Model, Policy, Value
 from qcsane.seeds import SeedStream, derive_seed
 from qcsane.studies import search, search_plain
@@ -293,13 +294,14 @@ def attack_grid(
         for c in done or []
         if c.get("objective") != "sarsa" or c.get("sarsa", {}).get("settings") == setting_of.get(c["method"])
     }
+    commit = git_commit()  # each cell names the code that computed it (a rerun keeps earlier cells)
     for method, eps, index in wanted:
         if (method, eps) in cells:
             continue
         name = "random" if method == "clean" else method
         value, fit = critic_of(objective_of(name, settings), index)
         cell = attack_cell(model, env, name, eps, episodes, seed, agent, settings, (policy, value))
-        cells[(method, eps)] = {**cell, "method": method, **({"sarsa": fit} if fit else {})}
+        cells[(method, eps)] = {**cell, "method": method, **({"sarsa": fit} if fit else {}), "git_commit": commit}
         if on_cell is not None:
             on_cell(list(cells.values()))
     clean = cells[("clean", 0.0)]["mean_return"]

@@ -24,7 +24,7 @@ import numpy as np
 from qcsane.envs import EnvLike, EnvSource, env_source
 from qcsane.errors import StudyError
 from qcsane.evaluation import Episode, run_episodes
-from qcsane.files import atomic_write_json, earlier_cells, file_sha256
+from qcsane.files import atomic_write_json, earlier_cells, file_sha256, git_commit
 from qcsane.model import Model
 from qcsane.seeds import SeedStream, derive_seed
 from qcsane.studies.defaults import ACTION_NOISE, KINDS, SHIFTS
@@ -137,6 +137,7 @@ def shift_grid(
             probe.close()
     cells = {(c["shift"], float(c["factor"])): c for c in done or []}
     wanted = [("clean", 1.0)] + [(n, float(f)) for n, fs in shifts.items() for f in fs]
+    commit = git_commit()  # each cell names the code that computed it (a rerun keeps earlier cells)
     for name, factor in wanted:
         if (name, factor) in cells:
             continue
@@ -144,7 +145,7 @@ def shift_grid(
             cell = shift_cell(model, env, ACTION_NOISE, 0.0, episodes, seed, agent) | {"shift": "clean", "factor": 1.0}
         else:
             cell = shift_cell(model, env, name, factor, episodes, seed, agent)
-        cells[(name, factor)] = cell
+        cells[(name, factor)] = {**cell, "git_commit": commit}
         if on_cell is not None:
             on_cell(list(cells.values()))
     rows = [cells[key] for key in wanted]
