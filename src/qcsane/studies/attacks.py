@@ -141,7 +141,8 @@ def perturb(
 
     ``rng``: one generator per row (a batch of episodes, each its own stream: each row is attacked as it
     would be alone) or one for all. ``stats`` (optional) accumulates ``states``, ``changed`` (rows whose
-    deterministic action the attack changed) and, for the gradient attacks, ``zero_gradient`` (see :func:`pgd`).
+    deterministic action the attack changed) and, for the gradient attacks, ``zero_gradient``
+    (see :func:`qcsane.studies.search.pgd`).
     """
     base = method_of(method)
     if base not in METHODS:
