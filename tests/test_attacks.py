@@ -206,9 +206,17 @@ def test_a_gradient_that_is_zero_everywhere_is_reported_and_random_search_beats_
         {"method": "rs", "eps": 0.2, "mean_return": 40.0, "passes_per_action": 8, "changed_fraction": 0.9},
         {"method": "spsa", "eps": 0.2, "mean_return": 10.0, "passes_per_action": 400},  # a larger budget: not counted
     ]
+    for cell in cells:
+        cell["objective"] = "mad"
     (check,) = masking(cells)
     assert check["gradient_free_stronger"] and check["gradient_free_return"] == 40.0
     assert check["zero_gradient_fraction"] == 1.0 and check["changed_fraction_rs"] == 0.9
+    assert check["rs_beats_pgd"] and check["rs_objective"] == "mad"
+    critic = {"method": "critic", "objective": "critic", "eps": 0.2, "mean_return": 20.0, "passes_per_action": 10}
+    (check,) = masking([*cells, critic])  # a stronger gradient attack on another objective: rs still beats PGD
+    assert not check["gradient_free_stronger"] and check["rs_beats_pgd"]
+    cells[0]["mean_return"] = 30.0
+    assert masking(cells)[0]["rs_beats_pgd"] is False
 
 
 def test_restarts_never_do_worse_than_one_start() -> None:

@@ -145,19 +145,25 @@ def masking_section(runs: list[Run], name: str) -> str:
                 return f"{100 * np.mean(values):.0f}%" if values else "—"
 
             stronger = [c["gradient_free_stronger"] for c in at if c["gradient_free_stronger"] is not None]
+            rs_wins = [c["rs_beats_pgd"] for c in at if c.get("rs_beats_pgd") is not None]
+            rs_on = ", ".join(sorted({c["rs_objective"] for c in at if c.get("rs_beats_pgd") is not None}))
             budgets = ", ".join(str(b) for b in sorted({c["gradient_budget"] for c in at}))
             rows.append(
                 [env, group, len(at), f"{eps:g}", share("zero_gradient_fraction"), share("changed_fraction_mad")]
                 + [share("changed_fraction_rs"), budgets, f"{sum(stronger)}/{len(stronger)}"]
+                + [f"{sum(rs_wins)}/{len(rs_wins)}" + (f" ({rs_on})" if rs_on else "")]
             )
     if not rows:
         return ""
     header = ["env", "variant", "seeds", "eps", "no gradient (states)", "action changed: mad", "action changed: rs"]
     header += ["gradient budget (evaluations/action)", "gradient-free stronger at no larger budget (seeds)"]
+    header += ["rs beats PGD on its objective (seeds)"]
     return (
         "### Gradient masking\n\nMean over seeds: the share of attacked states where every gradient of the "
         "gradient attacks was exactly zero (the largest over mad, critic, sarsa), the share whose action mad and rs "
-        "changed, and the seeds where a gradient-free attack with no larger budget beat every gradient attack.\n\n"
+        "changed, the seeds where a gradient-free attack with no larger budget beat every gradient attack, and "
+        "the seeds where random search beat the gradient attack on the same objective (named) at no larger "
+        "budget: a sign that the gradient misleads, even where another attack is stronger still.\n\n"
         + markdown_table(header, rows)
         + "\n"
     )

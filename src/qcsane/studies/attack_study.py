@@ -131,7 +131,9 @@ def masking(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     the share where every gradient they computed was exactly zero (the largest over them);
     ``changed_fraction``: the share whose action mad changed, beside rs's; ``gradient_free_stronger``:
     a gradient-free attack whose budget (objective evaluations per action) is no larger than the
-    gradient attacks' beat every gradient attack.
+    gradient attacks' beat every gradient attack; ``rs_beats_pgd``: random search beat the gradient
+    attack on its own objective (``rs_objective``: mad, critic or sarsa, the lowest of a robust Sarsa
+    scan) at no larger budget, whatever the other attacks did.
     """
     out = []
     for eps in sorted({r["eps"] for r in rows if r["eps"] > 0}):
@@ -146,6 +148,9 @@ def masking(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
         best_gradient = min((r["mean_return"] for r in gradient), default=None)
         best_free = min((r["mean_return"] for r in free), default=None)
+        rs = next((r for r in free if r["method"] == "rs"), None)
+        same = [r for r in gradient if rs is not None and method_of(r["method"]) == rs.get("objective")]
+        pgd = min((r["mean_return"] for r in same), default=None)
         out.append(
             {
                 "eps": eps,
@@ -158,6 +163,8 @@ def masking(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 "gradient_free_stronger": (
                     None if best_gradient is None or best_free is None else bool(best_free < best_gradient)
                 ),
+                "rs_objective": None if rs is None else rs.get("objective"),
+                "rs_beats_pgd": None if rs is None or pgd is None else bool(rs["mean_return"] < pgd),
             }
         )
     return out
