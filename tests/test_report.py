@@ -216,3 +216,39 @@ def test_the_report_lists_each_command_once_at_its_latest_run() -> None:
         "2026-01-02 09:00:00  qcsane report runs --baseline popsan",
         "2026-01-02 09:00:05  qcsane report runs",
     ]
+
+
+def test_pairs_compare_two_variants_seed_by_seed(tmp_path, capsys) -> None:
+    # all differences of one sign: 2 of the 2^m sign assignments are as extreme; opposite signs cancel
+    assert aggregate.sign_flip_p(np.array([1.0, 2.0, 3.0, 4.0])) == pytest.approx(2 / 16)
+    assert aggregate.sign_flip_p(np.array([-1.0, -2.0, -3.0, -4.0])) == pytest.approx(2 / 16)
+    assert aggregate.sign_flip_p(np.array([5.0, -5.0])) == 1.0 and aggregate.sign_flip_p(np.zeros(3)) == 1.0
+    import itertools  # against a brute-force count for mixed signs
+
+    d = np.array([3.0, -1.0, 2.0, 0.5, -0.25])
+    flips = [abs(np.mean(np.array(s) * d)) >= abs(d.mean()) - 1e-12 for s in itertools.product((1, -1), repeat=5)]
+    assert aggregate.sign_flip_p(d) == pytest.approx(np.mean(flips))
+    assert 0 < aggregate.sign_flip_p(np.arange(1.0, 21.0)) < 1e-4  # 2^20 assignments: the Monte-Carlo estimate
+
+    root = tmp_path / "sweep"
+    finals = {"qc-sane": [10.0, 30.0, 50.0], "qc-sane-mse": [20.0, 25.0], "popsan-quantile": [1.0], "popsan": [4.0]}
+    for variant, values in finals.items():
+        for seed, final in enumerate(values):
+            fake_run(root / "Hopper-v5" / variant / f"seed{seed}", variant, seed, [0.0, final])
+    pairs = [("qc-sane", "qc-sane-mse"), ("popsan-quantile", "popsan")]
+    text = build_report(root, pairs=pairs).read_text()
+    # seed 2 of qc-sane has no qc-sane-mse partner: it enters the unpaired P, not the paired differences
+    assert "| Hopper-v5 | qc-sane against qc-sane-mse | 2 | -10.0, +5.0 | 1 of 2 | -2.5 | 1.000 |" in text
+    assert "0.67 (3 x 2 runs), p = 0.800 |" in text  # P: 30 and 50 beat both, 10 neither: 4 of 6 pairs
+    assert "| Hopper-v5 | popsan-quantile against popsan | 1 | -3.0 | 0 of 1 | -3.0 | 1.000 |" in text
+    assert "| Hopper-v5 | every pair together | 3 | -10.0, +5.0, -3.0 | 1 of 3 | -2.7 | 0.750 | — |" in text
+    pooled = [r for r in read_csv(root / "pairs.csv") if r["a"] == "every pair"][0]
+    assert float(pooled["sign_flip_p"]) == pytest.approx(6 / 8)
+    assert "## Pairs" not in build_report(root).read_text()  # only when asked for
+    with pytest.raises(aggregate.StudyError, match="'sac' is not a variant"):
+        build_report(root, pairs=[("qc-sane", "sac")])
+    assert main(["report", str(root), "--pair", "qc-sane:qc-sane-mse", "--pair", "popsan-quantile:popsan"]) == 0
+    assert "every pair together" in (root / "report.md").read_text()
+    for bad in ("qc-sane", "qc-sane:", "qc-sane:qc-sane", "a:b:c"):
+        assert main(["report", str(root), "--pair", bad]) == 2
+        assert "a pair is two different variants as A:B" in capsys.readouterr().err

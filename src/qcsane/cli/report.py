@@ -20,6 +20,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--baseline", help="variant to compare every other with (probability of improvement)")
     p.add_argument("--target", type=float, help="also list the first step each seed reached this return")
+    p.add_argument(
+        "--pair",
+        action="append",
+        metavar="A:B",
+        help="also compare variant A with B seed by seed (repeatable; e.g. qc-sane:qc-sane-mse for the critic loss)",
+    )
     p.set_defaults(func=cmd_report)
 
     plot = sub.add_parser("plot", help="figures: learning curves of a sweep, or a run's states by acting agent")
@@ -43,10 +49,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def cmd_report(args: argparse.Namespace) -> int:
     from qcsane.studies.aggregate import metric_column
+    from qcsane.studies.pairs import parse_pair
     from qcsane.studies.report import build_report
 
+    pairs = [parse_pair(p) for p in args.pair or []]
     path = build_report(
-        args.sweep, args.out, command_line(args), metric_column(args.metric), args.baseline, args.target
+        args.sweep, args.out, command_line(args), metric_column(args.metric), args.baseline, args.target, pairs
     )
     record_command(args.sweep, args)
     figures = sorted(p.name for p in path.parent.glob("*.png") if p.name != "curves.png")

@@ -186,6 +186,25 @@ def permutation_p(x: np.ndarray, y: np.ndarray, seed: int = 0) -> float:
     return count / total
 
 
+def sign_flip_p(differences: np.ndarray, seed: int = 0) -> float:
+    """Two-sided p of a zero mean in a paired design (the paired permutation test): the share of the 2^m
+    sign assignments of the m paired differences whose mean is at least as far from 0 as the observed
+    one. Under no difference each pair's two runs are exchangeable, so each sign is a coin flip; m
+    differences all of one sign give p = 2 / 2^m, the smallest there is (exact up to EXACT_PERMUTATIONS
+    assignments, else a Monte-Carlo estimate counting the observed one)."""
+    import itertools
+
+    d = np.asarray(differences, dtype=float)
+    if not len(d):
+        return float("nan")
+    observed = abs(d.mean()) * (1 - 1e-12)
+    if 2 ** len(d) <= EXACT_PERMUTATIONS:
+        signs = np.array(list(itertools.product((1.0, -1.0), repeat=len(d))))
+        return float((np.abs((signs * d).mean(1)) >= observed).mean())
+    signs = np.random.default_rng(seed).choice((1.0, -1.0), size=(EXACT_PERMUTATIONS, len(d)))
+    return float((1 + (np.abs((signs * d).mean(1)) >= observed).sum()) / (EXACT_PERMUTATIONS + 1))
+
+
 def improvement_interval(x: np.ndarray, y: np.ndarray, seed: int = 0, level: float = 0.95) -> tuple[float, float]:
     """Percentile-bootstrap interval of P(X > Y), resampling the runs of X and of Y independently."""
     x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)

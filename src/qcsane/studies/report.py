@@ -41,6 +41,7 @@ from qcsane.studies.aggregate import (
     require_metric,
     summary,
 )
+from qcsane.studies.pairs import pairs_section
 from qcsane.studies.plots import curve_panels, heatmaps
 from qcsane.studies.robustness import CLEAN, heatmap_matrix, kept, read_summary
 from qcsane.studies.tables import markdown_table
@@ -271,12 +272,14 @@ def build_report(
     metric: str = HELDOUT,
     baseline: str | None = None,
     target: float | None = None,
+    pairs: list[tuple[str, str]] | None = None,
 ) -> Path:
     """Write ``report.md`` (and its figures and CSVs) for the runs under ``sweep_dir``; returns its path.
 
     ``metric`` is the column the variants are compared on (default: the held-out test return);
     ``baseline`` and ``target`` add the probability of improvement and the steps to a return
-    (:func:`returns_table`). ``command`` (this report's own command line) is listed after the
+    (:func:`returns_table`); ``pairs`` ((A, B) variants) the seed-by-seed comparisons of
+    :mod:`qcsane.studies.pairs`. ``command`` (this report's own command line) is listed after the
     sweep's ``commands.log``.
     """
     root = Path(sweep_dir)
@@ -285,6 +288,9 @@ def build_report(
     folder.mkdir(parents=True, exist_ok=True)
     table, csv_rows = returns_table(runs, metric, baseline, target)
     write_csv(folder / "returns.csv", csv_rows)
+    paired, paired_rows = pairs_section(runs, metric, pairs) if pairs else ("", [])
+    if paired_rows:
+        write_csv(folder / "pairs.csv", paired_rows)
     curve_rows = curves(runs, metric)
     write_csv(folder / "curves.csv", curve_rows)
     label = metric_label(metric)
@@ -315,6 +321,7 @@ def build_report(
         "commits the runs trained on (from each run's config.json and last checkpoint); runs of "
         "different commits are comparable only where those commits train alike.\n",
         table,
+        *([f"\n## Pairs, seed by seed ({metric})\n", paired] if paired else []),
         "\n## Learning curves\n",
         f"![curves](curves.png)\n\n{label}: {drawn}. Data: `curves.csv`.\n",
     ]
