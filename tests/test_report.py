@@ -239,7 +239,7 @@ def test_pairs_compare_two_variants_seed_by_seed(tmp_path, capsys) -> None:
     text = build_report(root, pairs=pairs).read_text()
     # seed 2 of qc-sane has no qc-sane-mse partner: it enters the unpaired P, not the paired differences
     assert "| Hopper-v5 | qc-sane against qc-sane-mse | 2 | -10.0, +5.0 | 1 of 2 | -2.5 | 1.000 |" in text
-    assert "0.67 (3 x 2 runs), p = 0.800 |" in text  # P: 30 and 50 beat both, 10 neither: 4 of 6 pairs
+    assert "0.67 (3 x 2 runs: no interval), p = 0.800 |" in text  # P: 30 and 50 beat both, 10 neither: 4 of 6 pairs
     assert "| Hopper-v5 | popsan-quantile against popsan | 1 | -3.0 | 0 of 1 | -3.0 | 1.000 |" in text
     assert "| Hopper-v5 | every pair together | 3 | -10.0, +5.0, -3.0 | 1 of 3 | -2.7 | 0.750 | — |" in text
     pooled = [r for r in read_csv(root / "pairs.csv") if r["a"] == "every pair"][0]
@@ -252,3 +252,33 @@ def test_pairs_compare_two_variants_seed_by_seed(tmp_path, capsys) -> None:
     for bad in ("qc-sane", "qc-sane:", "qc-sane:qc-sane", "a:b:c"):
         assert main(["report", str(root), "--pair", bad]) == 2
         assert "a pair is two different variants as A:B" in capsys.readouterr().err
+
+
+def test_the_attack_tables_take_the_median_model_and_compare_with_the_baseline_seed_against_seed(tmp_path) -> None:
+    root = tmp_path / "sweep"
+    grids = {"qc-sane": ([100.0, 200.0, 300.0], [50.0, 150.0, 240.0]), "popsan": ([400.0] * 3, [100.0, 200.0, 300.0])}
+    for variant, (cleans, attacked) in grids.items():
+        for seed, (clean, low) in enumerate(zip(cleans, attacked)):
+            run = root / "Hopper-v5" / variant / f"seed{seed}"
+            fake_run(run, variant, seed, [clean])
+            cells = [{"method": "clean", "eps": 0.0, "mean_return": clean}]
+            cells += [  # mad is the strongest; random search is weaker than PGD on its objective
+                {"method": "mad", "eps": 0.1, "objective": "mad", "mean_return": low, "passes_per_action": 8}
+                | {"zero_gradient_fraction": 0.25, "changed_fraction": 1.0, "git_commit": "f" * 40},
+                {"method": "rs", "eps": 0.1, "objective": "mad", "mean_return": low + 1, "passes_per_action": 8},
+            ]
+            (run / "attack.json").write_text(json.dumps({"cells": cells}))
+    text = build_report(root, baseline="popsan").read_text()
+    # the median model: qc-sane's strongest returns 50, 150, 240 (mean 146.7), its median clean return 200
+    assert "| Hopper-v5 | qc-sane | 3 | fffffff, unrecorded | 200.0 | 150.0 (146.7; 75%; mad;" in text
+    assert "### Against popsan" in text and "P(kept > popsan)" in text
+    # returns 50, 150, 240 against 100, 200, 300: 3 of 9 pairs; kept 0.5, 0.75, 0.8 against 0.25, 0.5, 0.75:
+    # 1 + 0.5 + 2.5 + 3 (ties count one half) of 9
+    _, by_return = aggregate.improvement([50.0, 150.0, 240.0], [100.0, 200.0, 300.0])
+    _, by_kept = aggregate.improvement([0.5, 0.75, 0.8], [0.25, 0.5, 0.75])
+    assert by_return["poi"] == pytest.approx(3 / 9) and by_kept["poi"] == pytest.approx(7 / 9)
+    row = next(line for line in text.splitlines() if line.startswith("| Hopper-v5 | qc-sane | 3 x 3 | 0.1 |"))
+    assert f"| 0.33 [{by_return['poi_low']:.2f}, {by_return['poi_high']:.2f}], p = {by_return['poi_p']:.3f} |" in row
+    assert row.endswith(f"| 0.78 [{by_kept['poi_low']:.2f}, {by_kept['poi_high']:.2f}], p = {by_kept['poi_p']:.3f} |")
+    assert "| 0/3 (mad) |" in text  # rs never beat PGD on the mad objective
+    assert "### Against" not in build_report(root).read_text()  # only with a baseline

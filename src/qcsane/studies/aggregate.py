@@ -24,6 +24,7 @@ optimistic, the more so the more agents), or any other column of ``metrics.csv``
 from __future__ import annotations
 
 import json
+import math
 import re
 from collections import defaultdict
 from dataclasses import dataclass
@@ -218,6 +219,17 @@ def improvement_interval(x: np.ndarray, y: np.ndarray, seed: int = 0, level: flo
     tail = (1 - level) / 2 * 100
     low, high = np.percentile(stats, [tail, 100 - tail])
     return float(low), float(high)
+
+
+def improvement(finals: Any, base: Any) -> tuple[str, dict[str, float]]:
+    """'P [95% CI], p = ...' of X over Y (every pair of runs; the interval from MIN_CI_RUNS runs each, the exact
+    permutation p), and the same as CSV fields; NaN where Y has no runs."""
+    x, y = np.array(finals), np.array(base)
+    poi = probability_of_improvement(x, y) if len(y) else math.nan
+    low, high = improvement_interval(x, y) if len(y) else (math.nan, math.nan)
+    p = permutation_p(x, y) if len(y) else math.nan
+    interval = f" ({len(x)} x {len(y)} runs: no interval)" if math.isnan(low) else f" [{low:.2f}, {high:.2f}]"
+    return f"{poi:.2f}{interval}, p = {p:.3f}", {"poi": poi, "poi_low": low, "poi_high": high, "poi_p": p}
 
 
 def first_step_reaching(run: Run, metric: str, target: float) -> float:

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from qcsane.studies.aggregate import Run, grouped
+from qcsane.studies.aggregate import Run, grouped, improvement
 from qcsane.studies.attack_study import masking
 from qcsane.studies.attacks import GRADIENT_FREE, METHODS, method_of
 from qcsane.studies.matched import MATCHED
@@ -37,8 +37,9 @@ def _strongest_by_eps(cells: list[dict[str, Any]]) -> dict[float, dict[str, Any]
     return out
 
 
-def attack_section(runs: list[Run], folder: Path) -> str:
-    """Markdown for the runs that have an ``attack.json`` ('' if none), and for their matched snapshots."""
+def attack_section(runs: list[Run], folder: Path, baseline: str | None = None) -> str:
+    """Markdown for the runs that have an ``attack.json`` ('' if none), and for their matched snapshots; with
+    ``baseline`` (a variant), each other variant compared with it seed against seed (:func:`comparison`)."""
     from qcsane.studies.plots import return_lines
 
     best, lines, eps_all = _attack_rows(runs, "attack.json")
@@ -62,6 +63,8 @@ def attack_section(runs: list[Run], folder: Path) -> str:
         "each run's attack.json.\n\n"
     )
     out = intro + markdown_table(header, best) + "\n" + text + masking_section(runs, "attack.json")
+    if baseline is not None:
+        out += comparison(runs, "attack.json", baseline)
     matched, _, eps_matched = _attack_rows(runs, f"{MATCHED}/attack.json", with_step=True)
     if matched:
         header = ["env", "variant", "seeds", "commits", "target", "snapshot steps", "clean return"] + [
@@ -73,7 +76,42 @@ def attack_section(runs: list[Run], folder: Path) -> str:
             + markdown_table(header, matched)
             + "\n"
         )
+        if baseline is not None:
+            out += comparison(runs, f"{MATCHED}/attack.json", baseline, "at matched quality")
     return out
+
+
+def comparison(runs: list[Run], name: str, baseline: str, where: str = "") -> str:
+    """Per variant and eps, against ``baseline``: P(the strongest attack's return on a seed's model > on a
+    baseline seed's) and P(the share of its own clean return kept > the baseline's), over every pair of seeds,
+    each with its interval and exact permutation p ('' when the baseline has no grid)."""
+    per: dict[tuple[str, str], tuple[list[dict[float, dict[str, Any]]], np.ndarray]] = {}
+    for (env, group), members in grouped(runs).items():
+        results = [json.loads((m.path / name).read_text()) for m in members if (m.path / name).exists()]
+        if results:
+            clean = np.array([next(c for c in r["cells"] if c["method"] == "clean")["mean_return"] for r in results])
+            per[(env, group)] = ([_strongest_by_eps(r["cells"]) for r in results], clean)
+    rows = []
+    for (env, group), (strongest, clean) in per.items():
+        if group == baseline or (env, baseline) not in per:
+            continue
+        base, base_clean = per[(env, baseline)]
+        for eps in sorted(set.intersection(*(set(s) for s in strongest + base))):
+            x, y = (np.array([s[eps]["return"] for s in runs_of]) for runs_of in (strongest, base))
+            kept = "— (a clean return <= 0)"
+            if (clean > 0).all() and (base_clean > 0).all():
+                kept = improvement(x / clean, y / base_clean)[0]
+            rows.append([env, group, f"{len(x)} x {len(y)}", f"{eps:g}", improvement(x, y)[0], kept])
+    if not rows:
+        return ""
+    header = ["env", "variant", f"seeds (variant x {baseline})", "eps"]
+    header += [f"P(strongest-attack return > {baseline}) [95% CI], p", f"P(kept > {baseline}) [95% CI], p"]
+    return (
+        f"### Against {baseline}{', ' + where if where else ''}\n\nPer seed's model: the strongest attack's return, "
+        "and the share of its own clean return it keeps; P over every pair of a variant's seed and one of "
+        f"{baseline}'s, its bootstrap interval (from 3 seeds each) and exact permutation p. The return says "
+        "which attacked policy does more; kept, which loses less of its own.\n\n" + markdown_table(header, rows) + "\n"
+    )
 
 
 STRONGEST = "strongest"

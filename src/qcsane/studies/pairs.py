@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from qcsane.errors import StudyError
-from qcsane.studies.aggregate import Run, grouped, permutation_p, probability_of_improvement, sign_flip_p
+from qcsane.studies.aggregate import Run, grouped, improvement, sign_flip_p
 from qcsane.studies.tables import markdown_table
 
 HEADER = [
@@ -27,7 +27,7 @@ HEADER = [
     "A ends higher (seeds)",
     "mean A − B",
     "paired permutation p (sign flips)",
-    "P(final A > final B), permutation p (all runs)",
+    "P(final A > final B) [95% CI], permutation p (all runs)",
 ]
 
 
@@ -80,13 +80,11 @@ def pairs_section(runs: list[Run], metric: str, pairs: list[tuple[str, str]]) ->
             pooled += diffs
             x = np.array([float(r.rows[-1][metric]) for r in runs_a])
             y = np.array([float(r.rows[-1][metric]) for r in runs_b])
-            poi, p = probability_of_improvement(x, y), permutation_p(x, y)
-            rows.append(_row(env, f"{a} against {b}", diffs, f"{poi:.2f} ({len(x)} x {len(y)} runs), p = {p:.3f}"))
-            csv_rows.append(
-                {"env": env, "a": a, "b": b, "seeds": list(both), "differences": diffs}
-                | {"mean_difference": float(np.mean(diffs)), "sign_flip_p": sign_flip_p(np.array(diffs))}
-                | {"poi": poi, "poi_p": p}
-            )
+            unpaired, fields = improvement(x, y)
+            rows.append(_row(env, f"{a} against {b}", diffs, unpaired))
+            row: dict[str, Any] = {"env": env, "a": a, "b": b, "seeds": list(both), "differences": diffs}
+            row |= {"mean_difference": float(np.mean(diffs)), "sign_flip_p": sign_flip_p(np.array(diffs)), **fields}
+            csv_rows.append(row)
         if len(pairs) > 1 and pooled:
             rows.append(_row(env, "every pair together", pooled, "—"))
             csv_rows.append(

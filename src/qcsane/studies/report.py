@@ -34,10 +34,8 @@ from qcsane.studies.aggregate import (
     find_runs,
     first_step_reaching,
     grouped,
-    improvement_interval,
+    improvement,
     metric_label,
-    permutation_p,
-    probability_of_improvement,
     require_metric,
     summary,
 )
@@ -70,16 +68,6 @@ def _with_interval(s: dict[str, Any], key: str) -> str:
     if key == "iqm" and s["iqm_interval"] == "range":  # a 4-run bootstrap interval is the range: say so
         return f"{s[key]:.1f} (range {low:.1f} to {high:.1f})"
     return f"{s[key]:.1f} [{low:.1f}, {high:.1f}]"
-
-
-def _improvement(finals: list[float], base: list[float]) -> tuple[str, dict[str, float]]:
-    """'P [95% CI], p = ...' of the variant's finals over the baseline's, and its CSV fields."""
-    x, y = np.array(finals), np.array(base)
-    poi = probability_of_improvement(x, y) if len(y) else math.nan
-    low, high = improvement_interval(x, y) if len(y) else (math.nan, math.nan)
-    p = permutation_p(x, y) if len(y) else math.nan
-    interval = f" ({len(x)} x {len(y)} runs: no interval)" if math.isnan(low) else f" [{low:.2f}, {high:.2f}]"
-    return f"{poi:.2f}{interval}, p = {p:.3f}", {"poi": poi, "poi_low": low, "poi_high": high, "poi_p": p}
 
 
 def _commits(members: list[Run]) -> tuple[str, list[str]]:
@@ -136,7 +124,7 @@ def returns_table(
             row.append(_pm(published))
             out.update({f"published_final_{k}": published[k] for k in ("mean", "std")})
         if baseline is not None:
-            text, fields = _improvement(finals, [m.rows[-1][metric] for m in groups.get((env, baseline), [])])
+            text, fields = improvement(finals, [m.rows[-1][metric] for m in groups.get((env, baseline), [])])
             row.append("—" if group == baseline else text)
             out.update(fields)
         if target is not None:
@@ -330,7 +318,7 @@ def build_report(
         parts += ["## Robustness (Gaussian noise in one state dimension at a time)\n", robust]
     from qcsane.studies.attack_report import attack_section, shift_section
 
-    attacks = attack_section(runs, folder)
+    attacks = attack_section(runs, folder, baseline)
     if attacks:
         parts += ["## Adversarial observations\n", attacks]
     shifts = shift_section(runs)
