@@ -212,3 +212,39 @@ def test_updates_are_recorded_and_an_untrained_model_is_refused_unless_asked(tmp
     # files from before updates were recorded: derived from the step and the schedule
     c = Config(update_after=1000, update_every=50)
     assert [updates_by(c, s) for s in (0, 1000, 1001, 1050, 1051)] == [0, 0, 50, 50, 100]
+
+
+def test_reproduce_retrains_a_run_and_names_the_first_difference(tmp_path, capsys) -> None:
+    from qcsane.files import read_csv, write_csv
+    from qcsane.studies.reproduce import RESULT
+
+    run = tmp_path / "run"
+    assert main([*TRAIN, "--out", str(run)]) == 0
+    assert main(["reproduce", str(run), "--epochs", "2"]) == 0
+    assert "reproduced bit for bit at" in capsys.readouterr().out
+    result = json.loads((run / RESULT).read_text())
+    assert result["bit_for_bit"] and result["rows"] == 2 and "loss_q" in result["columns"]
+    assert "time_s" not in result["columns"] and result["cpu"]
+    rows = read_csv(run / rundir.METRICS)
+    recorded = rows[1]["loss_q"]
+    rows[1]["loss_q"] = str(float(recorded) * 1.001)  # as a change of the code would move it
+    write_csv(run / rundir.METRICS, rows)
+    assert main(["reproduce", str(run), "--epochs", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "not reproduced at" in out and "first at step 200, loss_q" in out and "loss_q 1.0e-03" in out
+    result = json.loads((run / RESULT).read_text())
+    assert not result["bit_for_bit"] and result["first_difference"]["now"] == float(recorded)
+    from qcsane.studies.report import build_report
+
+    report = build_report(tmp_path).read_text()  # the verdict stands beside the run's commit
+    assert "1 of 1 checked at " in report and "0 bit for bit, 1 differ (largest relative: loss_q 1.0e-03) |" in report
+    assert main(["reproduce", str(run), "--epochs", "3"]) == 2  # the run has two epochs
+    assert "has 2 epoch(s) in metrics.csv" in capsys.readouterr().err
+    info = json.loads((run / rundir.CONFIG).read_text())
+    info["config"]["fast_mode"] = True  # a field this code does not know
+    (run / rundir.CONFIG).write_text(json.dumps(info))
+    assert main(["reproduce", str(run)]) == 2
+    err = capsys.readouterr().err
+    assert "the current code cannot read" in err and "fast_mode" in err
+    assert main(["reproduce", str(tmp_path)]) == 2
+    assert "is not a run directory" in capsys.readouterr().err

@@ -1,4 +1,4 @@
-"""``qcsane train``: a new run, or the continuation of one."""
+"""``qcsane train``: a new run, or the continuation of one; ``qcsane reproduce``: whether the code still trains one."""
 
 from __future__ import annotations
 
@@ -48,6 +48,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_runtime_flags(p)
     add_config_flags(p)
     p.set_defaults(func=cmd_train)
+
+    r = sub.add_parser(
+        "reproduce",
+        help="retrain a run's first epochs with the current code and compare them with its metrics.csv",
+        description="Retrain a run's first epochs from its recorded config, environment and runtime, in a "
+        "temporary directory, and compare every deterministic metrics.csv column with the recorded rows: bit "
+        "for bit, or the first difference and the largest relative differences. Writes RUN/reproduce.json, "
+        "which qcsane report lists beside the runs' commits.",
+    )
+    r.add_argument("runs", nargs="+", help="run directories")
+    r.add_argument("--epochs", type=int, default=1, help="epochs to retrain and compare (default 1)")
+    r.set_defaults(func=cmd_reproduce)
 
 
 def _resume_settings(args: argparse.Namespace) -> tuple[Config, Runtime, str, Path]:
@@ -106,4 +118,14 @@ def cmd_train(args: argparse.Namespace) -> int:
             f"{last['eval_return_selected']:.2f} (the published metric: the selected agent on its selection "
             f"episodes; best {trainer.best_return:.2f}){heldout}; run directory {out}"
         )
+    return 0
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from qcsane.studies.reproduce import reproduce, verdict
+
+    if args.epochs < 1:
+        raise CLIError("--epochs must be at least 1")
+    for run in args.runs:  # a difference is a finding, not a failure: the verdict says it, the status does not
+        print(f"{run}: {verdict(reproduce(run, args.epochs))}")
     return 0

@@ -41,6 +41,7 @@ from qcsane.studies.aggregate import (
 )
 from qcsane.studies.pairs import pairs_section
 from qcsane.studies.plots import curve_panels, heatmaps
+from qcsane.studies.reproduce import summary as reproduction
 from qcsane.studies.robustness import CLEAN, heatmap_matrix, kept, read_summary
 from qcsane.studies.tables import markdown_table
 
@@ -131,7 +132,8 @@ def returns_table(
             row.append(_steps_to(members, metric, target))
             out["steps_to_target"] = [first_step_reaching(m, metric, target) for m in members]
         commits, out["commits"] = _commits(members)
-        row += [_evaluated(members), f"{minutes:.1f}", commits]
+        out["reproduced"] = reproduction([m.path for m in members])
+        row += [_evaluated(members), f"{minutes:.1f}", commits, out["reproduced"]]
         rows.append(row)
         csv_rows.append(out)
     header = ["env", "variant", "n (seeds)", "steps", "final (mean ± std)", "final: mean [95% CI]"]
@@ -143,6 +145,7 @@ def returns_table(
     if target is not None:
         header.append(f"first step >= {target:g} (per seed)")
     header += ["evaluate: best model (mean ± std over seeds)", "minutes/run", "commits (runs)"]
+    header.append("reproduced by the code (qcsane reproduce)")
     return markdown_table(header, rows), csv_rows
 
 
@@ -307,7 +310,9 @@ def build_report(
         )
         + ". Evaluate: the best model's deterministic episodes after training. Commits: the source "
         "commits the runs trained on (from each run's config.json and last checkpoint); runs of "
-        "different commits are comparable only where those commits train alike.\n",
+        "different commits are comparable only where those commits train alike; reproduced: the runs whose first "
+        "epochs `qcsane reproduce RUN` retrained and compared, at the commit named (bit for bit, or the largest "
+        "relative difference of a metric).\n",
         table,
         *([f"\n## Pairs, seed by seed ({metric})\n", paired] if paired else []),
         "\n## Learning curves\n",

@@ -1,0 +1,152 @@
+"""``qcsane reproduce RUN``: does the current code still train this run? Retrain its first epochs, compare.
+
+A run records the commit it trained on; a result table that mixes commits is only as good as the
+claim that those commits train alike. This checks the claim instead of assuming it: the run's
+recorded config, environment and runtime (backend, precision, threads) train afresh, in a
+temporary directory, for its first ``epochs``; every deterministic column of ``metrics.csv``
+(all but the wall-clock ones) is compared with the recorded rows. Bit for bit means the current
+code on this machine trains the run as it was trained; otherwise the first differing value and
+the largest relative difference per column say how far apart they are (a change of the code
+moves the losses by parts in a thousand within an epoch; a different CPU's rounding, by parts in
+a million at first, growing as the runs diverge). The verdict is written to ``RUN/reproduce.json``
+(with the commit and CPU that checked it) and ``qcsane report`` lists it beside the runs' commits.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import platform
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from qcsane import rundir
+from qcsane.errors import ConfigError, StudyError
+from qcsane.files import atomic_write_json, git_commit, read_csv
+
+RESULT = "reproduce.json"
+"""The verdict, in the run directory."""
+WALL_CLOCK = {"time_s", "fps"}
+"""Columns that measure the machine, not the training: never compared."""
+
+
+def cpu_model() -> str:
+    """The CPU's model name (Linux: /proc/cpuinfo), else what the platform says."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _number(value: str) -> float | str:
+    try:
+        return float(value)
+    except ValueError:
+        return value
+
+
+def compare_rows(recorded: list[dict[str, str]], now: list[dict[str, Any]]) -> dict[str, Any]:
+    """Every column both have but the wall clock, row by row: equal, the first difference, the largest
+    relative difference per column (|now - recorded| / max(|recorded|, 1e-12); NaN equal to NaN)."""
+    columns = [c for c in recorded[0] if c in now[0] and c not in WALL_CLOCK]
+    first: dict[str, Any] | None = None
+    largest: dict[str, float] = {}
+    for old, new in zip(recorded, now):
+        for c in columns:
+            a, b = _number(old[c]), _number(str(new[c]))
+            if isinstance(a, float) and isinstance(b, float):
+                same = a == b or (math.isnan(a) and math.isnan(b))
+                relative = 0.0 if same else abs(b - a) / max(abs(a), 1e-12)
+            else:
+                same, relative = a == b, 0.0 if a == b else math.inf
+            largest[c] = max(largest.get(c, 0.0), relative)
+            if not same and first is None:
+                first = {"step": old.get("step"), "column": c, "recorded": old[c], "now": new[c]}
+    differ = {c: v for c, v in largest.items() if v > 0}
+    return {
+        "rows": min(len(recorded), len(now)),
+        "columns": columns,
+        "not_compared": sorted(set(recorded[0]) ^ set(now[0])),
+        "bit_for_bit": first is None,
+        "first_difference": first,
+        "largest_relative_difference": dict(sorted(differ.items(), key=lambda kv: -kv[1])),
+    }
+
+
+def reproduce(run: str | Path, epochs: int = 1) -> dict[str, Any]:
+    """Retrain ``run``'s first ``epochs`` with the current code and compare (module docstring); the result
+    is also written to ``RUN/reproduce.json``."""
+    from qcsane.algorithm import QCSANE
+    from qcsane.config import Config
+    from qcsane.runtime import Runtime
+
+    run = Path(run)
+    info_file, metrics = run / rundir.CONFIG, run / rundir.METRICS
+    if not info_file.exists() or not metrics.exists():
+        raise StudyError(f"{run} is not a run directory (config.json and metrics.csv)")
+    if epochs < 1:
+        raise StudyError(f"epochs must be at least 1, got {epochs}")
+    recorded = read_csv(metrics)[:epochs]
+    if len(recorded) < epochs:
+        raise StudyError(f"{run} has {len(recorded)} epoch(s) in metrics.csv; asked to reproduce {epochs}")
+    info = json.loads(info_file.read_text())
+    try:
+        config = Config.from_dict(info["config"])
+    except ConfigError as exc:
+        raise StudyError(f"the current code cannot read {run}'s config: {exc}") from exc
+    filled = sorted(set(config.to_dict()) - set(info["config"]))  # fields the run predates: today's defaults
+    runtime = Runtime(**info.get("runtime", {}))
+    with tempfile.TemporaryDirectory(prefix="qcsane-reproduce-") as tmp:
+        agent = QCSANE(info["env"]["env_id"], config, runtime)
+        agent.learn(until=epochs * config.steps_per_epoch, run_dir=Path(tmp) / "run", tensorboard=False)
+        assert agent.trainer is not None
+        now = list(agent.trainer.rows)
+    result = {
+        "run_commit": info.get("git_commit"),
+        "commit": git_commit(),
+        "cpu": cpu_model(),
+        "epochs": epochs,
+        "runtime": info.get("runtime", {}),
+        "defaults_filled": filled,
+        **compare_rows(recorded, now),
+    }
+    atomic_write_json(run / RESULT, result)
+    return result
+
+
+def verdict(result: dict[str, Any]) -> str:
+    """One line: bit for bit, or where and how far the retrained epochs differ."""
+    head = f"epochs 1-{result['epochs']}" if result["epochs"] > 1 else "epoch 1"
+    commit = (result.get("commit") or "uncommitted code")[:7]
+    if result["bit_for_bit"]:
+        return f"reproduced bit for bit at {commit} ({head}, {len(result['columns'])} columns)"
+    first = result["first_difference"]
+    worst = ", ".join(f"{c} {v:.1e}" for c, v in list(result["largest_relative_difference"].items())[:3])
+    return (
+        f"not reproduced at {commit} ({head}): first at step {first['step']}, {first['column']} "
+        f"{first['recorded']} recorded, {first['now']} now; largest relative differences {worst}"
+    )
+
+
+def summary(run_dirs: list[Path]) -> str:
+    """The report's cell for a variant's runs: how many were checked, at which commit, and what was found."""
+    found = [json.loads((d / RESULT).read_text()) for d in run_dirs if (d / RESULT).exists()]
+    if not found:
+        return "not checked"
+    commits = ", ".join(sorted({(r.get("commit") or "uncommitted")[:7] for r in found}))
+    same = sum(bool(r["bit_for_bit"]) for r in found)
+    epochs = ", ".join(str(e) for e in sorted({r["epochs"] for r in found}))
+    text = f"{len(found)} of {len(run_dirs)} checked at {commits} ({epochs} ep.): {same} bit for bit"
+    differ = [r for r in found if not r["bit_for_bit"]]
+    if differ:
+        worst: dict[str, float] = {}
+        for r in differ:
+            for column, value in r["largest_relative_difference"].items():
+                worst[column] = max(worst.get(column, 0.0), value)
+        column = max(worst, key=lambda c: worst[c] if c != "step" else -1.0)
+        text += f", {len(differ)} differ (largest relative: {column} {worst[column]:.1e})"
+    return text
