@@ -235,6 +235,8 @@ def test_pairs_compare_two_variants_seed_by_seed(tmp_path, capsys) -> None:
     for variant, values in finals.items():
         for seed, final in enumerate(values):
             fake_run(root / "Hopper-v5" / variant / f"seed{seed}", variant, seed, [0.0, final])
+    fake_run(root / "Hopper-v5" / "popsan-quantile" / "seed1", "popsan-quantile", 1, [0.0, 9.0])
+    fake_run(root / "Hopper-v5" / "popsan" / "seed1", "popsan", 1, [2.0])  # still training: not paired
     pairs = [("qc-sane", "qc-sane-mse"), ("popsan-quantile", "popsan")]
     text = build_report(root, pairs=pairs).read_text()
     # seed 2 of qc-sane has no qc-sane-mse partner: it enters the unpaired P, not the paired differences

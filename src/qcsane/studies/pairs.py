@@ -2,7 +2,7 @@
 
 A pair of variants that differ in one thing isolates it: the critic loss is ``qc-sane:qc-sane-mse`` and
 ``popsan-quantile:popsan`` (quantile against MSE, in two architectures). Per pair and environment the
-section gives the final ``metric`` of A minus that of B for each seed both have, how many of those
+section gives the final ``metric`` of A minus that of B for each seed both have at the same step, how many of those
 seeds A ends higher, and the paired permutation p of a zero mean difference
 (:func:`~qcsane.studies.aggregate.sign_flip_p`), beside the unpaired P(A > B) with its permutation p.
 With several pairs, a last row takes every (pair, seed) difference together: the question "does this
@@ -40,10 +40,12 @@ def parse_pair(text: str) -> tuple[str, str]:
 
 
 def paired_finals(a: list[Run], b: list[Run], metric: str) -> dict[int, tuple[float, float]]:
-    """seed -> (final of A, final of B), for the seeds both variants have."""
-    final_a = {r.seed: float(r.rows[-1][metric]) for r in a}
-    final_b = {r.seed: float(r.rows[-1][metric]) for r in b}
-    return {s: (final_a[s], final_b[s]) for s in sorted(final_a.keys() & final_b.keys())}
+    """seed -> (final of A, final of B), for the seeds both variants have at the same last step (a run
+    still training is not paired with a finished one)."""
+    final_a = {r.seed: (r.rows[-1]["step"], float(r.rows[-1][metric])) for r in a}
+    final_b = {r.seed: (r.rows[-1]["step"], float(r.rows[-1][metric])) for r in b}
+    both = sorted(s for s in final_a.keys() & final_b.keys() if final_a[s][0] == final_b[s][0])
+    return {s: (final_a[s][1], final_b[s][1]) for s in both}
 
 
 def _row(env: str, name: str, diffs: list[float], unpaired: str) -> list[Any]:
@@ -94,8 +96,8 @@ def pairs_section(runs: list[Run], metric: str, pairs: list[tuple[str, str]]) ->
     if not rows:
         return "", []
     text = (
-        "Each pair: the final of A minus the final of B for each seed both have; the paired permutation "
-        "p of no difference (each seed's two runs swapped or not: 2^m assignments of m differences, so m "
+        "Each pair: the final of A minus the final of B for each seed both have at the same step; the paired "
+        "permutation p of no difference (each seed's two runs swapped or not: 2^m assignments of m differences, so m "
         "differences of one sign give p = 2 / 2^m, 0.125 for 4 and 0.0078 for 8); beside it the unpaired "
         "P(A > B) over every pair of runs and its permutation p. Every pair together: each (pair, seed) "
         "difference counted as one exchangeable pair.\n\n"
