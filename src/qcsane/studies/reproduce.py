@@ -31,15 +31,20 @@ WALL_CLOCK = {"time_s", "fps"}
 """Columns that measure the machine, not the training: never compared."""
 
 
+VECTOR_UNITS = ("avx2", "avx512f", "avx512_bf16", "amx_tile")
+"""The CPU features that change which kernels torch runs, and so the rounding of a float sum."""
+
+
 def cpu_model() -> str:
-    """The CPU's model name (Linux: /proc/cpuinfo), else what the platform says."""
+    """The CPU's model name and its vector units (Linux: /proc/cpuinfo), else what the platform says."""
     try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
     except OSError:
-        pass
-    return platform.processor() or platform.machine()
+        return platform.processor() or platform.machine()
+    name = next((ln.split(":", 1)[1].strip() for ln in lines if ln.startswith("model name")), platform.machine())
+    flags = next((ln.split(":", 1)[1].split() for ln in lines if ln.startswith("flags")), [])
+    units = [u for u in VECTOR_UNITS if u in flags]
+    return f"{name} ({', '.join(units) or 'no AVX2'})"
 
 
 def _number(value: str) -> float | str:
