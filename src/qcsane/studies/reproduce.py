@@ -105,6 +105,11 @@ def reproduce(run: str | Path, epochs: int = 1) -> dict[str, Any]:
         raise StudyError(f"the current code cannot read {run}'s config: {exc}") from exc
     filled = sorted(set(config.to_dict()) - set(info["config"]))  # fields the run predates: today's defaults
     runtime = Runtime(**info.get("runtime", {}))
+    import torch._dynamo
+
+    # Compile afresh, as the run's own process did: a previous check's compiled frames count against torch's
+    # recompile limit, and past it torch runs them eagerly, which rounds differently.
+    torch._dynamo.reset()
     with tempfile.TemporaryDirectory(prefix="qcsane-reproduce-") as tmp:
         agent = QCSANE(info["env"]["env_id"], config, runtime)
         agent.learn(until=epochs * config.steps_per_epoch, run_dir=Path(tmp) / "run", tensorboard=False)
