@@ -227,6 +227,10 @@ def test_reproduce_retrains_a_run_and_names_the_first_difference(tmp_path, capsy
     assert "time_s" not in result["columns"] and result["cpu"]
     rows = read_csv(run / rundir.METRICS)
     recorded = rows[1]["loss_q"]
+    rows[1]["loss_q"] = str(float(recorded) * (1 + 2e-7))  # a few float32 ulps: a logged mean summed otherwise
+    write_csv(run / rundir.METRICS, rows)
+    assert main(["reproduce", str(run), "--epochs", "2"]) == 0
+    assert "reproduced to rounding at" in capsys.readouterr().out
     rows[1]["loss_q"] = str(float(recorded) * 1.001)  # as a change of the code would move it
     write_csv(run / rundir.METRICS, rows)
     assert main(["reproduce", str(run), "--epochs", "2"]) == 0

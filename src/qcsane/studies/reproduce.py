@@ -29,6 +29,9 @@ RESULT = "reproduce.json"
 """The verdict, in the run directory."""
 WALL_CLOCK = {"time_s", "fps"}
 """Columns that measure the machine, not the training: never compared."""
+ROUNDING = 1e-6
+"""Differences no larger than this (relative; a float32 ulp is 6e-8) are rounding of a logged mean, not another
+training: a changed update or a changed random stream moves an epoch's returns and losses by 1e-4 and more."""
 
 
 VECTOR_UNITS = ("avx2", "avx512f", "avx512_bf16", "amx_tile")
@@ -128,18 +131,26 @@ def reproduce(run: str | Path, epochs: int = 1) -> dict[str, Any]:
     return result
 
 
+def kind(result: dict[str, Any]) -> str:
+    """'bit for bit', 'to rounding' (every relative difference at most ROUNDING) or 'differs'."""
+    if result["bit_for_bit"]:
+        return "bit for bit"
+    return "to rounding" if max(result["largest_relative_difference"].values()) <= ROUNDING else "differs"
+
+
 def verdict(result: dict[str, Any]) -> str:
-    """One line: bit for bit, or where and how far the retrained epochs differ."""
+    """One line: bit for bit, to rounding, or where and how far the retrained epochs differ."""
     head = f"epochs 1-{result['epochs']}" if result["epochs"] > 1 else "epoch 1"
     commit = (result.get("commit") or "uncommitted code")[:7]
-    if result["bit_for_bit"]:
+    found = kind(result)
+    if found == "bit for bit":
         return f"reproduced bit for bit at {commit} ({head}, {len(result['columns'])} columns)"
     first = result["first_difference"]
     worst = ", ".join(f"{c} {v:.1e}" for c, v in list(result["largest_relative_difference"].items())[:3])
-    return (
-        f"not reproduced at {commit} ({head}): first at step {first['step']}, {first['column']} "
-        f"{first['recorded']} recorded, {first['now']} now; largest relative differences {worst}"
-    )
+    where = f"first at step {first['step']}, {first['column']} {first['recorded']} recorded, {first['now']} now"
+    if found == "to rounding":
+        return f"reproduced to rounding at {commit} ({head}): largest relative differences {worst}; {where}"
+    return f"not reproduced at {commit} ({head}): {where}; largest relative differences {worst}"
 
 
 def summary(run_dirs: list[Path]) -> str:
@@ -148,15 +159,19 @@ def summary(run_dirs: list[Path]) -> str:
     if not found:
         return "not checked"
     commits = ", ".join(sorted({(r.get("commit") or "uncommitted")[:7] for r in found}))
-    same = sum(bool(r["bit_for_bit"]) for r in found)
+    kinds = [kind(r) for r in found]
     epochs = ", ".join(str(e) for e in sorted({r["epochs"] for r in found}))
-    text = f"{len(found)} of {len(run_dirs)} checked at {commits} ({epochs} ep.): {same} bit for bit"
-    differ = [r for r in found if not r["bit_for_bit"]]
+    text = (
+        f"{len(found)} of {len(run_dirs)} checked at {commits} ({epochs} ep.): {kinds.count('bit for bit')} bit for bit"
+    )
+    if kinds.count("to rounding"):
+        text += f", {kinds.count('to rounding')} to rounding (<= {ROUNDING:.0e})"
+    differ = [r for r, k in zip(found, kinds) if k == "differs"]
     if differ:
         worst: dict[str, float] = {}
         for r in differ:
             for column, value in r["largest_relative_difference"].items():
                 worst[column] = max(worst.get(column, 0.0), value)
-        column = max(worst, key=lambda c: worst[c] if c != "step" else -1.0)
+        column = max(worst, key=worst.__getitem__)
         text += f", {len(differ)} differ (largest relative: {column} {worst[column]:.1e})"
     return text
