@@ -252,3 +252,16 @@ def test_reproduce_retrains_a_run_and_names_the_first_difference(tmp_path, capsy
     assert "the current code cannot read" in err and "fast_mode" in err
     assert main(["reproduce", str(tmp_path)]) == 2
     assert "is not a run directory" in capsys.readouterr().err
+
+
+def test_the_commit_is_read_once_per_process(monkeypatch) -> None:
+    # a long process (an attack grid, a reproduce of many runs) records the code it loaded, not a later commit
+    from qcsane import files
+
+    first = files.git_commit()
+
+    def moved(*args, **kwargs):
+        raise AssertionError("git asked again")
+
+    monkeypatch.setattr(files.subprocess, "run", moved)
+    assert files.git_commit() == first

@@ -22,6 +22,7 @@ tests patch these two to stop a process at each write point in turn.
 from __future__ import annotations
 
 import csv
+import functools
 import hashlib
 import io
 import json
@@ -244,8 +245,11 @@ def read_csv(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(fh))
 
 
+@functools.cache
 def git_commit() -> str | None:
-    """The commit of the source tree qcsane runs from, if it is a git checkout."""
+    """The commit of the source tree qcsane runs from, if it is a git checkout: read once per process, since a
+    process runs the code it loaded, and a commit made while it runs (a long attack, a reproduce of many runs)
+    is not the code that computed its later results."""
     try:
         out = subprocess.run(
             ["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True, text=True, timeout=5
