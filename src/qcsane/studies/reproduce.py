@@ -6,9 +6,10 @@ recorded config, environment and runtime (backend, precision, threads) train afr
 temporary directory, for its first ``epochs``; every deterministic column of ``metrics.csv``
 (all but the wall-clock ones) is compared with the recorded rows. Bit for bit means the current
 code on this machine trains the run as it was trained; otherwise the first differing value and
-the largest relative difference per column say how far apart they are (a change of the code
-moves the losses by parts in a thousand within an epoch; a different CPU's rounding, by parts in
-a million at first, growing as the runs diverge). The verdict is written to ``RUN/reproduce.json``
+the largest relative difference per column say how far apart they are: parts in a million are
+rounding of a logged mean; parts in a thousand and more mean some action changed, by a change of
+the code or by a last-bit difference (another CPU's kernels) that carried a membrane potential
+across its threshold, which a check on one machine cannot tell apart. The verdict is written to ``RUN/reproduce.json``
 (with the commit and CPU that checked it) and ``qcsane report`` lists it beside the runs' commits.
 """
 
@@ -31,7 +32,8 @@ WALL_CLOCK = {"time_s", "fps"}
 """Columns that measure the machine, not the training: never compared."""
 ROUNDING = 1e-6
 """Differences no larger than this (relative; a float32 ulp is 6e-8) are rounding of a logged mean, not another
-training: a changed update or a changed random stream moves an epoch's returns and losses by 1e-4 and more."""
+training. Anything that changes one action moves an epoch's returns and losses by 1e-3 and more: a change of
+the code, or a last-bit difference that carries a spiking neuron across its threshold."""
 
 
 VECTOR_UNITS = ("avx2", "avx512f", "avx512_bf16", "amx_tile")
