@@ -14,6 +14,7 @@ import traceback
 from qcsane import __version__
 from qcsane.cli import attack, bench, energy, evaluate, export, reference, report, studies, sweep, train
 from qcsane.errors import QcsaneError, Terminated
+from qcsane.files import git_commit
 from qcsane.signals import STOP_SIGNALS, exit_status
 
 DESCRIPTION = (
@@ -84,6 +85,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     args.argv = list(sys.argv[1:] if argv is None else argv)  # what commands.log records
+    git_commit()  # read before the command runs: what it records is the code it loaded, not a later commit
     try:
         status = int(args.func(args) or 0)
         if status in (exit_status(signal.SIGINT), exit_status(signal.SIGTERM)) and argv is None:
