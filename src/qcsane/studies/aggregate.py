@@ -96,7 +96,7 @@ def find_runs(root: str | Path) -> list[Run]:
             group = "/".join(parts[1:-1])
         else:
             group = re.sub(r"-seed\d+$", "", folder.name)
-        typed = tuple({k: _number(v) for k, v in r.items()} for r in rows)
+        typed = tuple({k: parse_number(v) for k, v in r.items()} for r in rows)
         seed = int(info["config"]["seed"])
         runs.append(Run(folder, info["env"]["env_id"], group, seed, typed, _commits(folder, info)))
     if not runs:
@@ -114,7 +114,8 @@ def _commits(folder: Path, info: dict[str, Any]) -> tuple[str, ...]:
     return tuple(dict.fromkeys(c for c in found if isinstance(c, str) and c))
 
 
-def _number(value: str) -> Any:
+def parse_number(value: str) -> Any:
+    """A CSV cell as a float where it is one, else the text."""
     try:
         return float(value)
     except ValueError:

@@ -25,6 +25,7 @@ from typing import Any
 from qcsane import rundir
 from qcsane.errors import ConfigError, StudyError
 from qcsane.files import atomic_write_json, git_commit, read_csv
+from qcsane.studies.aggregate import parse_number
 
 RESULT = "reproduce.json"
 """The verdict, in the run directory."""
@@ -52,13 +53,6 @@ def cpu_model() -> str:
     return f"{name} ({', '.join(units) or 'no AVX2'})"
 
 
-def _number(value: str) -> float | str:
-    try:
-        return float(value)
-    except ValueError:
-        return value
-
-
 def compare_rows(recorded: list[dict[str, str]], now: list[dict[str, Any]]) -> dict[str, Any]:
     """Every column both have but the wall clock, row by row: equal, the first difference, the largest
     relative difference per column (|now - recorded| / max(|recorded|, 1e-12); NaN equal to NaN)."""
@@ -67,7 +61,7 @@ def compare_rows(recorded: list[dict[str, str]], now: list[dict[str, Any]]) -> d
     largest: dict[str, float] = {}
     for old, new in zip(recorded, now):
         for c in columns:
-            a, b = _number(old[c]), _number(str(new[c]))
+            a, b = parse_number(old[c]), parse_number(str(new[c]))
             if isinstance(a, float) and isinstance(b, float):
                 same = a == b or (math.isnan(a) and math.isnan(b))
                 relative = 0.0 if same else abs(b - a) / max(abs(a), 1e-12)
