@@ -22,6 +22,16 @@ from qcsane.studies.shifts import shift_label
 from qcsane.studies.tables import markdown_table
 
 
+def _grids(runs: list[Run], name: str) -> dict[tuple[str, str], list[dict[str, Any]]]:
+    """Per (env, variant), the ``name`` files (attack grids) of its runs that have one; variants without any left out.
+    Every table of this module reads the grids through here, once per section."""
+    found = {
+        k: [json.loads((m.path / name).read_text()) for m in v if (m.path / name).exists()]
+        for k, v in grouped(runs).items()
+    }
+    return {k: v for k, v in found.items() if v}
+
+
 def _strongest_by_eps(cells: list[dict[str, Any]]) -> dict[float, dict[str, Any]]:
     out = {}
     for eps in sorted({c["eps"] for c in cells if c["eps"] > 0}):
@@ -86,11 +96,8 @@ def comparison(runs: list[Run], name: str, baseline: str, where: str = "") -> st
     baseline seed's) and P(the share of its own clean return kept > the baseline's), over every pair of seeds,
     each with its interval and exact permutation p ('' when the baseline has no grid)."""
     per: dict[tuple[str, str], tuple[list[dict[float, dict[str, Any]]], np.ndarray]] = {}
-    for (env, group), members in grouped(runs).items():
-        results = [json.loads((m.path / name).read_text()) for m in members if (m.path / name).exists()]
-        if results:
-            clean = np.array([next(c for c in r["cells"] if c["method"] == "clean")["mean_return"] for r in results])
-            per[(env, group)] = ([_strongest_by_eps(r["cells"]) for r in results], clean)
+    for (env, group), results in _grids(runs, name).items():
+        per[(env, group)] = ([_strongest_by_eps(r["cells"]) for r in results], _clean(results))
     rows = []
     for (env, group), (strongest, clean) in per.items():
         if group == baseline or (env, baseline) not in per:
@@ -122,15 +129,14 @@ def _attack_rows(
 ) -> tuple[list[list[Any]], dict[tuple[str, str], list[dict[str, Any]]], list[float]]:
     """Per (env, variant), the table row of the runs' ``name`` files; per (env, attack or 'strongest'), every
     variant's points (mean and std over seeds); the eps that every run has (the columns)."""
-    found = {k: [r for r in v if (r.path / name).exists()] for k, v in grouped(runs).items()}
-    loaded = {k: [json.loads((m.path / name).read_text()) for m in v] for k, v in found.items() if v}
+    loaded = _grids(runs, name)
     strongest = {k: [_strongest_by_eps(r["cells"]) for r in results] for k, results in loaded.items()}
     every = [set(s) for per_run in strongest.values() for s in per_run]
     eps_all = sorted(set.intersection(*every)) if every else []
     rows: list[list[Any]] = []
     lines: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for (env, group), results in loaded.items():
-        clean = np.array([next(c for c in r["cells"] if c["method"] == "clean")["mean_return"] for r in results])
+        clean = _clean(results)
         row: list[Any] = [env, group, len(results), cell_commits(results)]
         if with_step:
             matched = [r.get("matched", {}) for r in results]
@@ -170,8 +176,7 @@ def masking_section(runs: list[Run], name: str) -> str:
     """Per variant and eps, the gradient-masking check of :func:`qcsane.studies.attack_study.masking`
     over the seeds ('' when no run's grid recorded it)."""
     rows = []
-    for (env, group), members in grouped(runs).items():
-        results = [json.loads((m.path / name).read_text()) for m in members if (m.path / name).exists()]
+    for (env, group), results in _grids(runs, name).items():
         checks = [masking(r["cells"]) for r in results]
         for eps in sorted({c["eps"] for check in checks for c in check}):
             at = [c for check in checks for c in check if c["eps"] == eps]
@@ -205,6 +210,11 @@ def masking_section(runs: list[Run], name: str) -> str:
         + markdown_table(header, rows)
         + "\n"
     )
+
+
+def _clean(results: list[dict[str, Any]]) -> np.ndarray:
+    """Each grid's clean return (its cell of method 'clean')."""
+    return np.array([_cell(r, "clean", 0.0)["mean_return"] for r in results])
 
 
 def _cell(result: dict[str, Any], method: str, eps: float) -> dict[str, Any]:
