@@ -1,4 +1,4 @@
-"""The per-run table of docs/results/ablation.md: each run's returns and last-epoch diagnostics.
+"""The per-run tables of docs/results/ablation.md and halfcheetah.md: each run's returns and last-epoch diagnostics.
 
 Usage: python experiments/ablation_runs.py SWEEP_DIR
 Prints one Markdown row per run (every run ``qcsane report`` finds under SWEEP_DIR, in path
