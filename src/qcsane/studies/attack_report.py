@@ -21,10 +21,13 @@ from qcsane.studies.matched import MATCHED
 from qcsane.studies.shifts import shift_label
 from qcsane.studies.tables import markdown_table
 
+Grids = dict[tuple[str, str], list[dict[str, Any]]]
+"""Per (env, variant), the attack grids (``attack.json``) of its runs."""
 
-def _grids(runs: list[Run], name: str) -> dict[tuple[str, str], list[dict[str, Any]]]:
+
+def _grids(runs: list[Run], name: str) -> Grids:
     """Per (env, variant), the ``name`` files (attack grids) of its runs that have one; variants without any left out.
-    Every table of this module reads the grids through here, once per section."""
+    :func:`attack_section` reads each kind of grid once, here, and hands it to every table."""
     found = {
         k: [json.loads((m.path / name).read_text()) for m in v if (m.path / name).exists()]
         for k, v in grouped(runs).items()
@@ -52,7 +55,8 @@ def attack_section(runs: list[Run], folder: Path, baseline: str | None = None) -
     ``baseline`` (a variant), each other variant compared with it seed against seed (:func:`comparison`)."""
     from qcsane.studies.plots import return_lines
 
-    best, lines, eps_all = _attack_rows(runs, "attack.json")
+    grids, matched_grids = _grids(runs, "attack.json"), _grids(runs, f"{MATCHED}/attack.json")
+    best, lines, eps_all = _attack_rows(grids)
     if not best:
         return ""
     text, xlabel, ylabel = "", "eps (normalised units, l_inf)", "mean return (+- std over seeds)"
@@ -72,10 +76,10 @@ def attack_section(runs: list[Run], folder: Path, baseline: str | None = None) -
         "of gradient masking); commits: the code that computed the cells (each cell's git_commit). Settings in "
         "each run's attack.json.\n\n"
     )
-    out = intro + markdown_table(header, best) + "\n" + text + masking_section(runs, "attack.json")
+    out = intro + markdown_table(header, best) + "\n" + text + masking_section(grids)
     if baseline is not None:
-        out += comparison(runs, "attack.json", baseline)
-    matched, _, eps_matched = _attack_rows(runs, f"{MATCHED}/attack.json", with_step=True)
+        out += comparison(grids, baseline)
+    matched, _, eps_matched = _attack_rows(matched_grids, with_step=True)
     if matched:
         header = ["env", "variant", "seeds", "commits", "target", "snapshot steps", "clean return"] + [
             f"eps {e:g}: strongest (kept; method; masking)" for e in eps_matched
@@ -87,16 +91,16 @@ def attack_section(runs: list[Run], folder: Path, baseline: str | None = None) -
             + "\n"
         )
         if baseline is not None:
-            out += comparison(runs, f"{MATCHED}/attack.json", baseline, "at matched quality")
+            out += comparison(matched_grids, baseline, "at matched quality")
     return out
 
 
-def comparison(runs: list[Run], name: str, baseline: str, where: str = "") -> str:
+def comparison(grids: Grids, baseline: str, where: str = "") -> str:
     """Per variant and eps, against ``baseline``: P(the strongest attack's return on a seed's model > on a
     baseline seed's) and P(the share of its own clean return kept > the baseline's), over every pair of seeds,
     each with its interval and exact permutation p ('' when the baseline has no grid)."""
     per: dict[tuple[str, str], tuple[list[dict[float, dict[str, Any]]], np.ndarray]] = {}
-    for (env, group), results in _grids(runs, name).items():
+    for (env, group), results in grids.items():
         per[(env, group)] = ([_strongest_by_eps(r["cells"]) for r in results], _clean(results))
     rows = []
     for (env, group), (strongest, clean) in per.items():
@@ -125,11 +129,10 @@ STRONGEST = "strongest"
 
 
 def _attack_rows(
-    runs: list[Run], name: str, with_step: bool = False
+    loaded: Grids, with_step: bool = False
 ) -> tuple[list[list[Any]], dict[tuple[str, str], list[dict[str, Any]]], list[float]]:
-    """Per (env, variant), the table row of the runs' ``name`` files; per (env, attack or 'strongest'), every
+    """Per (env, variant), the table row of its grids; per (env, attack or 'strongest'), every
     variant's points (mean and std over seeds); the eps that every run has (the columns)."""
-    loaded = _grids(runs, name)
     strongest = {k: [_strongest_by_eps(r["cells"]) for r in results] for k, results in loaded.items()}
     every = [set(s) for per_run in strongest.values() for s in per_run]
     eps_all = sorted(set.intersection(*every)) if every else []
@@ -172,11 +175,11 @@ def cell_commits(results: list[dict[str, Any]]) -> str:
     return ", ".join(sorted(found))
 
 
-def masking_section(runs: list[Run], name: str) -> str:
+def masking_section(grids: Grids) -> str:
     """Per variant and eps, the gradient-masking check of :func:`qcsane.studies.attack_study.masking`
     over the seeds ('' when no run's grid recorded it)."""
     rows = []
-    for (env, group), results in _grids(runs, name).items():
+    for (env, group), results in grids.items():
         checks = [masking(r["cells"]) for r in results]
         for eps in sorted({c["eps"] for check in checks for c in check}):
             at = [c for check in checks for c in check if c["eps"] == eps]
