@@ -42,8 +42,14 @@ def first_epoch(run: Path) -> dict[str, Any]:
 
 
 def main(run: Path) -> int:
+    if not (run / "config.json").exists() or not (run / "metrics.csv").exists():
+        print(f"{run} is not a run directory (config.json and metrics.csv)", file=sys.stderr)
+        return 2
     with (run / "metrics.csv").open(newline="") as f:
-        recorded = next(csv.DictReader(f))
+        recorded = next(csv.DictReader(f), None)
+    if recorded is None:
+        print(f"{run}'s metrics.csv has no epoch to compare", file=sys.stderr)
+        return 2
     now = first_epoch(run)
     differ = []
     for column, text in recorded.items():
