@@ -86,3 +86,26 @@ def test_the_test_would_see_a_circle(tmp_path, monkeypatch) -> None:
         assert "import circle" in str(exc)
     else:
         raise AssertionError("a circle config -> model -> config went unseen")
+
+
+def misplaced_docstrings(source: str) -> list[str]:
+    """Functions whose first statement is not their docstring but their second is a string: a docstring an
+    import slipped above (Python then keeps no ``__doc__``). Not classes: there a string after a field is
+    that field's docstring."""
+    found = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and len(node.body) > 1:
+            first, second = node.body[0], node.body[1]
+            is_text = [
+                isinstance(s, ast.Expr) and isinstance(s.value, ast.Constant) and isinstance(s.value.value, str)
+                for s in (first, second)
+            ]
+            if is_text == [False, True]:
+                found.append(f"{node.name} (line {node.lineno})")
+    return found
+
+
+def test_every_docstring_is_where_python_reads_it() -> None:
+    found = {str(f.relative_to(ROOT)): misplaced_docstrings(f.read_text()) for f in ROOT.rglob("*.py")}
+    assert {f: names for f, names in found.items() if names} == {}
+    assert misplaced_docstrings('def f():\n    import torch\n\n    """What f does."""\n') == ["f (line 1)"]

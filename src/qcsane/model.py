@@ -104,14 +104,14 @@ class Model:
         self._selected_index = torch.zeros(1, dtype=torch.long, device=self.device)
         self._selected = 0
         self.steps_trained: int | None = 0
-        self.updates: int | None = 0
-        self.update_compiled = False
-        self.quantization: dict[str, Any] | None = None
-        """How :func:`qcsane.deploy.quantize.quantize_actor` rounded the acting path's weights (None: float32)."""
-        """Whether this process has run the model's (compiled) update once: the trainer announces the compile."""
-        """Gradient updates this model has had (None: a file from before they were recorded, and no steps)."""
         """Environment steps of training behind these weights (the trainer sets it; saved, shown by
         exports); None for a model saved before qcsane recorded it."""
+        self.updates: int | None = 0
+        """Gradient updates this model has had (None: a file from before they were recorded, and no steps)."""
+        self.update_compiled = False
+        """Whether this process has run the model's (compiled) update once: the trainer announces the compile."""
+        self.quantization: dict[str, Any] | None = None
+        """How :func:`qcsane.deploy.quantize.quantize_actor` rounded the acting path's weights (None: float32)."""
         self._build_optimizers()
         self.step_fn: Callable[[dict[str, Tensor], dict[str, Tensor]], dict[str, Tensor]] = self.update_step
         """What :meth:`update` calls: :meth:`update_step`, or what accelerate() wrapped around it."""

@@ -73,9 +73,9 @@ class Runtime:
             raise ConfigError(f"threads must be a positive integer, got {self.threads!r}")
 
     def torch_device(self) -> torch.device:
+        """'auto' -> CUDA when available, else CPU; 'cuda' without a GPU is an error; tf32 needs CUDA."""
         import torch  # here, not at the top: `qcsane --version` and `--help` never load torch
 
-        """'auto' -> CUDA when available, else CPU; 'cuda' without a GPU is an error; tf32 needs CUDA."""
         if self.device == "auto":
             device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
         elif self.device.startswith("cuda") and not torch.cuda.is_available():
