@@ -69,7 +69,10 @@ class Mode:
 
     def active(self) -> Mode:
         """This pass's mode: compiled kernels only with gradient or inside :func:`update_scope`."""
-        if _PLAIN.get():
+        # torch.compile cannot trace a ContextVar read: each one would break a compiled update into pieces that
+        # run and round otherwise (20 breaks per update, measured). A plain scope is never inside a compiled
+        # program (the attacks run eagerly), so while compiling it is not asked.
+        if not torch.compiler.is_compiling() and _PLAIN.get():
             return EAGER
         if self.compiled and not (torch.is_grad_enabled() or _IN_UPDATE.get()):
             return dataclasses.replace(self, compiled=False)
