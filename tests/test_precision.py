@@ -81,3 +81,26 @@ def test_whole_update_compile_computes_the_same_update(walker_spec, batch, alpha
         for (name, p), q in zip(getattr(plain, net).named_parameters(), getattr(whole, net).parameters()):
             torch.testing.assert_close(p, q, rtol=1e-7, atol=1e-9, msg=f"{net}.{name}")
     assert plain.alpha == pytest.approx(whole.alpha, rel=1e-12) and (plain.alpha != config.alpha) == alpha_auto
+
+
+@pytest.mark.slow
+def test_the_whole_update_compiles_the_spiking_networks_without_a_graph_break(walker_spec, batch) -> None:
+    """The networks trace whole: the update's only graph breaks are its backward calls and the optimisers'.
+
+    A break inside the actor (e.g. a ContextVar read, which dynamo cannot trace) splits the update into
+    pieces that are slower and round otherwise: since 8b77cc0 every actor pass broke it, 20 breaks per
+    update, and a spiking run's training no longer reproduced the commit it came from.
+    """
+    model = QCSANE(
+        walker_spec, Config(hidden_sizes=(16, 16), batch_size=8, replay_size=64), Runtime("cpu", "compiled-update")
+    )
+    explained = torch._dynamo.explain(model.update_step)(
+        model.batch_to_tensors(batch(walker_spec, 8)), model.draw_noise(8)
+    )
+    inside = [
+        f"{frame.filename}:{frame.lineno}"
+        for reason in explained.break_reasons
+        for frame in reason.user_stack[-1:]
+        if "/qcsane/" in frame.filename and not frame.filename.endswith("qcsane/model.py")
+    ]
+    assert inside == [] and explained.graph_break_count <= 8, (inside, explained.graph_break_count)
