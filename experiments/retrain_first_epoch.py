@@ -24,7 +24,10 @@ TIMINGS = ("time_s", "fps")
 
 
 def first_epoch(run: Path) -> dict[str, Any]:
-    from qcsane.algorithm import QCSANE
+    try:
+        from qcsane.algorithm import QCSANE
+    except ImportError:  # commits before the algorithm had its own module (e.g. the Hopper ablation's 1dc2ec9)
+        from qcsane.api import QCSANE  # type: ignore[no-redef]
     from qcsane.config import Config
     from qcsane.runtime import Runtime
 

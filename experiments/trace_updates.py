@@ -36,7 +36,10 @@ def digest(tensors: Any) -> int:
 
 
 def trace(run: Path, out: Path, steps: int | None) -> None:
-    from qcsane.algorithm import QCSANE
+    try:
+        from qcsane.algorithm import QCSANE
+    except ImportError:  # commits before the algorithm had its own module (e.g. the Hopper ablation's 1dc2ec9)
+        from qcsane.api import QCSANE  # type: ignore[no-redef]
     from qcsane.config import Config
     from qcsane.model import Model
     from qcsane.runtime import Runtime
