@@ -23,7 +23,8 @@ from typing import Any
 TIMINGS = ("time_s", "fps")
 
 
-def first_epoch(run: Path) -> dict[str, Any]:
+def first_epoch(run: Path, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The first epoch's metrics row of ``run``'s recorded config (``overrides`` replace config fields)."""
     try:
         from qcsane.algorithm import QCSANE
     except ImportError:  # commits before the algorithm had its own module (e.g. the Hopper ablation's 1dc2ec9)
@@ -39,7 +40,8 @@ def first_epoch(run: Path) -> dict[str, Any]:
         return False  # stop after the first epoch
 
     with tempfile.TemporaryDirectory(prefix="qcsane-first-epoch-") as tmp:
-        agent = QCSANE(info["env"]["env_id"], Config.from_dict(info["config"]), Runtime(**info.get("runtime", {})))
+        config = Config.from_dict({**info["config"], **(overrides or {})})
+        agent = QCSANE(info["env"]["env_id"], config, Runtime(**info.get("runtime", {})))
         agent.learn(callback=keep_first, run_dir=Path(tmp) / "run", tensorboard=False)
     return rows[0]
 

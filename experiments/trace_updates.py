@@ -19,9 +19,7 @@ HalfCheetah study's has, so it runs on old code as is.
 from __future__ import annotations
 
 import hashlib
-import json
 import sys
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -36,18 +34,12 @@ def digest(tensors: Any) -> int:
 
 
 def trace(run: Path, out: Path, steps: int | None) -> None:
-    try:
-        from qcsane.algorithm import QCSANE
-    except ImportError:  # commits before the algorithm had its own module (e.g. the Hopper ablation's 1dc2ec9)
-        from qcsane.api import QCSANE  # type: ignore[no-redef]
-    from qcsane.config import Config
     from qcsane.model import Model
-    from qcsane.runtime import Runtime
 
-    info = json.loads((run / "config.json").read_text())
-    config = dict(info["config"])
-    if steps is not None:
-        config.update(steps_per_epoch=steps, start_steps=steps, num_test_episodes=1)
+    sys.path.insert(0, str(Path(__file__).parent))  # the retrain of experiments/retrain_first_epoch.py
+    from retrain_first_epoch import first_epoch
+
+    overrides = None if steps is None else {"steps_per_epoch": steps, "start_steps": steps, "num_test_episodes": 1}
     found: dict[str, Any] = {}  # name -> array (Any: numpy's savez stub types its keywords as its own options)
     plain_update, done = Model.update, [0]
 
@@ -63,21 +55,20 @@ def trace(run: Path, out: Path, steps: int | None) -> None:
         return stats
 
     Model.update = update  # type: ignore[method-assign]
-    rows: list[dict[str, Any]] = []
-
-    def first_epoch_only(row: dict[str, Any]) -> bool:
-        rows.append(dict(row))
-        return False
-
-    with tempfile.TemporaryDirectory(prefix="qcsane-trace-") as tmp:
-        agent = QCSANE(info["env"]["env_id"], Config.from_dict(config), Runtime(**info.get("runtime", {})))
-        agent.learn(callback=first_epoch_only, run_dir=Path(tmp) / "run", tensorboard=False)
+    try:
+        row = first_epoch(run, overrides)
+    finally:
+        Model.update = plain_update  # type: ignore[method-assign]
     np.savez(out, **found)
-    tests = {k: v for k, v in rows[0].items() if k.startswith("eval_return")}
+    tests = {k: v for k, v in row.items() if k.startswith("eval_return")}
     print(f"{out}: {done[0]} updates traced; test returns {tests}")
 
 
 def compare(a_file: Path, b_file: Path) -> int:
+    missing = [str(f) for f in (a_file, b_file) if not f.is_file()]
+    if missing:
+        print(f"no trace at {', '.join(missing)}", file=sys.stderr)
+        return 2
     a, b = np.load(a_file), np.load(b_file)
     n = 0
     while f"hash{n}" in a.files and f"hash{n}" in b.files:

@@ -51,3 +51,5 @@ def test_first_epoch_retrain_and_update_traces_find_where_trainings_part(tmp_pat
     assert "loss_pi: differs in 1 of 50 updates (first at update 12)" in parted
 
     assert _script("trace_updates.py", str(tmp_path), str(a)).returncode != 0  # not a run: the usage
+    missing = _script("trace_updates.py", "--compare", str(a), str(tmp_path / "none.npz"))
+    assert missing.returncode == 2 and missing.stderr.strip() == f"no trace at {tmp_path / 'none.npz'}"
