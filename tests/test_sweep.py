@@ -122,7 +122,18 @@ def test_extends_and_smoke_forms(tmp_path) -> None:
 
 @pytest.mark.parametrize(
     "name",
-    ["fig4", "fig5", "table2", "table3", "hopper", "ablation", "ablation-tqc", "halfcheetah", "halfcheetah-100k"],
+    [
+        "fig4",
+        "fig5",
+        "table2",
+        "table3",
+        "hopper",
+        "ablation",
+        "ablation-tqc",
+        "ablation-rerun",
+        "halfcheetah",
+        "halfcheetah-100k",
+    ],
 )
 def test_the_paper_specs_parse_with_the_paper_budgets(name) -> None:
     spec = load_spec(EXPERIMENTS / f"{name}.yaml")
@@ -148,6 +159,12 @@ def test_the_paper_specs_parse_with_the_paper_budgets(name) -> None:
     if name == "ablation-tqc":
         assert {t.config["critic_loss"] for t in trials} == {"tqc"} and len(trials) == 3 * 4
         assert sorted({t.config["drop_per_net"] for t in trials}) == [0, 2]
+    if name == "ablation-rerun":  # the ablation's trials of 1dc2ec9, in a directory of their own
+        ablation = load_spec(EXPERIMENTS / "ablation.yaml")
+        assert [t.dir for t in trials] == [f"Hopper-v5/{v}/seed0" for v in ("qc-sane", "popsan", "popsan-quantile")]
+        assert spec.out != ablation.out and spec.studies == ablation.studies
+        same = {t.dir: t.config for t in ablation.trials()}
+        assert all(t.config == same[t.dir] for t in trials)
     limit = 600 if name == "halfcheetah-100k" else 500
     assert all(t.total_steps <= limit for t in load_spec(EXPERIMENTS / f"{name}.yaml", smoke=True).trials())
 
