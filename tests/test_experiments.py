@@ -1,8 +1,10 @@
 """The provenance scripts of experiments/ answer their question on a run (they run on other commits' code, so
-they are scripts, not CLI commands): retrain_first_epoch.py and trace_updates.py."""
+they are scripts, not CLI commands): retrain_first_epoch.py and trace_updates.py; and the result pages' table
+scripts print what the files hold."""
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -53,3 +55,35 @@ def test_first_epoch_retrain_and_update_traces_find_where_trainings_part(tmp_pat
     assert _script("trace_updates.py", str(tmp_path), str(a)).returncode != 0  # not a run: the usage
     missing = _script("trace_updates.py", "--compare", str(a), str(tmp_path / "none.npz"))
     assert missing.returncode == 2 and missing.stderr.strip() == f"no trace at {tmp_path / 'none.npz'}"
+
+
+def _grid(run: Path, clean: float, attacked: dict[str, float]) -> None:
+    def cell(method: str, mean: float) -> dict:
+        eps = 0.0 if method == "clean" else 0.15
+        return {"method": method, "eps": eps, "mean_return": mean, "std_return": 1.0, "passes_per_action": 80}
+
+    run.mkdir(parents=True)
+    cells = [cell("clean", clean)] + [cell(m, v) for m, v in attacked.items()]
+    cells.append({**cell("mad", 1.0), "eps": 0.075})  # another eps: not in the table of the largest
+    (run / "attack.json").write_text(json.dumps({"cells": cells}))
+
+
+def test_attack_tables_bold_the_strongest_attack_and_name_the_median_model(tmp_path) -> None:
+    root = tmp_path / "Env-v0"
+    for seed, critic in enumerate([300.0, 100.0, 200.0, 400.0]):
+        _grid(root / "a" / f"seed{seed}", 1000.0, {"random": 950.0, "mad": 500.0, "critic": critic})
+    _grid(root / "b" / "seed0", 800.0, {"random": 700.0, "mad": 600.0})
+
+    cells = _script("attack_tables.py", "cells", str(root), "0", "a", "b")
+    assert cells.returncode == 0, cells.stderr
+    rows = {line.split(" | ")[0]: line for line in cells.stdout.splitlines()}
+    assert "**300.0 ± 1.0** | 30%" in rows["| critic (80)"] and "| — | — |" in rows["| critic (80)"]
+    assert "500.0 ± 1.0 | 50%" in rows["| mad (80)"] and "**600.0 ± 1.0** | 75%" in rows["| mad (80)"]
+
+    table = _script("attack_tables.py", "strongest", str(root), "a", "b")
+    assert table.returncode == 0, table.stderr
+    a, b = (line for line in table.stdout.splitlines() if line.startswith(("| a ", "| b ")))
+    assert "100.0 (10%, critic)" in a and a.endswith("| 200.0 (seed 2, of 4) |")  # the lower middle of four
+    assert b.endswith("| 600.0 (seed 0, of 1) |") and "| — |" in b
+
+    assert _script("attack_tables.py", "cells", str(root), "7", "a").returncode != 0  # no such seed: says so

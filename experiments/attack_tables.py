@@ -1,0 +1,125 @@
+#!/usr/bin/env python
+"""The attack tables of docs/results/attacks.md, from the runs' attack.json files.
+
+Usage:
+  python experiments/attack_tables.py cells ENV_DIR SEED [matched] VARIANT ...
+      one seed's grid: every cell's mean ± std over its episodes and the share of the clean return it
+      keeps, one pair of columns per variant, the strongest attack in bold; then each robust Sarsa
+      fit's convergence check. With ``matched``, the grids of RUN/matched/ (and the snapshot's step).
+  python experiments/attack_tables.py strongest ENV_DIR [matched] VARIANT ...
+      per variant and seed: the strongest attack's mean return, the share kept and the method; then
+      the median model over the seeds (SA-DDPG's convention: the seed whose strongest-attack return is
+      the median, the lower of the two middle ones for an even count, so that it is one model's).
+ENV_DIR is e.g. docs/results/halfcheetah/HalfCheetah-v5; a variant or seed without an attack.json is left out.
+"""
+
+import json
+import statistics
+import sys
+from pathlib import Path
+from typing import Any
+
+ORDER = ("clean", "random", "mad", "rs", "spsa", "critic", "sarsa")
+"""The rows' order: no attack, then the policy's own objective (mad, then its gradient-free twins), then Q's."""
+
+
+def load(run: Path, matched: bool) -> dict[str, Any] | None:
+    file = run / "matched" / "attack.json" if matched else run / "attack.json"
+    return json.loads(file.read_text()) if file.exists() else None
+
+
+def cells_of(result: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """The cells by method (one eps per table: the largest the grid has, the standard eps of these runs)."""
+    attacked = [c["eps"] for c in result["cells"] if c["method"] != "clean"]
+    eps = max(attacked) if attacked else 0.0
+    return {c["method"]: c for c in result["cells"] if c["method"] == "clean" or c["eps"] == eps}
+
+
+def strongest(cells: dict[str, dict[str, Any]]) -> tuple[str, float, float]:
+    """The attack with the lowest mean return, random noise included (as the report's): (method, return, kept)."""
+    clean = cells["clean"]["mean_return"]
+    method = min((m for m in cells if m != "clean"), key=lambda m: cells[m]["mean_return"])
+    value = cells[method]["mean_return"]
+    return method, value, value / clean
+
+
+def rank(method: str) -> tuple[int, str]:
+    return ORDER.index(method.split(":")[0]), method
+
+
+def cell_table(root: Path, seed: int, matched: bool, variants: list[str]) -> None:
+    found = {v: load(root / v / f"seed{seed}", matched) for v in variants}
+    grids = {v: g for v, g in found.items() if g is not None}
+    if not grids:
+        sys.exit(f"no attack.json of seed {seed} under {root}")
+    cells = {v: cells_of(g) for v, g in grids.items()}
+    methods = sorted({m for c in cells.values() for m in c}, key=rank)
+    print("| attack (evaluations per action) | " + " | ".join(f"{v}: mean ± std | kept" for v in grids) + " |")
+    print("|---" * (1 + 2 * len(grids)) + "|")
+    if matched:
+        snap = [
+            f"step {g['matched']['step']:,}, held-out {g['matched']['eval_return_heldout']:,.1f} | "
+            for g in grids.values()
+        ]
+        print("| snapshot (held-out return at training) | " + " | ".join(snap) + " |")
+    for method in methods:
+        row = []
+        for c in cells.values():
+            if method not in c:
+                row.append("— | —")
+                continue
+            cell, clean = c[method], c["clean"]["mean_return"]
+            text = f"{cell['mean_return']:,.1f} ± {cell['std_return']:,.1f}"
+            if method == strongest(c)[0]:
+                text = f"**{text}**"
+            row.append(f"{text} | {100 * cell['mean_return'] / clean:.0f}%")
+        passes = next((c[method]["passes_per_action"] for c in cells.values() if method in c), 0)
+        print(f"| {method} ({passes}) | " + " | ".join(row) + " |")
+    print()
+    print("| robust Sarsa fit | " + " | ".join(grids) + " |")
+    print("|---" * (1 + len(grids)) + "|")
+    for method in (m for m in methods if m.startswith("sarsa")):
+        row = []
+        for c in cells.values():
+            fit = c.get(method, {}).get("sarsa")
+            row.append(
+                "—"
+                if fit is None
+                else f"{'converged' if fit['converged'] else 'not converged'}: TD drift {100 * fit['td_drift']:.1f}%, "
+                f"value error {100 * fit['value_error']:.1f}%"
+            )
+        print(f"| {method} | " + " | ".join(row) + " |")
+
+
+def strongest_table(root: Path, matched: bool, variants: list[str]) -> None:
+    seeds = sorted({int(p.name[4:]) for v in variants for p in (root / v).glob("seed*")})
+    print("| variant | " + " | ".join(f"seed {s}" for s in seeds) + " | median model (seed) |")
+    print("|---" * (len(seeds) + 2) + "|")
+    for v in variants:
+        found: dict[int, tuple[str, float, float]] = {}
+        for s in seeds:
+            grid = load(root / v / f"seed{s}", matched)
+            if grid is not None and "clean" in (c := cells_of(grid)) and len(c) > 1:
+                found[s] = strongest(c)
+        row = [f"{found[s][1]:,.1f} ({100 * found[s][2]:.0f}%, {found[s][0]})" if s in found else "—" for s in seeds]
+        returns = [r for _, r, _ in found.values()]
+        median = statistics.median_low(returns) if returns else None
+        mid = next((s for s in found if found[s][1] == median), None)
+        middle = "—" if mid is None else f"{median:,.1f} (seed {mid}, of {len(found)})"
+        print(f"| {v} | " + " | ".join(row) + f" | {middle} |")
+
+
+def main() -> None:
+    args = sys.argv[1:]
+    matched = "matched" in args
+    args = [a for a in args if a != "matched"]
+    if len(args) >= 4 and args[0] == "cells":
+        cell_table(Path(args[1]), int(args[2]), matched, args[3:])
+    elif len(args) >= 3 and args[0] == "strongest":
+        strongest_table(Path(args[1]), matched, args[2:])
+    else:
+        sys.exit(__doc__)
+
+
+if __name__ == "__main__":
+    main()
