@@ -8,8 +8,8 @@ Usage:
       fit's convergence check. With ``matched``, the grids of RUN/matched/ (and the snapshot's step).
   python experiments/attack_tables.py strongest ENV_DIR [matched] VARIANT ...
       per variant and seed: the strongest attack's mean return, the share kept and the method; then
-      the median model over the seeds (SA-DDPG's convention: the seed whose strongest-attack return is
-      the median, the lower of the two middle ones for an even count, so that it is one model's).
+      the median over the seeds (SA-DDPG's median model), as the report takes it: with an odd count
+      one seed's model, named; with an even count the mean of the two middle ones, both named.
 ENV_DIR is e.g. docs/results/halfcheetah/HalfCheetah-v5; a variant or seed without an attack.json is left out.
 """
 
@@ -93,7 +93,7 @@ def cell_table(root: Path, seed: int, matched: bool, variants: list[str]) -> Non
 
 def strongest_table(root: Path, matched: bool, variants: list[str]) -> None:
     seeds = sorted({int(p.name[4:]) for v in variants for p in (root / v).glob("seed*")})
-    print("| variant | " + " | ".join(f"seed {s}" for s in seeds) + " | median model (seed) |")
+    print("| variant | " + " | ".join(f"seed {s}" for s in seeds) + " | median over seeds (the median model) |")
     print("|---" * (len(seeds) + 2) + "|")
     for v in variants:
         found: dict[int, tuple[str, float, float]] = {}
@@ -103,9 +103,10 @@ def strongest_table(root: Path, matched: bool, variants: list[str]) -> None:
                 found[s] = strongest(c)
         row = [f"{found[s][1]:,.1f} ({100 * found[s][2]:.0f}%, {found[s][0]})" if s in found else "—" for s in seeds]
         returns = [r for _, r, _ in found.values()]
-        median = statistics.median_low(returns) if returns else None
-        mid = next((s for s in found if found[s][1] == median), None)
-        middle = "—" if mid is None else f"{median:,.1f} (seed {mid}, of {len(found)})"
+        order = sorted(found, key=lambda s: found[s][1])
+        mid = order[(len(order) - 1) // 2 : len(order) // 2 + 1]  # one seed, or the two middle ones
+        named = " and ".join(f"seed {s}" for s in mid)
+        middle = f"{statistics.median(returns):,.1f} ({named}, of {len(found)})" if returns else "—"
         print(f"| {v} | " + " | ".join(row) + f" | {middle} |")
 
 

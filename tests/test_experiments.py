@@ -83,7 +83,7 @@ def test_attack_tables_bold_the_strongest_attack_and_name_the_median_model(tmp_p
     table = _script("attack_tables.py", "strongest", str(root), "a", "b")
     assert table.returncode == 0, table.stderr
     a, b = (line for line in table.stdout.splitlines() if line.startswith(("| a ", "| b ")))
-    assert "100.0 (10%, critic)" in a and a.endswith("| 200.0 (seed 2, of 4) |")  # the lower middle of four
+    assert "100.0 (10%, critic)" in a and a.endswith("| 250.0 (seed 2 and seed 0, of 4) |")  # the report's median
     assert b.endswith("| 600.0 (seed 0, of 1) |") and "| — |" in b
 
     assert _script("attack_tables.py", "cells", str(root), "7", "a").returncode != 0  # no such seed: says so
