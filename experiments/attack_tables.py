@@ -19,6 +19,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from qcsane.studies.attack_report import strongest_by_eps
+
 ORDER = ("clean", "random", "mad", "rs", "spsa", "critic", "sarsa")
 """The rows' order: no attack, then the policy's own objective (mad, then its gradient-free twins), then Q's."""
 
@@ -36,11 +38,10 @@ def cells_of(result: dict[str, Any]) -> dict[str, dict[str, Any]]:
 
 
 def strongest(cells: dict[str, dict[str, Any]]) -> tuple[str, float, float]:
-    """The attack with the lowest mean return, random noise included (as the report's): (method, return, kept)."""
-    clean = cells["clean"]["mean_return"]
-    method = min((m for m in cells if m != "clean"), key=lambda m: cells[m]["mean_return"])
-    value = cells[method]["mean_return"]
-    return method, value, value / clean
+    """The report's strongest attack at the table's eps: (method, return, kept)."""
+    attacked = [c for m, c in cells.items() if m != "clean"]
+    worst = strongest_by_eps(attacked)[attacked[0]["eps"]]
+    return worst["method"], worst["return"], worst["return"] / cells["clean"]["mean_return"]
 
 
 def rank(method: str) -> tuple[int, str]:

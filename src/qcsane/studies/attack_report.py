@@ -35,7 +35,10 @@ def _grids(runs: list[Run], name: str) -> Grids:
     return {k: v for k, v in found.items() if v}
 
 
-def _strongest_by_eps(cells: list[dict[str, Any]]) -> dict[float, dict[str, Any]]:
+def strongest_by_eps(cells: list[dict[str, Any]]) -> dict[float, dict[str, Any]]:
+    """Per eps of a grid's cells, the strongest attack: the lowest mean return over every method there, random
+    noise included (``return``, ``method``), and ``masking``: whether a gradient-free attack beat every gradient
+    one (None where the grid lacks either kind)."""
     out = {}
     for eps in sorted({c["eps"] for c in cells if c["eps"] > 0}):
         at = [c for c in cells if c["eps"] == eps]
@@ -101,7 +104,7 @@ def comparison(grids: Grids, baseline: str, where: str = "") -> str:
     each with its interval and exact permutation p ('' when the baseline has no grid)."""
     per: dict[tuple[str, str], tuple[list[dict[float, dict[str, Any]]], np.ndarray]] = {}
     for (env, group), results in grids.items():
-        per[(env, group)] = ([_strongest_by_eps(r["cells"]) for r in results], _clean(results))
+        per[(env, group)] = ([strongest_by_eps(r["cells"]) for r in results], _clean(results))
     rows = []
     for (env, group), (strongest, clean) in per.items():
         if group == baseline or (env, baseline) not in per:
@@ -133,7 +136,7 @@ def _attack_rows(
 ) -> tuple[list[list[Any]], dict[tuple[str, str], list[dict[str, Any]]], list[float]]:
     """Per (env, variant), the table row of its grids; per (env, attack or 'strongest'), every
     variant's points (mean and std over seeds); the eps that every run has (the columns)."""
-    strongest = {k: [_strongest_by_eps(r["cells"]) for r in results] for k, results in loaded.items()}
+    strongest = {k: [strongest_by_eps(r["cells"]) for r in results] for k, results in loaded.items()}
     every = [set(s) for per_run in strongest.values() for s in per_run]
     eps_all = sorted(set.intersection(*every)) if every else []
     rows: list[list[Any]] = []
