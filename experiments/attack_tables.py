@@ -93,7 +93,9 @@ def cell_table(root: Path, seed: int, matched: bool, variants: list[str]) -> Non
 
 
 def strongest_table(root: Path, matched: bool, variants: list[str]) -> None:
-    seeds = sorted({int(p.name[4:]) for v in variants for p in (root / v).glob("seed*")})
+    seeds = sorted({int(p.name[4:]) for v in variants for p in (root / v).glob("seed*") if p.name[4:].isdigit()})
+    if not any(load(root / v / f"seed{s}", matched) for v in variants for s in seeds):
+        sys.exit(f"no attack.json of {', '.join(variants)} under {root}")
     print("| variant | " + " | ".join(f"seed {s}" for s in seeds) + " | median over seeds (the median model) |")
     print("|---" * (len(seeds) + 2) + "|")
     for v in variants:
@@ -115,7 +117,7 @@ def main() -> None:
     args = sys.argv[1:]
     matched = "matched" in args
     args = [a for a in args if a != "matched"]
-    if len(args) >= 4 and args[0] == "cells":
+    if len(args) >= 4 and args[0] == "cells" and args[2].isdigit():
         cell_table(Path(args[1]), int(args[2]), matched, args[3:])
     elif len(args) >= 3 and args[0] == "strongest":
         strongest_table(Path(args[1]), matched, args[2:])

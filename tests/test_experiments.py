@@ -87,3 +87,6 @@ def test_attack_tables_bold_the_strongest_attack_and_name_the_median_model(tmp_p
     assert b.endswith("| 600.0 (seed 0, of 1) |") and "| — |" in b
 
     assert _script("attack_tables.py", "cells", str(root), "7", "a").returncode != 0  # no such seed: says so
+    for argv in (("cells", str(root), "one", "a"), ("strongest", str(tmp_path), "a")):  # not a seed, no grids
+        refused = _script("attack_tables.py", *argv)
+        assert refused.returncode == 1 and "Traceback" not in refused.stderr and refused.stderr.strip()
