@@ -242,6 +242,11 @@ def test_reproduce_retrains_a_run_and_names_the_first_difference(tmp_path, capsy
 
     report = build_report(tmp_path).read_text()  # the verdict stands beside the run's commit
     assert "1 of 1 checked at " in report and "0 bit for bit, 1 differ (largest relative: loss_q 1.0e-03) |" in report
+    good = (run / RESULT).read_text()
+    (run / RESULT).write_text("{}")  # not a reproduce result: refused with its path, not a traceback
+    assert main(["report", str(tmp_path), "--out", str(tmp_path / "rep")]) == 2
+    assert f"{run / RESULT}: not a result of qcsane reproduce (KeyError" in capsys.readouterr().err
+    (run / RESULT).write_text(good)
     assert main(["reproduce", str(run), "--epochs", "3"]) == 2  # the run has two epochs
     assert "has 2 epoch(s) in metrics.csv" in capsys.readouterr().err
     info = json.loads((run / rundir.CONFIG).read_text())

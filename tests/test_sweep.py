@@ -430,6 +430,45 @@ def test_a_trial_held_by_another_process_is_reported_running(tmp_path, tiny_spec
 
 
 @pytest.mark.slow
+def test_collect_copies_the_done_trials_small_files_only_and_only_what_changed(tmp_path, tiny_spec, capsys) -> None:
+    tiny_spec(tmp_path, grid={"variant": ["sac"], "seed": [0]}, snapshots=True)
+    spec_path = tmp_path / "sweep.yaml"
+    assert main(["sweep", str(spec_path), "--workers", "1"]) == 0
+    data = yaml.safe_load(spec_path.read_text())
+    data["grid"]["seed"] = [0, 1]  # seed 1 is pending: left out and named
+    (tmp_path / "more.yaml").write_text(yaml.safe_dump(data))
+    spec = load_spec(tmp_path / "more.yaml")
+    run = spec.out / spec.trials()[0].dir
+    assert (run / "models").is_dir() and any(run.glob("checkpoint_*/"))  # what must be left behind exists
+    dest = tmp_path / "kept"
+    capsys.readouterr()
+    assert main(["sweep", "collect", str(tmp_path / "more.yaml"), str(dest)]) == 3
+    out = capsys.readouterr().out
+    seed1 = spec.trials()[1].dir
+    assert f"pending  {seed1}  (not done: left out)" in out and not (dest / seed1).exists()
+    kept = dest / spec.trials()[0].dir
+    names = sorted(str(p.relative_to(kept)) for p in kept.rglob("*") if p.is_file())
+    assert names == ["checkpoint.json", "config.json", "evaluate.json", "metrics.csv", "trial.json"]
+    assert all((kept / n).read_bytes() == (run / n).read_bytes() for n in names)
+    assert "5 new, 0 updated, 0 unchanged files" in out
+    # again: nothing rewritten; a changed copy is replaced and said so; a file only in DEST stays
+    stamps = {n: (kept / n).stat().st_mtime_ns for n in names if n != "metrics.csv"}
+    (kept / "metrics.csv").write_text("edited\n")
+    (kept / "notes.txt").write_text("mine")
+    assert main(["sweep", "collect", str(tmp_path / "more.yaml"), str(dest)]) == 3
+    out = capsys.readouterr().out
+    assert f"updated  {spec.trials()[0].dir}/metrics.csv" in out and "0 new, 1 updated, 4 unchanged" in out
+    assert (kept / "metrics.csv").read_bytes() == (run / "metrics.csv").read_bytes()
+    assert {n: (kept / n).stat().st_mtime_ns for n in stamps} == stamps and (kept / "notes.txt").exists()
+    # the report reads the copy as it reads the runs
+    assert main(["report", str(dest), "--out", str(tmp_path / "r1")]) == 0
+    assert main(["report", str(spec.out), "--out", str(tmp_path / "r2")]) == 0
+    assert (tmp_path / "r1/returns.csv").read_text() == (tmp_path / "r2/returns.csv").read_text()
+    assert main(["sweep", "collect", str(spec_path), str(spec.out)]) == 2  # into itself: refused
+    assert "is the sweep's own directory" in capsys.readouterr().err
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("names", [("fig4", "fig5"), ("table2",), ("table3",)])
 def test_smoke_specs_run_end_to_end(names, tmp_path, capsys) -> None:
     """Each paper spec's smoke form, through the CLI with the local backend, into a temp copy.

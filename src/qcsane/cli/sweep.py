@@ -16,15 +16,23 @@ NOT_FINISHED = 3
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "sweep",
-        usage="qcsane sweep [status] SPEC [--backend local|ray] [--ray-address ADDR] [--workers K] "
+        usage="qcsane sweep [status|collect] SPEC [DEST] [--backend local|ray] [--ray-address ADDR] [--workers K] "
         "[--dry-run] [--smoke] [--json]",
-        help="run a YAML sweep of trials (train + studies) here or on a Ray cluster; 'sweep status SPEC'",
+        help="run a YAML sweep of trials (train + studies) here or on a Ray cluster; 'sweep status SPEC'; "
+        "'sweep collect SPEC DEST'",
         description="Run every trial of SPEC that is not done: finished trials are skipped, interrupted ones "
         "resume from their checkpoint, failed ones are retried (spec key retries) and then reported. "
-        "'qcsane sweep status SPEC' counts done / running / failed / pending trials. Exit status (both): 0 "
-        f"when every trial is done, whoever trained it; {NOT_FINISHED}: some are not.",
+        "'qcsane sweep status SPEC' counts done / running / failed / pending trials. 'qcsane sweep collect "
+        "SPEC DEST' copies the done trials' small files (results, records, plots; no models, checkpoints or "
+        "logs) into DEST with the same layout, writing only new or changed files. Exit status (all three): "
+        f"0 when every trial is done, whoever trained it; {NOT_FINISHED}: some are not.",
     )
-    p.add_argument("words", nargs="+", metavar="[status] SPEC", help="the spec file, after 'status' for counts")
+    p.add_argument(
+        "words",
+        nargs="+",
+        metavar="[status|collect] SPEC [DEST]",
+        help="the spec file, after 'status' for counts; after 'collect', then the folder to copy into",
+    )
     p.add_argument("--backend", choices=["local", "ray"], default="local", help="where trials run (default local)")
     p.add_argument("--ray-address", help="join this Ray cluster (default: start Ray on 127.0.0.1)")
     p.add_argument("--workers", type=int, help="trials at a time (default: cores / resources.cpus)")
@@ -34,15 +42,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_sweep)
 
 
-def _words(args: argparse.Namespace) -> tuple[bool, str]:
+def _words(args: argparse.Namespace) -> tuple[str, str, str | None]:
+    """(mode, spec, dest): mode "run", "status" or "collect"; dest only for collect."""
     words = args.words
     if words[0] == "status":
         if len(words) != 2:
             raise CLIError("usage: qcsane sweep status SPEC")
-        return True, words[1]
+        return "status", words[1], None
+    if words[0] == "collect":
+        if len(words) != 3:
+            raise CLIError("usage: qcsane sweep collect SPEC DEST")
+        return "collect", words[1], words[2]
     if len(words) != 1:
         raise CLIError(f"one spec file expected, got {' '.join(words)}")
-    return False, words[0]
+    return "run", words[0], None
 
 
 def _shown(path: Any) -> str:
@@ -67,8 +80,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from qcsane.sweep import load_spec, run_sweep
     from qcsane.sweep.trial import sweep_status, trial_status
 
-    status_only, path = _words(args)
+    mode, path, dest = _words(args)
     spec = load_spec(path, smoke=args.smoke)
+    status_only = mode == "status"
+    if mode == "collect":
+        return _collect(spec, dest or "", args)
     if status_only or args.dry_run:
         if args.dry_run and not status_only:
             for t in spec.trials():
@@ -89,6 +105,28 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     obj = sweep_status(spec)
     print(json.dumps(obj)) if args.json else _print_counts(obj, _shown(spec.out))
     return _finished(obj)
+
+
+def _collect(spec: Any, dest: str, args: argparse.Namespace) -> int:
+    """Copy the done trials' small files into DEST; 0 when every trial was done, else NOT_FINISHED."""
+    from qcsane.sweep.collect import collect
+
+    try:
+        got = collect(spec, dest)
+    except ValueError as exc:
+        raise CLIError(str(exc)) from exc
+    record_command(dest, args)  # DEST's commands.log says where its runs were copied from
+    for name in got.new:
+        print(f"new      {name}")
+    for name in got.updated:
+        print(f"updated  {name}")
+    for trial, status in got.not_done:
+        print(f"{status:8s} {trial}  (not done: left out)")
+    print(
+        f"{len(got.new)} new, {len(got.updated)} updated, {len(got.same)} unchanged files in {dest}; "
+        f"{len(got.not_done)} trials not done"
+    )
+    return NOT_FINISHED if got.not_done else 0
 
 
 def _finished(status: dict[str, Any]) -> int:

@@ -149,9 +149,21 @@ def verdict(result: dict[str, Any]) -> str:
     return f"not reproduced at {commit} ({head}): {where}; largest relative differences {worst}"
 
 
+def _read(path: Path) -> dict[str, Any]:
+    """A run's reproduce.json, refused with its path when it is not one (a bad file is not a bug)."""
+    try:
+        result = json.loads(path.read_text())
+        kind(result), int(result["epochs"])
+    except (ValueError, KeyError, TypeError, AttributeError) as exc:
+        raise StudyError(
+            f"{path}: not a result of qcsane reproduce ({type(exc).__name__}: {exc}); rerun it or remove the file"
+        ) from exc
+    return result
+
+
 def summary(run_dirs: list[Path]) -> str:
     """The report's cell for a variant's runs: how many were checked, at which commit, and what was found."""
-    found = [json.loads((d / RESULT).read_text()) for d in run_dirs if (d / RESULT).exists()]
+    found = [_read(d / RESULT) for d in run_dirs if (d / RESULT).exists()]
     if not found:
         return "not checked"
     commits = ", ".join(sorted({(r.get("commit") or "uncommitted")[:7] for r in found}))
