@@ -247,6 +247,19 @@ def test_reproduce_retrains_a_run_and_names_the_first_difference(tmp_path, capsy
     assert main(["report", str(tmp_path), "--out", str(tmp_path / "rep")]) == 2
     assert f"{run / RESULT}: not a result of qcsane reproduce (KeyError" in capsys.readouterr().err
     (run / RESULT).write_text(good)
+    rows[1]["loss_q"] = recorded
+    write_csv(run / rundir.METRICS, rows)
+    # --keep: the retrained run stays, models and snapshots with it, and they are the run's own
+    kept = tmp_path / "kept"
+    assert main(["reproduce", str(run), "--epochs", "2", "--keep", str(kept), "--snapshots"]) == 0
+    assert "reproduced bit for bit at" in (out := capsys.readouterr().out) and f"is in {kept.resolve()}" in out
+    assert sorted(p.name for p in (kept / "models").iterdir()) == ["model_000000100.pt", "model_000000200.pt"]
+    assert _params(kept / rundir.MODEL_BEST) == _params(run / rundir.MODEL_BEST)
+    assert main(["reproduce", str(run), "--epochs", "2", "--keep", str(kept)]) == 2  # never into a used folder
+    assert "exists and is not empty" in capsys.readouterr().err
+    assert main(["reproduce", str(run), str(run), "--keep", str(tmp_path / "k2")]) == 2
+    assert main(["reproduce", str(run), "--snapshots"]) == 2
+    assert "only with --keep" in capsys.readouterr().err
     assert main(["reproduce", str(run), "--epochs", "3"]) == 2  # the run has two epochs
     assert "has 2 epoch(s) in metrics.csv" in capsys.readouterr().err
     info = json.loads((run / rundir.CONFIG).read_text())
@@ -257,6 +270,14 @@ def test_reproduce_retrains_a_run_and_names_the_first_difference(tmp_path, capsy
     assert "the current code cannot read" in err and "fast_mode" in err
     assert main(["reproduce", str(tmp_path)]) == 2
     assert "is not a run directory" in capsys.readouterr().err
+
+
+def _params(path: Path) -> dict[str, list[float]]:
+    """A saved model's parameters and buffers, as lists (equal means bit for bit)."""
+    from qcsane.model import Model
+
+    state = Model.load(path).model_state()
+    return {f"{part}.{k}": v.flatten().tolist() for part in ("actor", "critic") for k, v in state[part].items()}
 
 
 def test_the_commit_is_read_once_per_process(monkeypatch) -> None:

@@ -59,6 +59,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     r.add_argument("runs", nargs="+", help="run directories")
     r.add_argument("--epochs", type=int, default=1, help="epochs to retrain and compare (default 1)")
+    r.add_argument(
+        "--keep",
+        metavar="DIR",
+        help="train into this new directory and keep it (one run): the models of a run whose small files "
+        "alone were kept, and the verdict says whether they are its own",
+    )
+    r.add_argument("--snapshots", action="store_true", help="with --keep: every epoch's model in DIR/models/")
     r.set_defaults(func=cmd_reproduce)
 
 
@@ -126,6 +133,10 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
     if args.epochs < 1:
         raise CLIError("--epochs must be at least 1")
+    if args.keep is not None and len(args.runs) != 1:
+        raise CLIError(f"--keep takes one run, got {len(args.runs)}")
+    if args.snapshots and args.keep is None:
+        raise CLIError("--snapshots keeps models only with --keep DIR")
     for run in args.runs:  # a difference is a finding, not a failure: the verdict says it, the status does not
-        print(f"{run}: {verdict(reproduce(run, args.epochs))}")
+        print(f"{run}: {verdict(reproduce(run, args.epochs, args.keep, args.snapshots))}")
     return 0

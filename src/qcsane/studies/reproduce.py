@@ -81,9 +81,15 @@ def compare_rows(recorded: list[dict[str, str]], now: list[dict[str, Any]]) -> d
     }
 
 
-def reproduce(run: str | Path, epochs: int = 1) -> dict[str, Any]:
+def reproduce(
+    run: str | Path, epochs: int = 1, keep: str | Path | None = None, snapshots: bool = False
+) -> dict[str, Any]:
     """Retrain ``run``'s first ``epochs`` with the current code and compare (module docstring); the result
-    is also written to ``RUN/reproduce.json``."""
+    is also written to ``RUN/reproduce.json``.
+
+    ``keep``: train into this new directory instead of a temporary one and keep it (with every epoch's
+    model when ``snapshots``), so a run whose small files alone were kept gets its models back, and the
+    verdict says whether they are the run's own."""
     from qcsane.algorithm import QCSANE
     from qcsane.config import Config
     from qcsane.runtime import Runtime
@@ -109,9 +115,12 @@ def reproduce(run: str | Path, epochs: int = 1) -> dict[str, Any]:
     # Compile afresh, as the run's own process did: a previous check's compiled frames count against torch's
     # recompile limit, and past it torch runs them eagerly, which rounds differently.
     torch._dynamo.reset()
+    if keep is not None and Path(keep).exists() and any(Path(keep).iterdir()):
+        raise StudyError(f"{keep} exists and is not empty: --keep trains into a new directory")
     with tempfile.TemporaryDirectory(prefix="qcsane-reproduce-") as tmp:
         agent = QCSANE(info["env"]["env_id"], config, runtime)
-        agent.learn(until=epochs * config.steps_per_epoch, run_dir=Path(tmp) / "run", tensorboard=False)
+        where = Path(keep) if keep is not None else Path(tmp) / "run"
+        agent.learn(until=epochs * config.steps_per_epoch, run_dir=where, tensorboard=False, snapshots=snapshots)
         assert agent.trainer is not None
         now = list(agent.trainer.rows)
     result = {
@@ -121,6 +130,7 @@ def reproduce(run: str | Path, epochs: int = 1) -> dict[str, Any]:
         "epochs": epochs,
         "runtime": info.get("runtime", {}),
         "defaults_filled": filled,
+        "kept": None if keep is None else str(Path(keep).resolve()),
         **compare_rows(recorded, now),
     }
     atomic_write_json(run / RESULT, result)
@@ -139,14 +149,15 @@ def verdict(result: dict[str, Any]) -> str:
     head = f"epochs 1-{result['epochs']}" if result["epochs"] > 1 else "epoch 1"
     commit = (result.get("commit") or "uncommitted code")[:7]
     found = kind(result)
+    kept = f"; the retrained run is in {result['kept']}" if result.get("kept") else ""
     if found == "bit for bit":
-        return f"reproduced bit for bit at {commit} ({head}, {len(result['columns'])} columns)"
+        return f"reproduced bit for bit at {commit} ({head}, {len(result['columns'])} columns){kept}"
     first = result["first_difference"]
     worst = ", ".join(f"{c} {v:.1e}" for c, v in list(result["largest_relative_difference"].items())[:3])
     where = f"first at step {first['step']}, {first['column']} {first['recorded']} recorded, {first['now']} now"
     if found == "to rounding":
-        return f"reproduced to rounding at {commit} ({head}): largest relative differences {worst}; {where}"
-    return f"not reproduced at {commit} ({head}): {where}; largest relative differences {worst}"
+        return f"reproduced to rounding at {commit} ({head}): largest relative differences {worst}; {where}{kept}"
+    return f"not reproduced at {commit} ({head}): {where}; largest relative differences {worst}{kept}"
 
 
 def _read(path: Path) -> dict[str, Any]:
