@@ -466,6 +466,9 @@ def test_collect_copies_the_done_trials_small_files_only_and_only_what_changed(t
     assert (tmp_path / "r1/returns.csv").read_text() == (tmp_path / "r2/returns.csv").read_text()
     assert main(["sweep", "collect", str(spec_path), str(spec.out)]) == 2  # into itself: refused
     assert "is the sweep's own directory" in capsys.readouterr().err
+    (tmp_path / "a_file").write_text("")
+    assert main(["sweep", "collect", str(spec_path), str(tmp_path / "a_file")]) == 2  # not a folder: one line
+    assert "is a file, not a folder" in capsys.readouterr().err
 
 
 @pytest.mark.slow

@@ -57,6 +57,8 @@ def collect(spec: Spec, dest: str | Path) -> Collected:
     dest = Path(dest)
     if dest.resolve() == spec.out.resolve():
         raise ValueError(f"{dest} is the sweep's own directory: collect copies out of it")
+    if dest.exists() and not dest.is_dir():
+        raise ValueError(f"{dest} is a file, not a folder to copy the trials into")
     done = Collected()
     for trial in spec.trials():
         status, _ = trial_status(spec, trial)
