@@ -22,7 +22,7 @@ import torch
 
 from qcsane import files
 from qcsane.files import read_csv
-from qcsane.model import read_model
+from qcsane.model_file import read_model
 
 FORK = mp.get_context("fork")  # a child starts in milliseconds, with the package imported
 DIED = 137

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import resource
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -186,7 +187,8 @@ def test_updates_are_recorded_and_an_untrained_model_is_refused_unless_asked(tmp
     """Issue: deployment round three. The first epoch has no update (update_after beyond it): its model is not
     the best one, whatever its return; export and the studies refuse a model with no update by default."""
     from qcsane.config import Config
-    from qcsane.model import Model, read_model, updates_by
+    from qcsane.model import Model, updates_by
+    from qcsane.model_file import read_model
 
     agent = tiny_agent("sac", epochs=2, update_after=160)  # epoch 1 (150 steps) has no update
     agent.learn(run_dir=tmp_path / "run")
@@ -249,14 +251,33 @@ def test_reproduce_retrains_a_run_and_names_the_first_difference(tmp_path, capsy
     (run / RESULT).write_text(good)
     rows[1]["loss_q"] = recorded
     write_csv(run / rundir.METRICS, rows)
-    # --keep: the retrained run stays, models and snapshots with it, and they are the run's own
+    # --keep: the retrained run stays, models and snapshots with it, and they are the run's own; a kept retrain of
+    # fewer epochs (or one cut short) is continued from its checkpoint, to the same models as one retrain
     kept = tmp_path / "kept"
-    assert main(["reproduce", str(run), "--epochs", "2", "--keep", str(kept), "--snapshots"]) == 0
+    assert main(["reproduce", str(run), "--epochs", "1", "--keep", str(kept), "--snapshots"]) == 0
     assert "reproduced bit for bit at" in (out := capsys.readouterr().out) and f"is in {kept.resolve()}" in out
+    first = (kept / "models" / "model_000000100.pt").stat().st_mtime_ns
+    assert main(["reproduce", str(run), "--epochs", "2", "--keep", str(kept), "--snapshots"]) == 0
+    assert (kept / "models" / "model_000000100.pt").stat().st_mtime_ns == first  # continued, not retrained
+    assert (
+        "reproduced bit for bit at" in capsys.readouterr().out and json.loads((run / RESULT).read_text())["rows"] == 2
+    )
     assert sorted(p.name for p in (kept / "models").iterdir()) == ["model_000000100.pt", "model_000000200.pt"]
     assert _params(kept / rundir.MODEL_BEST) == _params(run / rundir.MODEL_BEST)
-    assert main(["reproduce", str(run), "--epochs", "2", "--keep", str(kept)]) == 2  # never into a used folder
-    assert "exists and is not empty" in capsys.readouterr().err
+    assert main(["reproduce", str(run), "--epochs", "1", "--keep", str(kept)]) == 2  # never back
+    assert "its retrain of this run has 200 steps, more than the 100 asked" in capsys.readouterr().err
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "notes.txt").write_text("mine")
+    assert main(["reproduce", str(run), "--keep", str(other)]) == 2  # another folder is never touched
+    assert "holds no retrain of this run" in capsys.readouterr().err and (other / "notes.txt").read_text() == "mine"
+    assert main(["reproduce", str(run), "--epochs", "2", "--keep", str(run)]) == 2
+    assert "is the run itself" in capsys.readouterr().err
+    early = tmp_path / "early"  # a retrain of this run stopped before its first checkpoint: trained anew
+    early.mkdir()
+    shutil.copy(kept / rundir.CONFIG, early / rundir.CONFIG)
+    assert main(["reproduce", str(run), "--keep", str(early)]) == 0
+    assert "reproduced bit for bit at" in capsys.readouterr().out
     assert main(["reproduce", str(run), str(run), "--keep", str(tmp_path / "k2")]) == 2
     assert main(["reproduce", str(run), "--snapshots"]) == 2
     assert "only with --keep" in capsys.readouterr().err

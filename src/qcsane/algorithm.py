@@ -15,7 +15,8 @@ from typing import Any
 from qcsane.accelerate import accelerate
 from qcsane.config import Config
 from qcsane.envs import EnvLike, EnvSource, SpaceSpec, env_source
-from qcsane.model import Model, read_model
+from qcsane.model import Model
+from qcsane.model_file import read_model
 from qcsane.runtime import Runtime
 from qcsane.train import Trainer
 

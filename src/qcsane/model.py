@@ -24,17 +24,16 @@ from torch.func import functional_call
 from qcsane import losses
 from qcsane.buffer import RunningNormalizer
 from qcsane.config import Config
-from qcsane.envs import EnvLike, SpaceSpec, spec_of
-from qcsane.errors import CorruptFileError, ModelError, StudyError
+from qcsane.envs import EnvLike, SpaceSpec
+from qcsane.errors import ModelError, StudyError
 from qcsane.fast.mode import plain_scope
-from qcsane.files import atomic_write_bytes, sealed, unseal
+from qcsane.files import atomic_write_bytes, sealed
+from qcsane.model_file import MODEL_FORMAT, read_model
 from qcsane.neurons import neuron_model
 from qcsane.nn.actors import Actor, MLPActor, SpikingActor
 from qcsane.nn.critics import CriticEnsemble
-from qcsane.rundir.layout import MODEL_BEST
 from qcsane.runtime import Runtime
 
-MODEL_FORMAT = 1
 M = TypeVar("M", bound="Model")
 Policy = Callable[[Tensor], Tensor]
 """Normalised observations [B, obs] -> actions [B, act] (:meth:`Model.differentiable`)."""
@@ -402,32 +401,3 @@ def updates_by(config: Config, steps: int | None) -> int | None:
     every = config.update_every
     rounds = (steps - 1) // every - (-(-config.update_after // every)) + 1 if steps > 0 else 0
     return max(0, rounds) * every
-
-
-def read_model(path: str | Path, env: EnvLike | None = None) -> tuple[SpaceSpec, Config, dict[str, Any]]:
-    """(spaces, config, state) of a saved model; with ``env``, refuse one whose spaces differ."""
-    path = Path(path)
-    if path.is_dir():
-        if not (path / MODEL_BEST).exists():
-            raise ModelError(f"{path} has no model_best.pt (is it a run directory that finished an epoch?)")
-        path = path / MODEL_BEST
-    if not path.exists():
-        raise ModelError(f"no model at {path}")
-    try:
-        state = torch.load(io.BytesIO(unseal(path)), map_location="cpu", weights_only=False)
-        if state.get("format") != MODEL_FORMAT:
-            raise ModelError(f"{path}: unknown model format {state.get('format')!r}")
-        config = Config.from_dict(state["config"])
-        spec = SpaceSpec.from_dict(state["spec"])
-    except (ModelError, CorruptFileError):
-        raise
-    except Exception as exc:  # truncated, not a torch file, wrong structure
-        raise ModelError(f"{path} is not a readable qcsane model: {exc}") from exc
-    if env is not None:
-        other = spec_of(env)
-        if (other.obs_dim, other.act_dim, other.act_high) != (spec.obs_dim, spec.act_dim, spec.act_high):
-            raise ModelError(
-                f"model {path} was trained on {spec.env_id} (obs {spec.obs_dim}, act {spec.act_dim}); "
-                f"{other.env_id} has obs {other.obs_dim}, act {other.act_dim}"
-            )
-    return spec, config, state

@@ -5,9 +5,12 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from qcsane.cli.common import CLIError, record_command
+
+if TYPE_CHECKING:
+    from qcsane.sweep.spec import Spec
 
 NOT_FINISHED = 3
 """Exit status of a sweep that ended with trials failed, pending or running elsewhere."""
@@ -107,7 +110,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return _finished(obj)
 
 
-def _collect(spec: Any, dest: str, args: argparse.Namespace) -> int:
+def _collect(spec: Spec, dest: str, args: argparse.Namespace) -> int:
     """Copy the done trials' small files into DEST; 0 when every trial was done, else NOT_FINISHED."""
     from qcsane.sweep.collect import collect
 

@@ -63,7 +63,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--keep",
         metavar="DIR",
         help="train into this new directory and keep it (one run): the models of a run whose small files "
-        "alone were kept, and the verdict says whether they are its own",
+        "alone were kept, and the verdict says whether they are its own; a DIR holding an earlier retrain of "
+        "this run (interrupted, or fewer epochs) is continued from its checkpoint",
     )
     r.add_argument("--snapshots", action="store_true", help="with --keep: every epoch's model in DIR/models/")
     r.set_defaults(func=cmd_reproduce)

@@ -11,11 +11,13 @@ this module, so none of them depends on the trainer.
 from __future__ import annotations
 
 import json
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
 from qcsane.config import Config
 from qcsane.errors import TrainingError
+from qcsane.files import is_tmp
 
 CONFIG = "config.json"
 METRICS = "metrics.csv"
@@ -24,6 +26,8 @@ SNAPSHOTS = "models"
 """The folder of a run's snapshots (``model_<step>.pt``, one per epoch when kept)."""
 POINTER = "checkpoint.json"
 BUFFER, STATE = "buffer.npz", "state.pt"
+CHECKPOINT_PREFIX = "checkpoint_"
+"""Checkpoint folders are named ``checkpoint_<step>`` (``.<k>`` appended when that name is taken)."""
 
 
 def snapshot(run_dir: str | Path, step: int) -> Path:
@@ -54,12 +58,17 @@ class Checkpoint:
 
 def checkpoint_name(run_dir: Path, step: int) -> str:
     """A free folder name for a checkpoint at ``step`` (an existing folder, perhaps the live one, is never reused)."""
-    name = base = f"checkpoint_{step:09d}"
+    name = base = f"{CHECKPOINT_PREFIX}{step:09d}"
     k = 0
     while (run_dir / name).exists():
         k += 1
         name = f"{base}.{k}"
     return name
+
+
+def is_checkpoint(path: Path) -> bool:
+    """Whether ``path`` (in a run directory) is a checkpoint folder, the live one or one left by a crash."""
+    return path.name.startswith(CHECKPOINT_PREFIX) and path.is_dir()
 
 
 def latest(run_dir: str | Path) -> Checkpoint | None:
@@ -84,3 +93,19 @@ def trained_config(run_dir: str | Path) -> Config | None:
     except (OSError, ValueError, AttributeError) as exc:
         raise TrainingError(f"{pointer} is unreadable ({exc})") from exc
     return None if recorded is None else Config.from_dict(recorded)
+
+
+def has_files(folder: Path, keep: tuple[str, ...]) -> bool:
+    """Whether ``folder`` holds anything but ``keep`` and what interrupted writes left (temporary files)."""
+    return folder.exists() and any(p.name not in keep and not is_tmp(p.name) for p in folder.iterdir())
+
+
+def clear(folder: Path, keep: tuple[str, ...]) -> None:
+    """Delete a run directory's contents but ``keep`` (the lock this process holds, the caller's files)."""
+    for p in folder.iterdir():
+        if p.name in keep:
+            continue
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p)
+        else:
+            p.unlink()

@@ -20,12 +20,15 @@ import math
 import platform
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from qcsane import rundir
 from qcsane.errors import ConfigError, StudyError
 from qcsane.files import atomic_write_json, git_commit, read_csv
 from qcsane.studies.aggregate import parse_number
+
+if TYPE_CHECKING:
+    from qcsane.config import Config
 
 RESULT = "reproduce.json"
 """The verdict, in the run directory."""
@@ -89,7 +92,8 @@ def reproduce(
 
     ``keep``: train into this new directory instead of a temporary one and keep it (with every epoch's
     model when ``snapshots``), so a run whose small files alone were kept gets its models back, and the
-    verdict says whether they are the run's own."""
+    verdict says whether they are the run's own. A ``keep`` that holds an earlier retrain of this run (cut short
+    by Ctrl-C, a crash or the end of a session, or of fewer epochs) is continued from its checkpoint, exactly."""
     from qcsane.algorithm import QCSANE
     from qcsane.config import Config
     from qcsane.runtime import Runtime
@@ -115,12 +119,12 @@ def reproduce(
     # Compile afresh, as the run's own process did: a previous check's compiled frames count against torch's
     # recompile limit, and past it torch runs them eagerly, which rounds differently.
     torch._dynamo.reset()
-    if keep is not None and Path(keep).exists() and any(Path(keep).iterdir()):
-        raise StudyError(f"{keep} exists and is not empty: --keep trains into a new directory")
+    until = epochs * config.steps_per_epoch
+    how = {} if keep is None else _continue(Path(keep), run, info, config, until)
     with tempfile.TemporaryDirectory(prefix="qcsane-reproduce-") as tmp:
         agent = QCSANE(info["env"]["env_id"], config, runtime)
         where = Path(keep) if keep is not None else Path(tmp) / "run"
-        agent.learn(until=epochs * config.steps_per_epoch, run_dir=where, tensorboard=False, snapshots=snapshots)
+        agent.learn(until=until, run_dir=where, tensorboard=False, snapshots=snapshots, **how)
         assert agent.trainer is not None
         now = list(agent.trainer.rows)
     result = {
@@ -135,6 +139,30 @@ def reproduce(
     }
     atomic_write_json(run / RESULT, result)
     return result
+
+
+def _continue(keep: Path, run: Path, info: dict[str, Any], config: Config, until: int) -> dict[str, Any]:
+    """How to train into ``keep``: anew when it is empty or absent; from its checkpoint when it holds an earlier
+    ``--keep`` retrain of this run (same environment and config; an interrupted one, or fewer epochs); anew over it
+    when that retrain stopped before its first checkpoint. Any other folder is refused: nothing of it is touched."""
+    if keep.resolve() == run.resolve():
+        raise StudyError(f"--keep {keep} is the run itself: --keep trains into a new directory")
+    if not keep.exists() or not any(keep.iterdir()):
+        return {}
+    refuse = f"{keep} exists and is not empty"
+    try:
+        kept = json.loads((keep / rundir.CONFIG).read_text())
+        same = kept["env"]["env_id"] == info["env"]["env_id"] and type(config).from_dict(kept["config"]) == config
+    except (OSError, ValueError, KeyError, TypeError, ConfigError):
+        same = False
+    if not same:
+        raise StudyError(f"{refuse}, and holds no retrain of this run: --keep trains into a new directory")
+    pointer = rundir.latest(keep)
+    if pointer is None:
+        return {"overwrite": True}  # a retrain of this run that never reached its first epoch's end
+    if pointer.step > until:
+        raise StudyError(f"{refuse}: its retrain of this run has {pointer.step} steps, more than the {until} asked")
+    return {"resume": True}
 
 
 def kind(result: dict[str, Any]) -> str:

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from qcsane.files import atomic_write_bytes, is_tmp
-from qcsane.rundir.layout import SNAPSHOTS
+from qcsane.rundir.layout import SNAPSHOTS, is_checkpoint
 from qcsane.sweep.spec import Spec
 from qcsane.sweep.trial import trial_status
 
@@ -45,7 +45,7 @@ def small_files(run_dir: Path) -> list[Path]:
     for path in sorted(run_dir.rglob("*")):
         rel = path.relative_to(run_dir)
         top = rel.parts[0]
-        if top in LEFT_DIRS or (top.startswith("checkpoint_") and len(rel.parts) > 1):
+        if top in LEFT_DIRS or (len(rel.parts) > 1 and is_checkpoint(run_dir / top)):
             continue
         if path.is_file() and not path.is_symlink() and path.suffix in KEPT and not is_tmp(path.name):
             kept.append(rel)

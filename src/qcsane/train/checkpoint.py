@@ -27,7 +27,16 @@ import torch
 from qcsane.config import Config
 from qcsane.errors import TrainingError
 from qcsane.files import atomic_dir, atomic_write_json, git_commit, remove_tmp, verify_dir
-from qcsane.rundir.layout import BUFFER, POINTER, STATE, checkpoint_name, latest, trained_config
+from qcsane.rundir.layout import (
+    BUFFER,
+    CHECKPOINT_PREFIX,
+    POINTER,
+    STATE,
+    checkpoint_name,
+    is_checkpoint,
+    latest,
+    trained_config,
+)
 from qcsane.train.state import TrainerState
 
 
@@ -50,8 +59,8 @@ def save(
     # the pointer also records what trained (config, code): a resume and `sweep status` trust it, not config.json
     pointer = {"folder": name, "step": state.t, "config": config.to_dict(), "git_commit": git_commit()}
     atomic_write_json(run_dir / POINTER, pointer)
-    for old in run_dir.glob("checkpoint_*"):
-        if old.name != name and old.is_dir():
+    for old in run_dir.glob(f"{CHECKPOINT_PREFIX}*"):
+        if old.name != name and is_checkpoint(old):
             shutil.rmtree(old, ignore_errors=True)
     remove_tmp(run_dir)  # what interrupted writes left behind
 

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import json
 import random
-import shutil
 import signal
 import time
 from collections.abc import Callable
@@ -31,14 +30,14 @@ from qcsane.buffer import ReplayBuffer
 from qcsane.envs import EnvLike, EnvSource, checked_observation, env_source
 from qcsane.errors import TrainingError
 from qcsane.evaluation import epoch_test_episodes, heldout_test_episodes, run_episodes
-from qcsane.files import atomic_write_json, is_tmp
+from qcsane.files import atomic_write_json
 from qcsane.model import Model
-from qcsane.rundir.layout import CONFIG, MODEL_BEST, MODEL_LAST, snapshot_name
+from qcsane.rundir.layout import CONFIG, MODEL_BEST, MODEL_LAST, clear, has_files, snapshot_name
 from qcsane.rundir.lock import LEASE_NAME, LOCK_NAME, RunLock
 from qcsane.runtime import oversubscription
 from qcsane.seeds import SeedStream, derive_seed
 from qcsane.signals import STOP_SIGNALS, StopFlag, in_main_thread
-from qcsane.train import checkpoint, diagnostics
+from qcsane.train import checkpoint, diagnostics, rng
 from qcsane.train.logger import RunLogger
 from qcsane.train.state import TrainerState
 
@@ -79,7 +78,7 @@ class Trainer:
         # held from here until run() ends (or close()): no second writer, not even --overwrite
         self.lock = RunLock(self.run_dir) if self.run_dir is not None else None
         keep = (LOCK_NAME, LEASE_NAME, *keep)
-        if self.run_dir is not None and _has_files(self.run_dir, keep) and not resume:
+        if self.run_dir is not None and has_files(self.run_dir, keep) and not resume:
             if not overwrite:
                 raise TrainingError(
                     f"run directory {self.run_dir} exists; continue it (resume=True) or replace it (overwrite=True)"
@@ -89,7 +88,7 @@ class Trainer:
         if self.lock is not None:
             self.lock.acquire()
             if overwrite and not resume:
-                _clear(self.lock.run_dir, keep)
+                clear(self.lock.run_dir, keep)
         try:
             self._setup(env, progress, resume, tensorboard)
         except BaseException:
@@ -153,7 +152,7 @@ class Trainer:
         if self.lock is not None:
             self.lock.acquire()  # again, if run() is called a second time
         if self._rng is not None:  # a second run(): every random stream goes on where the first left it
-            self._set_rng_state(self._rng)
+            rng.restore(self._rng, self.sample_rng, self.env.action_space)
         self._record_budget(total)
         start, start_t = time.perf_counter(), self.state.t
         run_start, base_elapsed = start, self.state.elapsed
@@ -218,7 +217,9 @@ class Trainer:
                     self._save_checkpoint()
                 self.logger.message(f"interrupted at step {self.state.t}: checkpoint saved in {self.run_dir}")
         finally:
-            self._rng = self._rng_state()  # what the process does between two runs is not the run's
+            self._rng = rng.capture(
+                self.sample_rng, self.env.action_space
+            )  # what the process does between two runs is not the run's
             if in_main:
                 for s, handler in previous.items():
                     signal.signal(s, handler)
@@ -361,7 +362,7 @@ class Trainer:
         assert self.run_dir is not None
         self.logger.sync()  # the TensorBoard events up to this step are on disk before the checkpoint is
         self._guard()
-        self.state.rng = self._rng_state()
+        self.state.rng = rng.capture(self.sample_rng, self.env.action_space)
         model, spec = self.model, self.model.spec
         checkpoint.save(self.run_dir, self.state, model.model_state(), self.buffer, self.config, spec.act_dim)
         self.saved_at = self.state.t
@@ -376,7 +377,7 @@ class Trainer:
             raise TrainingError(f"cannot resume from {self.run_dir}: checkpoint unreadable ({exc})") from exc
         saved = restored.state
         assert saved.rng is not None
-        self._set_rng_state(saved.rng)
+        rng.restore(saved.rng, self.sample_rng, self.env.action_space)
         obs = self.env.reset(seed=derive_seed(self.config.seed, SeedStream.TRAIN_EPISODE, saved.episode))[0]
         for a in saved.episode_actions:
             obs = self.env.step(a)[0]
@@ -406,39 +407,3 @@ class Trainer:
             "observation_space": str(self.env.observation_space),
             "action_space": str(self.env.action_space),
         }
-
-    def _rng_state(self) -> dict[str, Any]:
-        """Every random stream a run draws from: the process's (torch, CUDA, NumPy, Python) and the trainer's own."""
-        return {
-            "torch": torch.get_rng_state(),
-            "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
-            "numpy": np.random.get_state(),
-            "python": random.getstate(),
-            "sample": self.sample_rng.bit_generator.state,
-            "action_space": self.env.action_space.np_random.bit_generator.state,
-        }
-
-    def _set_rng_state(self, rng: dict[str, Any]) -> None:
-        torch.set_rng_state(rng["torch"])
-        if rng["cuda"] is not None and torch.cuda.is_available():
-            torch.cuda.set_rng_state_all(rng["cuda"])
-        np.random.set_state(rng["numpy"])
-        random.setstate(rng["python"])
-        self.sample_rng.bit_generator.state = rng["sample"]
-        self.env.action_space.np_random.bit_generator.state = rng["action_space"]
-
-
-def _has_files(folder: Path, keep: tuple[str, ...]) -> bool:
-    """Whether ``folder`` holds anything but ``keep`` and what interrupted writes left (temporary files)."""
-    return folder.exists() and any(p.name not in keep and not is_tmp(p.name) for p in folder.iterdir())
-
-
-def _clear(folder: Path, keep: tuple[str, ...]) -> None:
-    """Delete a run directory's contents but ``keep`` (the lock this process holds, the caller's files)."""
-    for p in folder.iterdir():
-        if p.name in keep:
-            continue
-        if p.is_dir() and not p.is_symlink():
-            shutil.rmtree(p)
-        else:
-            p.unlink()
