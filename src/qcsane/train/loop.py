@@ -217,9 +217,8 @@ class Trainer:
                     self._save_checkpoint()
                 self.logger.message(f"interrupted at step {self.state.t}: checkpoint saved in {self.run_dir}")
         finally:
-            self._rng = rng.capture(
-                self.sample_rng, self.env.action_space
-            )  # what the process does between two runs is not the run's
+            # what the process does between two runs is not the run's
+            self._rng = rng.capture(self.sample_rng, self.env.action_space)
             if in_main:
                 for s, handler in previous.items():
                     signal.signal(s, handler)
