@@ -229,6 +229,9 @@ def test_pairs_compare_two_variants_seed_by_seed(tmp_path, capsys) -> None:
     flips = [abs(np.mean(np.array(s) * d)) >= abs(d.mean()) - 1e-12 for s in itertools.product((1, -1), repeat=5)]
     assert aggregate.sign_flip_p(d) == pytest.approx(np.mean(flips))
     assert 0 < aggregate.sign_flip_p(np.arange(1.0, 21.0)) < 1e-4  # 2^20 assignments: the Monte-Carlo estimate
+    # an exact p below 0.001 is printed with its digits, never as 0.000 (12 of 12 of one sign: 2 / 4096)
+    assert aggregate.p_text(aggregate.sign_flip_p(np.arange(1.0, 13.0))) == "4.9e-04"
+    assert aggregate.p_text(0.125) == "0.125" and aggregate.p_text(0.001) == "0.001"
 
     root = tmp_path / "sweep"
     finals = {"qc-sane": [10.0, 30.0, 50.0], "qc-sane-mse": [20.0, 25.0], "popsan-quantile": [1.0], "popsan": [4.0]}

@@ -188,6 +188,12 @@ def permutation_p(x: np.ndarray, y: np.ndarray, seed: int = 0) -> float:
     return count / total
 
 
+def p_text(p: float) -> str:
+    """A p value as the report prints it: three decimals, and below 0.001 two significant digits (2 / 2^12 is
+    4.9e-04, not 0.000: an exact p is never printed as zero)."""
+    return f"{p:.3f}" if not p < 0.001 else f"{p:.1e}"
+
+
 def sign_flip_p(differences: np.ndarray, seed: int = 0) -> float:
     """Two-sided p of a zero mean in a paired design (the paired permutation test): the share of the 2^m
     sign assignments of the m paired differences whose mean is at least as far from 0 as the observed
@@ -230,7 +236,7 @@ def improvement(finals: Any, base: Any) -> tuple[str, dict[str, float]]:
     low, high = improvement_interval(x, y) if len(y) else (math.nan, math.nan)
     p = permutation_p(x, y) if len(y) else math.nan
     interval = f" ({len(x)} x {len(y)} runs: no interval)" if math.isnan(low) else f" [{low:.2f}, {high:.2f}]"
-    return f"{poi:.2f}{interval}, p = {p:.3f}", {"poi": poi, "poi_low": low, "poi_high": high, "poi_p": p}
+    return f"{poi:.2f}{interval}, p = {p_text(p)}", {"poi": poi, "poi_low": low, "poi_high": high, "poi_p": p}
 
 
 def first_step_reaching(run: Run, metric: str, target: float) -> float:

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from qcsane.errors import StudyError
-from qcsane.studies.aggregate import Run, grouped, improvement, sign_flip_p
+from qcsane.studies.aggregate import Run, grouped, improvement, p_text, sign_flip_p
 from qcsane.studies.tables import markdown_table
 
 HEADER = [
@@ -57,7 +57,7 @@ def _row(env: str, name: str, diffs: list[float], unpaired: str) -> list[Any]:
         ", ".join(f"{x:+.1f}" for x in d),
         f"{int((d > 0).sum())} of {len(d)}",
         f"{d.mean():+.1f}",
-        f"{sign_flip_p(d):.3f}",
+        p_text(sign_flip_p(d)),
         unpaired,
     ]
 
