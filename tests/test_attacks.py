@@ -146,7 +146,11 @@ def test_bad_input_is_refused_in_one_line(tiny_agent, tmp_path, capsys) -> None:
         (["attack", str(tmp_path / "m.pt"), "--eps", "-0.1"], "eps needs values of at least 0"),
         (
             ["attack", str(tmp_path / "m.pt"), "--eps", "0.1", "--steps", "0"],
-            "steps, samples and restarts must be at least 1",
+            "steps, samples, restarts and spsa_samples must be at least 1",
+        ),
+        (
+            ["attack", str(tmp_path / "m.pt"), "--eps", "0.1", "--spsa-samples", "0"],
+            "steps, samples, restarts and spsa_samples must be at least 1",
         ),
         (["attack", str(tmp_path / "m.pt"), "--eps", "big"], "eps must be numbers, 'standard' or"),
         (["attack", str(tmp_path / "m.pt"), "--eps", "standard"], "eps 'standard' has no value for"),
@@ -176,6 +180,26 @@ def test_attack_command_writes_a_grid_and_a_rerun_computes_only_what_is_missing(
     assert [s["objective"] for s in second["strongest"]] == ["mad", "any"]
     assert second["strongest"][0]["gradient_free_return"] and second["masking"][0]["gradient_budget"] == 2
     assert all(c["changed_fraction"] is not None for c in second["cells"][1:])
+    # spsa's probes are its cells' own setting: a rerun with others recomputes spsa alone, and a grid recorded
+    # before the setting existed (no spsa_samples in its settings) is reused as well
+    saved = json.loads((tmp_path / "attack.json").read_text())
+    del saved["settings"]["spsa_samples"]
+    saved["cells"][1]["mean_return"] = -12345.0  # a mark: a cell read back, not recomputed, keeps it
+    (tmp_path / "attack.json").write_text(json.dumps(saved))
+    assert main([*base, "--method", "random", "mad", "spsa", "--eps", "0.05", "--spsa-samples", "1"]) == 0
+    probes = json.loads(capsys.readouterr().out)
+    assert probes["cells"][1]["mean_return"] == -12345.0 and probes["cells"][2] == first["cells"][2]
+    assert probes["settings"]["spsa_samples"] == 1
+    assert (second["cells"][3]["passes_per_action"], probes["cells"][3]["passes_per_action"]) == (8, 4)
+    assert main([*base, "--method", "random", "mad", "spsa", "--eps", "0.05"]) == 0  # back to 2: spsa again
+    again = json.loads(capsys.readouterr().out)
+    assert again["cells"][1]["mean_return"] == -12345.0 and again["cells"][3]["passes_per_action"] == 8
+    assert again["cells"][3]["returns"] == second["cells"][3]["returns"]  # the same attack, recomputed alike
+    assert main([*base, "--method", "spsa", "--eps", "0.05", "--spsa-samples", "1"]) == 0  # fewer methods: none lost
+    fewer = json.loads(capsys.readouterr().out)
+    assert [c["method"] for c in fewer["cells"]] == ["clean", "spsa", "random", "mad"]
+    assert fewer["cells"][2]["mean_return"] == -12345.0 and fewer["cells"][1]["passes_per_action"] == 4
+    assert fewer == json.loads((tmp_path / "attack.json").read_text())
     # the cells are the model's, by content: the same file retrained in place is another model, recomputed
     tiny_agent("qc-sane", max_ep_len=30, seed=1).save(tmp_path / "m.pt")
     assert main([*base, "--method", "random", "mad", "spsa", "--eps", "0.05"]) == 0
@@ -251,14 +275,33 @@ def test_eps_relative_to_the_environments_standard_radius() -> None:
 def test_the_field_protocol_sets_the_defaults_and_a_flag_wins() -> None:
     from qcsane.cli import build_parser
     from qcsane.cli.attack import attack_params
-    from qcsane.studies.attack_study import sarsa_scan
+    from qcsane.studies.attack_study import sarsa_scan, settings_of
 
     args = build_parser().parse_args(["attack", "run", "--protocol", "field", "--episodes", "50"])
     p = attack_params(args)
     assert (p["steps"], p["restarts"], p["samples"], p["episodes"]) == (20, 4, 80, 50)
+    field = settings_of(p)  # the gradient-free attacks at PGD's budget: 20 steps x 4 restarts = 80 evaluations
+    assert field.passes("mad") == field.passes("rs") == field.passes("spsa") == 80
+    flagged = attack_params(build_parser().parse_args(["attack", "run", "--protocol", "field", "--spsa-samples", "5"]))
+    assert settings_of(flagged).passes("spsa") == 200
     assert p["eps"] == ["0.5x", "standard", "1.5x"] and len(sarsa_scan(p)) == 4
     quick = attack_params(build_parser().parse_args(["attack", "run", "--sarsa-eps", "0.05"]))
     assert quick["sarsa_eps"] == 0.05 and quick["restarts"] == 1 and len(sarsa_scan(quick)) == 1
+    assert quick["spsa_samples"] is None and settings_of(quick).passes("spsa") == 2 * 16 * 10  # the Hopper grids'
+
+
+def test_spsa_samples_set_the_probes_alone() -> None:
+    """spsa_samples k is spsa with k probe pairs, as samples k without it; rs keeps samples."""
+    z = np.random.default_rng(5).normal(size=(6, 4))
+
+    def run(method: str, settings: AttackSettings) -> np.ndarray:
+        return perturb(method, z, 0.1, linear, None, settings, np.random.default_rng(1))
+
+    own, shared = AttackSettings(steps=3, samples=9, spsa_samples=2), AttackSettings(steps=3, samples=2)
+    assert np.array_equal(run("spsa", own), run("spsa", shared))
+    assert not np.array_equal(run("spsa", own), run("spsa", AttackSettings(steps=3, samples=9)))
+    assert np.array_equal(run("rs", own), run("rs", AttackSettings(steps=3, samples=9)))
+    assert own.passes("spsa") == 12 and own.passes("rs") == 9 and shared.passes("spsa") == 12
 
 
 def test_strongest_takes_the_lower_return_of_each_pair() -> None:

@@ -69,6 +69,7 @@ def test_trial_names_are_deterministic_and_name_every_grid_field(tmp_path) -> No
         # what the CLI refuses, the spec refuses: one validation (issue: integrity)
         ({"studies": {"evaluate": {"episodes": -3}}}, "studies.evaluate.episodes: must be an integer >= 1, got -3"),
         ({"studies": {"robustness": {"seeds": 1.5}}}, "studies.robustness.seeds: must be an integer >= 1"),
+        ({"studies": {"attack": {"spsa_samples": 0}}}, "studies.attack.spsa_samples: must be an integer >= 1, got 0"),
         ({"grid": {"seed": ["zero"]}}, "grid.seed: seed must be an integer, got 'zero'"),
         ({"grid": {"seed": [{"a": 1}]}}, "grid.seed: seed must be an integer"),
         ({"grid": {"seed": [-1]}}, "grid.seed: seed must be a non-negative integer, got -1"),

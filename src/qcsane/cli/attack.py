@@ -34,8 +34,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         choices=("default", "field"),
         default="default",
         help="the defaults of the flags below: qcsane's quick grid, or the SA-DDPG / ATLA protocol (the env's "
-        "standard eps with 0.5x and 1.5x, 20 episodes, PGD 20 steps x 4 restarts, rs 80 samples, robust Sarsa "
-        "scanned over 2 x 2 regularisers); a flag given explicitly wins",
+        "standard eps with 0.5x and 1.5x, 20 episodes, PGD 20 steps x 4 restarts, rs 80 samples, spsa 2 probe pairs "
+        "x 20 steps: the same 80 evaluations per action; robust Sarsa scanned over 2 x 2 regularisers); a flag "
+        "given explicitly wins",
     )
     p.add_argument("--method", nargs="+", choices=METHODS, help="attacks (default all)")
     p.add_argument(
@@ -47,6 +48,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--steps", type=int, help=f"steps of mad, critic, sarsa, spsa ({ATTACK['steps']})")
     p.add_argument("--restarts", type=int, help=f"random starts of mad, critic, sarsa ({ATTACK['restarts']})")
     p.add_argument("--samples", type=int, help=f"rs candidates; spsa probes ({ATTACK['samples']})")
+    p.add_argument(
+        "--spsa-samples",
+        type=int,
+        help="spsa's probe pairs per step, if not --samples (field protocol: 2, PGD's budget of 80 at 20 steps)",
+    )
     p.add_argument("--objective", choices=OBJECTIVES, help=f"rs and spsa's ({ATTACK['objective']})")
     p.add_argument("--episodes", type=int, help=f"episodes per cell ({ATTACK['episodes']})")
     p.add_argument("--seed", type=int, help=f"reset and attacker seeds ({ATTACK['seed']})")

@@ -93,8 +93,13 @@ def sarsa_scan(params: dict[str, Any]) -> list[SarsaSettings]:
 
 
 def settings_of(params: dict[str, Any]) -> AttackSettings:
+    probes = params.get("spsa_samples")
     return AttackSettings(
-        int(params["steps"]), int(params["samples"]), str(params["objective"]), int(params.get("restarts", 1))
+        int(params["steps"]),
+        int(params["samples"]),
+        str(params["objective"]),
+        int(params.get("restarts", 1)),
+        None if probes is None else int(probes),
     )
 
 
@@ -175,6 +180,20 @@ def settings_record(settings: AttackSettings, episodes: int, seed: int, agent: i
     return {**asdict(settings), "episodes": episodes, "seed": seed, "agent": agent, "units": "normalised, l_inf"}
 
 
+CELL_SETTINGS = ("spsa_samples",)
+"""Settings of one method's cells alone: grids that differ only in these share their other cells (the grid
+keeps a cell only at the budget per action the rerun would give it, :func:`qcsane.studies.attacks.attack_grid`).
+A grid recorded before a setting existed matches a rerun whatever its value."""
+
+
+def comparable(previous: dict[str, Any] | None, record: dict[str, Any]) -> bool:
+    """Whether an earlier grid's recorded settings let a rerun with ``record`` reuse its cells."""
+    if not isinstance(previous, dict):
+        return False
+    strip = lambda r: {k: v for k, v in r.items() if k not in CELL_SETTINGS}  # noqa: E731
+    return strip(previous) == strip(record)
+
+
 def run_attack(subject: Subject, params: dict[str, Any]) -> dict:
     """``qcsane attack`` and the sweep's ``studies.attack``: the grid into ``subject.out``'s ``attack.json``
     and ``attack.png``.
@@ -198,7 +217,7 @@ def run_attack(subject: Subject, params: dict[str, Any]) -> dict:
         **settings_record(settings, episodes, seed, agent),
     }
     path = subject.out / "attack.json"
-    done = earlier_cells(path, lambda previous: previous.get("settings") == record)
+    done = earlier_cells(path, lambda previous: comparable(previous.get("settings"), record))
     head = {"model": str(subject.path), "settings": record, **context}
 
     def save(cells: list[dict[str, Any]]) -> None:

@@ -19,8 +19,8 @@ Methods (``METHODS``), each a search for delta in the ball that maximises an obj
   regulariser, instead of the training critics (which value the stochastic policy);
 * ``rs``: random search on an objective (``objective``: mad, critic or sarsa): the best of
   ``samples`` candidates, random vertices of the ball then coordinate flips from the best, no gradient;
-* ``spsa``: SPSA (Spall 1992) on an objective: the gradient estimated from ``samples``
-  pairs of Rademacher probes, then the same projected steps; no gradient either.
+* ``spsa``: SPSA (Spall 1992) on an objective: the gradient estimated from ``spsa_samples``
+  pairs of Rademacher probes (``samples`` unless set), then the same projected steps; no gradient either.
 
 Gradients are those of the published structure (:mod:`qcsane.reference`: the surrogate
 gradient training uses, straight through the encoder's spikes, for the spiking actor; plain
@@ -29,7 +29,7 @@ gradient misleads the attacker (gradient masking), so each gradient attack has a
 gradient-free twin on the same objective (rs, spsa) and :func:`strongest` reports, per
 objective and eps, the lower return of the two. Cost per action: mad, critic and sarsa
 ``steps`` forward and backward passes (sarsa after its fit, once per grid); rs ``samples``
-forward passes; spsa ``steps * 2 * samples`` forward passes (:meth:`AttackSettings.passes`).
+forward passes; spsa ``steps * 2 * spsa_samples`` forward passes (:meth:`AttackSettings.passes`).
 The searches themselves are in :mod:`qcsane.studies.search` (each step's candidates in one pass)
 and :mod:`qcsane.studies.search_plain` (one candidate per pass: the same attack, to read).
 Each cell records the share of attacked states whose action the attack changed and, for the
@@ -75,11 +75,19 @@ class AttackSettings:
     """What rs and spsa maximise: mad, critic or sarsa."""
     restarts: int = ATTACK["restarts"]
     """Random starts of the projected gradient attacks (mad, critic, sarsa); the best over all is kept."""
+    spsa_samples: int | None = ATTACK["spsa_samples"]
+    """Probe pairs per step of spsa; None: ``samples`` (the field protocol's 2 give PGD's budget, 80 at 20 steps)."""
+
+    @property
+    def probes(self) -> int:
+        """The probe pairs spsa draws at each step."""
+        return self.samples if self.spsa_samples is None else self.spsa_samples
 
     def check(self) -> None:
-        if min(self.steps, self.samples, self.restarts) < 1:
+        if min(self.steps, self.samples, self.restarts, self.probes) < 1:
             raise StudyError(
-                f"steps, samples and restarts must be at least 1, got {self.steps}, {self.samples}, {self.restarts}"
+                f"steps, samples, restarts and spsa_samples must be at least 1, got {self.steps}, {self.samples}, "
+                f"{self.restarts}, {self.spsa_samples}"
             )
         if self.objective not in OBJECTIVES:
             raise StudyError(f"objective must be one of {', '.join(OBJECTIVES)}, got {self.objective!r}")
@@ -92,7 +100,7 @@ class AttackSettings:
         if base == "rs":
             return self.samples
         if base == "spsa":
-            return 2 * self.samples * self.steps
+            return 2 * self.probes * self.steps
         return self.steps * self.restarts
 
 
@@ -169,7 +177,7 @@ def perturb(
         if base == "rs":
             delta = forms.random_search(objective, x, eps, settings.samples, noise)
         elif base == "spsa":
-            estimate = forms.spsa_grad(objective, x, eps, settings.samples, noise)
+            estimate = forms.spsa_grad(objective, x, eps, settings.probes, noise)
             delta = forms.pgd(objective, x, eps, settings.steps, estimate, noise)
         else:
             gradient = autograd(objective, x)
@@ -261,7 +269,8 @@ def attack_grid(
     on_cell: Callable[[list[dict[str, Any]]], None] | None = None,
     sarsa: SarsaSettings | list[SarsaSettings] = DEFAULT_SARSA,
 ) -> list[dict[str, Any]]:
-    """Every method at every eps, plus the clean row (eps 0); cells already in ``done`` are kept, not rerun.
+    """Every method at every eps, plus the clean row (eps 0); cells already in ``done`` are kept, not rerun,
+    and those of ``done`` this grid does not ask for follow its own (a rerun of fewer methods drops nothing).
 
     ``sarsa`` is one robust Sarsa setting or a scan of several: a method on the sarsa objective
     runs once per setting (cells ``sarsa:<action_eps>:<reg>`` when there are several), each Q
@@ -290,11 +299,16 @@ def attack_grid(
             label = f"{m}:{setting.action_eps:g}:{setting.reg:g}" if on_sarsa else m
             wanted += [(label, float(e), index) for e in eps_values if e > 0]
     setting_of = {label: scan[index].record() for label, _, index in wanted}
-    cells = {
-        (c["method"], float(c["eps"])): c
-        for c in done or []
-        if c.get("objective") != "sarsa" or c.get("sarsa", {}).get("settings") == setting_of.get(c["method"])
-    }
+
+    def reusable(c: dict[str, Any]) -> bool:
+        """An earlier cell made as this grid would make it: the same robust Sarsa fit, the same budget per action
+        (spsa's probes are the one setting that may differ between a grid and its rerun)."""
+        method = "random" if c["method"] == "clean" else c["method"]
+        if c.get("passes_per_action", settings.passes(method)) != settings.passes(method):
+            return False
+        return c.get("objective") != "sarsa" or c.get("sarsa", {}).get("settings") == setting_of.get(c["method"])
+
+    cells = {(c["method"], float(c["eps"])): c for c in done or [] if reusable(c)}
     commit = git_commit()  # each cell names the code that computed it (a rerun keeps earlier cells)
     for method, eps, index in wanted:
         if (method, eps) in cells:
@@ -306,7 +320,8 @@ def attack_grid(
         if on_cell is not None:
             on_cell(list(cells.values()))
     clean = cells[("clean", 0.0)]["mean_return"]
-    rows = [cells[(method, eps)] for method, eps, _ in wanted]
+    asked = [(method, eps) for method, eps, _ in wanted]
+    rows = [cells[key] for key in asked] + [cell for key, cell in cells.items() if key not in asked]
     for row in rows:
         row["kept"] = row["mean_return"] / clean if clean else float("nan")
     return rows

@@ -25,6 +25,7 @@ ATTACK: dict[str, Any] = {
     "samples": 16,
     "objective": "mad",
     "restarts": 1,
+    "spsa_samples": None,
     "episodes": 5,
     "seed": 0,
     "sarsa_episodes": 10,
@@ -42,6 +43,7 @@ ATTACK_FIELD: dict[str, Any] = {
     "steps": 20,
     "restarts": 4,
     "samples": 80,
+    "spsa_samples": 2,
     "episodes": 20,
     "sarsa_eps": [0.02, 0.05],
     "sarsa_reg": [0.1, 1.0],
@@ -49,7 +51,8 @@ ATTACK_FIELD: dict[str, Any] = {
 """``qcsane attack --protocol field``: the SA-DDPG / ATLA protocol. The env's standard radius (HalfCheetah 0.15,
 Hopper 0.075, Walker2d 0.05) with half and 1.5 times it; 20 episodes per cell on distinct reset seeds; PGD
 with 20 steps and 4 random restarts; random search with 80 candidates (the same 80 objective evaluations
-per action as PGD, a gradient counting as one); SPSA; robust Sarsa scanned over 2 x 2 regularisers."""
+per action as PGD, a gradient counting as one); SPSA with 2 probe pairs per step (2 x 2 x 20 = 80 evaluations,
+PGD's budget again); robust Sarsa scanned over 2 x 2 regularisers."""
 
 SHIFT: dict[str, Any] = {
     "mass": [0.5, 0.75, 1.25, 1.5],

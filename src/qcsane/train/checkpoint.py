@@ -29,7 +29,6 @@ from qcsane.errors import TrainingError
 from qcsane.files import atomic_dir, atomic_write_json, git_commit, remove_tmp, verify_dir
 from qcsane.rundir.layout import (
     BUFFER,
-    CHECKPOINT_PREFIX,
     POINTER,
     STATE,
     checkpoint_name,
@@ -59,7 +58,7 @@ def save(
     # the pointer also records what trained (config, code): a resume and `sweep status` trust it, not config.json
     pointer = {"folder": name, "step": state.t, "config": config.to_dict(), "git_commit": git_commit()}
     atomic_write_json(run_dir / POINTER, pointer)
-    for old in run_dir.glob(f"{CHECKPOINT_PREFIX}*"):
+    for old in list(run_dir.iterdir()):
         if old.name != name and is_checkpoint(old):
             shutil.rmtree(old, ignore_errors=True)
     remove_tmp(run_dir)  # what interrupted writes left behind
