@@ -10,7 +10,8 @@ Usage:
       per variant and seed: the strongest attack's mean return, the share kept and the method; then
       the median over the seeds (SA-DDPG's median model), as the report takes it: with an odd count
       one seed's model, named; with an even count the mean of the two middle ones, both named.
-ENV_DIR is e.g. docs/results/halfcheetah/HalfCheetah-v5; a variant or seed without an attack.json is left out.
+ENV_DIR is e.g. docs/results/halfcheetah/HalfCheetah-v5; a variant or seed without an attack.json, or whose grid is
+unfinished (interrupted: no result yet), is left out (the unfinished ones named on stderr).
 """
 
 import json
@@ -20,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from qcsane.studies.attack_report import strongest_by_eps
+from qcsane.studies.attack_study import finished
 
 ORDER = ("clean", "random", "mad", "rs", "spsa", "critic", "sarsa")
 """The rows' order: no attack, then the policy's own objective (mad, then its gradient-free twins), then Q's."""
@@ -27,7 +29,13 @@ ORDER = ("clean", "random", "mad", "rs", "spsa", "critic", "sarsa")
 
 def load(run: Path, matched: bool) -> dict[str, Any] | None:
     file = run / "matched" / "attack.json" if matched else run / "attack.json"
-    return json.loads(file.read_text()) if file.exists() else None
+    if not file.exists():
+        return None
+    result = json.loads(file.read_text())
+    if not finished(result):  # an interrupted grid's strongest attack is that of the cells it reached
+        print(f"left out: {file} is an unfinished grid ({len(result.get('cells', []))} cells)", file=sys.stderr)
+        return None
+    return result
 
 
 def cells_of(result: dict[str, Any]) -> dict[str, dict[str, Any]]:

@@ -57,7 +57,7 @@ def test_first_epoch_retrain_and_update_traces_find_where_trainings_part(tmp_pat
     assert missing.returncode == 2 and missing.stderr.strip() == f"no trace at {tmp_path / 'none.npz'}"
 
 
-def _grid(run: Path, clean: float, attacked: dict[str, float]) -> None:
+def _grid(run: Path, clean: float, attacked: dict[str, float], whole: bool = True) -> None:
     def cell(method: str, mean: float) -> dict:
         eps = 0.0 if method == "clean" else 0.15
         return {"method": method, "eps": eps, "mean_return": mean, "std_return": 1.0, "passes_per_action": 80}
@@ -65,7 +65,7 @@ def _grid(run: Path, clean: float, attacked: dict[str, float]) -> None:
     run.mkdir(parents=True)
     cells = [cell("clean", clean)] + [cell(m, v) for m, v in attacked.items()]
     cells.append({**cell("mad", 1.0), "eps": 0.075})  # another eps: not in the table of the largest
-    (run / "attack.json").write_text(json.dumps({"cells": cells}))
+    (run / "attack.json").write_text(json.dumps({"cells": cells, **({"strongest": []} if whole else {})}))
 
 
 def test_attack_tables_bold_the_strongest_attack_and_name_the_median_model(tmp_path) -> None:
@@ -73,6 +73,7 @@ def test_attack_tables_bold_the_strongest_attack_and_name_the_median_model(tmp_p
     for seed, critic in enumerate([300.0, 100.0, 200.0, 400.0]):
         _grid(root / "a" / f"seed{seed}", 1000.0, {"random": 950.0, "mad": 500.0, "critic": critic})
     _grid(root / "b" / "seed0", 800.0, {"random": 700.0, "mad": 600.0})
+    _grid(root / "b" / "seed1", 800.0, {"random": 10.0}, whole=False)  # interrupted: left out, named
 
     cells = _script("attack_tables.py", "cells", str(root), "0", "a", "b")
     assert cells.returncode == 0, cells.stderr
@@ -85,6 +86,7 @@ def test_attack_tables_bold_the_strongest_attack_and_name_the_median_model(tmp_p
     a, b = (line for line in table.stdout.splitlines() if line.startswith(("| a ", "| b ")))
     assert "100.0 (10%, critic)" in a and a.endswith("| 250.0 (seed 2 and seed 0, of 4) |")  # the report's median
     assert b.endswith("| 600.0 (seed 0, of 1) |") and "| — |" in b
+    assert f"left out: {root / 'b' / 'seed1' / 'attack.json'} is an unfinished grid (3 cells)" in table.stderr
 
     assert _script("attack_tables.py", "cells", str(root), "7", "a").returncode != 0  # no such seed: says so
     for argv in (("cells", str(root), "one", "a"), ("strongest", str(tmp_path), "a")):  # not a seed, no grids

@@ -272,8 +272,9 @@ def test_the_attack_tables_take_the_median_model_and_compare_with_the_baseline_s
                 | {"zero_gradient_fraction": 0.25, "changed_fraction": 1.0, "git_commit": "f" * 40},
                 {"method": "rs", "eps": 0.1, "objective": "mad", "mean_return": low + 1, "passes_per_action": 8},
             ]
-            (run / "attack.json").write_text(json.dumps({"cells": cells}))
+            (run / "attack.json").write_text(json.dumps({"cells": cells, "strongest": []}))  # a whole grid
     text = build_report(root, baseline="popsan").read_text()
+    assert "unfinished" not in text
     # the median model: qc-sane's strongest returns 50, 150, 240 (mean 146.7), its median clean return 200
     assert "| Hopper-v5 | qc-sane | 3 | fffffff, unrecorded | 200.0 | 150.0 (146.7; 75%; mad;" in text
     assert "### Against popsan" in text and "P(kept > popsan)" in text
@@ -287,3 +288,13 @@ def test_the_attack_tables_take_the_median_model_and_compare_with_the_baseline_s
     assert row.endswith(f"| 0.78 [{by_kept['poi_low']:.2f}, {by_kept['poi_high']:.2f}], p = {by_kept['poi_p']:.3f} |")
     assert "| 0/3 (mad) |" in text  # rs never beat PGD on the mad objective
     assert "### Against" not in build_report(root).read_text()  # only with a baseline
+    # an interrupted grid (its settings and the cells it reached, no result) is left out and named, never read as
+    # a whole grid: its strongest attack would be that of the cells it reached
+    interrupted = root / "Hopper-v5" / "qc-sane" / "seed0" / "attack.json"
+    interrupted.write_text(json.dumps({"cells": json.loads(interrupted.read_text())["cells"][:2]}))
+    text = build_report(root, baseline="popsan").read_text()
+    assert (
+        f"Left out, unfinished (an interrupted grid: the same `qcsane attack` command computes its missing "
+        f"cells): {interrupted} (2 cells)." in text
+    )
+    assert "| Hopper-v5 | qc-sane | 2 | fffffff, unrecorded | 250.0 | 195.0 (195.0; 78%; mad;" in text

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from qcsane.studies.aggregate import Run, grouped, improvement
-from qcsane.studies.attack_study import masking
+from qcsane.studies.attack_study import finished, masking
 from qcsane.studies.attacks import GRADIENT_FREE, METHODS, method_of
 from qcsane.studies.matched import MATCHED
 from qcsane.studies.shifts import shift_label
@@ -25,14 +25,22 @@ Grids = dict[tuple[str, str], list[dict[str, Any]]]
 """Per (env, variant), the attack grids (``attack.json``) of its runs."""
 
 
-def _grids(runs: list[Run], name: str) -> Grids:
-    """Per (env, variant), the ``name`` files (attack grids) of its runs that have one; variants without any left out.
-    :func:`attack_section` reads each kind of grid once, here, and hands it to every table."""
-    found = {
-        k: [json.loads((m.path / name).read_text()) for m in v if (m.path / name).exists()]
-        for k, v in grouped(runs).items()
-    }
-    return {k: v for k, v in found.items() if v}
+def _grids(runs: list[Run], name: str) -> tuple[Grids, list[str]]:
+    """Per (env, variant), the ``name`` files (attack grids) of its runs that hold a whole grid; variants without
+    any left out. Also the files of unfinished grids (:func:`qcsane.studies.attack_study.finished`), left out and
+    named: their strongest attack would be that of the cells an interrupted grid reached. :func:`attack_section`
+    reads each kind of grid once, here, and hands it to every table."""
+    found: Grids = {}
+    unfinished: list[str] = []
+    for key, members in grouped(runs).items():
+        for m in members:
+            if (m.path / name).exists():
+                result = json.loads((m.path / name).read_text())
+                if finished(result):
+                    found.setdefault(key, []).append(result)
+                else:
+                    unfinished.append(f"{m.path / name} ({len(result.get('cells', []))} cells)")
+    return found, unfinished
 
 
 def strongest_by_eps(cells: list[dict[str, Any]]) -> dict[float, dict[str, Any]]:
@@ -58,10 +66,21 @@ def attack_section(runs: list[Run], folder: Path, baseline: str | None = None) -
     ``baseline`` (a variant), each other variant compared with it seed against seed (:func:`comparison`)."""
     from qcsane.studies.plots import return_lines
 
-    grids, matched_grids = _grids(runs, "attack.json"), _grids(runs, f"{MATCHED}/attack.json")
+    (grids, unfinished), (matched_grids, unfinished_matched) = (
+        _grids(runs, "attack.json"),
+        _grids(runs, f"{MATCHED}/attack.json"),
+    )
+    left_out = unfinished + unfinished_matched
+    note = (
+        "Left out, unfinished (an interrupted grid: the same `qcsane attack` command computes its missing cells): "
+        + "; ".join(left_out)
+        + ".\n\n"
+        if left_out
+        else ""
+    )
     best, lines, eps_all = _attack_rows(grids)
     if not best:
-        return ""
+        return note
     text, xlabel, ylabel = "", "eps (normalised units, l_inf)", "mean return (+- std over seeds)"
     for (env, method), points in lines.items():  # the strongest per eps, then one figure per attack
         name = f"attack_{env.lower().replace('-', '_')}" + ("" if method == STRONGEST else f"_{method}")
@@ -79,7 +98,7 @@ def attack_section(runs: list[Run], folder: Path, baseline: str | None = None) -
         "of gradient masking); commits: the code that computed the cells (each cell's git_commit). Settings in "
         "each run's attack.json.\n\n"
     )
-    out = intro + markdown_table(header, best) + "\n" + text + masking_section(grids)
+    out = intro + note + markdown_table(header, best) + "\n" + text + masking_section(grids)
     if baseline is not None:
         out += comparison(grids, baseline)
     matched, _, eps_matched = _attack_rows(matched_grids, with_step=True)

@@ -175,6 +175,13 @@ def masking(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
+def finished(result: dict[str, Any]) -> bool:
+    """Whether an ``attack.json`` holds a whole grid: :func:`run_attack` writes ``strongest`` (and ``masking``)
+    only after the last cell; the file an interrupted grid leaves has its settings and cells alone, and its
+    strongest attack would be that of the cells it reached."""
+    return "strongest" in result
+
+
 def settings_record(settings: AttackSettings, episodes: int, seed: int, agent: int) -> dict[str, Any]:
     """What makes two attack grids comparable cell by cell (a rerun reuses cells only when it matches)."""
     return {**asdict(settings), "episodes": episodes, "seed": seed, "agent": agent, "units": "normalised, l_inf"}
