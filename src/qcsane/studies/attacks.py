@@ -256,6 +256,11 @@ def attack_cell(
     }
 
 
+def run_as(label: str) -> str:
+    """The attack a grid's cell runs: the clean row is the random attack at eps 0."""
+    return "random" if label == "clean" else label
+
+
 def attack_grid(
     model: Model,
     env: EnvLike | EnvSource,
@@ -303,7 +308,7 @@ def attack_grid(
     def reusable(c: dict[str, Any]) -> bool:
         """An earlier cell made as this grid would make it: the same robust Sarsa fit, the same budget per action
         (spsa's probes are the one setting that may differ between a grid and its rerun)."""
-        method = "random" if c["method"] == "clean" else c["method"]
+        method = run_as(c["method"])
         if c.get("passes_per_action", settings.passes(method)) != settings.passes(method):
             return False
         return c.get("objective") != "sarsa" or c.get("sarsa", {}).get("settings") == setting_of.get(c["method"])
@@ -313,7 +318,7 @@ def attack_grid(
     for method, eps, index in wanted:
         if (method, eps) in cells:
             continue
-        name = "random" if method == "clean" else method
+        name = run_as(method)
         value, fit = critic_of(objective_of(name, settings), index)
         cell = attack_cell(model, env, name, eps, episodes, seed, agent, settings, (policy, value))
         cells[(method, eps)] = {**cell, "method": method, **({"sarsa": fit} if fit else {}), "git_commit": commit}

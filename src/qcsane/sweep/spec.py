@@ -230,15 +230,13 @@ def parse_spec(data: Any, path: str | Path = "sweep.yaml", smoke: bool = False) 
 COUNTS = {"episodes": 1, "seeds": 1, "steps": 1, "samples": 1, "restarts": 1, "sarsa_episodes": 1}
 COUNTS |= {"sarsa_iterations": 1, "seed": 0, "spsa_samples": 1}
 """Study settings that are counts, with their least value (the same bounds as the commands' flags)."""
-OPTIONAL = {"spsa_samples"}
-"""Counts that may be null (spsa_samples: null is rs's samples)."""
 
 
 def _check_counts(name: str, params: dict[str, Any]) -> None:
     for key, least in COUNTS.items():
         value = params.get(key)
-        if key not in params or (value is None and key in OPTIONAL):
-            continue
+        if key not in params or (value is None and STUDY_KEYS[name].get(key, 0) is None):
+            continue  # a count whose default is null may be null (spsa_samples: rs's samples)
         if isinstance(value, bool) or not isinstance(value, int) or value < least:
             raise SpecError(f"studies.{name}.{key}: must be an integer >= {least}, got {value!r}")
 
