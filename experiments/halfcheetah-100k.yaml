@@ -1,10 +1,18 @@
-# halfcheetah.yaml's trials of qc-sane, popsan, sac and qc-sane-mse extended to 100,000 steps:
-# the same trial directories; each done 50,000-step trial continues from its last checkpoint
-# (not retrained, not refused: a larger budget is the one change a done trial accepts), so the
-# first 50,000 steps of each curve are the 50,000-step run's.
-#   qcsane sweep experiments/halfcheetah-100k.yaml --workers 2
+# The evidence study, round two (issue 45): HalfCheetah-v5 to 100,000 steps at Table I's schedule
+# (halfcheetah.yaml's base: 10,000 steps per epoch and test round, 10,000 random start steps,
+# updates every 50 steps, 10 test episodes; fp32, compiled-update; every epoch's model kept for
+# the attack study at matched quality), seeds 0-3 of QC_SANE, PopSAN, SAC and qc-sane-tqc (QC_SANE
+# with TQC's critic: the repair of eq. 2-3 that takes Hopper out of its plateau). The 50,000-step
+# runs' checkpoints are gone, so these train from step 0 in their own directories: their first
+# 50,000 steps are compared with halfcheetah.yaml's committed runs (docs/results/halfcheetah.md).
+# Trials run seed-major. Each finished trial's final model goes into the zoo (`qcsane zoo add`).
+#   qcsane sweep experiments/halfcheetah-100k.yaml --workers 2 && qcsane report runs/halfcheetah-100k --baseline popsan
 extends: halfcheetah.yaml
+out: ../runs/halfcheetah-100k
 base: {total_steps: 100000}
-grid: {variant: [qc-sane, popsan, sac, qc-sane-mse]}
+grid:
+  seed: [0, 1, 2, 3]
+  variant: [qc-sane, qc-sane-tqc, popsan, sac]
 smoke:
+  out: ../runs/halfcheetah-100k-smoke
   base: {total_steps: 600}

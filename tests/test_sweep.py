@@ -134,6 +134,7 @@ def test_extends_and_smoke_forms(tmp_path) -> None:
         "ablation-rerun",
         "halfcheetah",
         "halfcheetah-100k",
+        "reacher",
     ],
 )
 def test_the_paper_specs_parse_with_the_paper_budgets(name) -> None:
@@ -154,9 +155,15 @@ def test_the_paper_specs_parse_with_the_paper_budgets(name) -> None:
         assert [t.config["seed"] for t in trials[:6]] == [0] * 6 and len({t.variant for t in trials[:6]}) == 6
         schedule = ("steps_per_epoch", "start_steps", "update_every", "num_test_episodes")
         assert all([t.config[k] for k in schedule] == [10_000, 10_000, 50, 10] for t in trials)
-    if name == "halfcheetah-100k":  # the same trial directories, a larger budget
-        parent = {t.dir for t in load_spec(EXPERIMENTS / "halfcheetah.yaml").trials()}
-        assert len(trials) == 4 * 4 and all(t.total_steps == 100_000 and t.dir in parent for t in trials)
+    if name == "halfcheetah-100k":  # halfcheetah.yaml's schedule from step 0, in a directory of its own
+        parent = load_spec(EXPERIMENTS / "halfcheetah.yaml")
+        assert len(trials) == 4 * 4 and all(t.total_steps == 100_000 for t in trials) and spec.out != parent.out
+        assert [t.variant for t in trials[:4]] == ["qc-sane", "qc-sane-tqc", "popsan", "sac"] and spec.snapshots
+        same = {t.dir: t.config for t in parent.trials()}
+        assert all({**t.config, "epochs": 0} == {**same[t.dir], "epochs": 0} for t in trials if t.dir in same)
+    if name == "reacher":  # the paper's Reacher (11 state dimensions) at Table I's schedule
+        assert len(trials) == 3 * 4 and {t.env for t in trials} == {"Reacher-v4"}
+        assert all(t.total_steps == 50_000 and t.config["steps_per_epoch"] == 10_000 for t in trials)
     if name == "ablation-tqc":
         assert {t.config["critic_loss"] for t in trials} == {"tqc"} and len(trials) == 3 * 4
         assert sorted({t.config["drop_per_net"] for t in trials}) == [0, 2]
