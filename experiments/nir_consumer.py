@@ -10,7 +10,7 @@ import numpy as np
 
 from qcsane.deploy.energy import record_observations
 from qcsane.model import Model
-from qcsane.studies.robustness import resolve_model
+from qcsane.rundir.zoo import resolve_model
 
 
 def consumer_inputs(target: str, graph_file: str, episodes: int) -> dict[str, Any]:

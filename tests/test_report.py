@@ -46,7 +46,9 @@ def test_statistics_over_seeds(sweep) -> None:
     runs = aggregate.find_runs(sweep)
     assert [(r.group, r.seed) for r in runs][:2] == [("qc-sane", 0), ("qc-sane", 1)] and len(runs) == 6
     s = aggregate.summary(FINAL["qc-sane"])
-    assert s["mean"] == pytest.approx(26.5) and s["std"] == pytest.approx(np.std(FINAL["qc-sane"]))
+    assert s["mean"] == pytest.approx(26.5) and s["std"] == pytest.approx(
+        np.std(FINAL["qc-sane"], ddof=1)
+    )  # the sample std
     assert s["iqm"] == pytest.approx(2.5)  # the middle two of four: robust to the outlier
     assert s["ci_low"] <= s["mean"] <= s["ci_high"]
     # with 4 runs a percentile bootstrap of the IQM is the range: the range is what is reported, and named
@@ -87,7 +89,7 @@ def test_report_tables_curves_and_sensitivity(sweep) -> None:
         (folder / "robustness.json").write_text(json.dumps({"params": params, "selected": 0}))
     path = build_report(sweep)
     text = path.read_text()
-    assert "| Hopper-v5 | qc-sane | 4 | 200 | 26.5 ± 42.4 |" in text and "n/a (n < 4)" in text
+    assert "| Hopper-v5 | qc-sane | 4 | 200 | 26.5 ± 49.0 |" in text and "n/a (n < 4)" in text  # sample std
     assert "| 2.5 (range 1.0 to 100.0) |" in text  # the IQM column of qc-sane: 4 seeds, the range
     assert "commits (runs)" in text and "| abc1234 |" in text  # every run's recorded commit
     assert "sensitivity to quantiles" in text
@@ -298,3 +300,43 @@ def test_the_attack_tables_take_the_median_model_and_compare_with_the_baseline_s
         f"cells): {interrupted} (2 cells)." in text
     )
     assert "| Hopper-v5 | qc-sane | 2 | fffffff, unrecorded | 250.0 | 195.0 (195.0; 78%; mad;" in text
+
+
+def test_holm_and_the_sample_std() -> None:
+    # p 0.01, 0.04, 0.03: sorted times 3, 2, 1 = 0.03, 0.06, 0.04, made monotone: 0.03, 0.06, 0.06
+    assert aggregate.holm([0.01, 0.04, 0.03]) == pytest.approx([0.03, 0.06, 0.06])
+    assert aggregate.holm([0.5, 0.9]) == pytest.approx([1.0, 1.0]) and aggregate.holm([]) == []
+    assert aggregate.sample_std([1.0, 2.0, 3.0, 4.0]) == pytest.approx(1.2909944)  # ddof 1, not 1.118 (ddof 0)
+    assert np.isnan(aggregate.sample_std([5.0]))
+    assert aggregate.sample_std(np.array([[1.0, 0.0], [3.0, 0.0]])) == pytest.approx([1.4142136, 0.0])
+
+
+def test_primary_comparisons_are_holm_corrected_and_the_rest_marked_exploratory(sweep, capsys) -> None:
+    from qcsane.studies.attack_study import standard_eps
+
+    eps = standard_eps("Hopper-v5")
+    for variant, kept in (("qc-sane", [0.9, 0.8, 0.7, 0.6]), ("sac", [0.5, 0.4])):
+        for seed, share in enumerate(kept):
+            cells = [{"method": "clean", "eps": 0.0, "mean_return": 100.0}]
+            cells += [{"method": m, "eps": eps, "mean_return": 100 * share + k} for k, m in enumerate(["critic", "rs"])]
+            (sweep / "Hopper-v5" / variant / f"seed{seed}" / "attack.json").write_text(
+                json.dumps({"cells": cells, "strongest": []})
+            )
+    assert (
+        main(["report", str(sweep), "--baseline", "sac", "--primary", "qc-sane:sac", "--primary", "qc-sane:sac:kept"])
+        == 0
+    )
+    text = (sweep / "report.md").read_text()
+    assert "P(final > sac) [95% CI], permutation p (exploratory)" in text and "## Primary comparisons" in text
+    assert "statistic: |P(X > Y) - 1/2|" in text and "mean ± the sample std (ddof 1)" in text
+    rows = {r["comparison"]: r for r in read_csv(sweep / "primary.csv")}
+    final, kept = rows["qc-sane:sac"], rows["qc-sane:sac:kept"]
+    # finals 1, 2, 3, 100 against 10, 20: P = 2 / 8; kept 0.9..0.6 against 0.5, 0.4: P = 1, p = 2 / 15
+    assert float(final["poi"]) == pytest.approx(0.25) and float(kept["poi"]) == 1.0
+    assert float(kept["poi_p"]) == pytest.approx(2 / 15)
+    ps = [float(final["poi_p"]), float(kept["poi_p"])]
+    assert [float(final["p_holm"]), float(kept["p_holm"])] == pytest.approx(aggregate.holm(ps))
+    assert main(["report", str(sweep), "--primary", "qc-sane"]) == 2
+    assert "a primary comparison is A:B" in capsys.readouterr().err
+    assert main(["report", str(sweep), "--primary", "qc-sane:popsan"]) == 2
+    assert "'popsan' is not a variant" in capsys.readouterr().err

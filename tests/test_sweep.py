@@ -472,6 +472,13 @@ def test_collect_copies_the_done_trials_small_files_only_and_only_what_changed(t
     assert main(["report", str(dest), "--out", str(tmp_path / "r1")]) == 0
     assert main(["report", str(spec.out), "--out", str(tmp_path / "r2")]) == 0
     assert (tmp_path / "r1/returns.csv").read_text() == (tmp_path / "r2/returns.csv").read_text()
+    # --zoo: each done trial's best model also goes into the trained-agent folder, once
+    assert main(["sweep", "collect", str(tmp_path / "more.yaml"), str(dest), "--zoo", str(tmp_path / "zoo")]) == 3
+    entry = tmp_path / "zoo" / spec.trials()[0].dir
+    assert f"zoo      {entry}" in capsys.readouterr().out and (entry / "model.pt").is_file()
+    assert json.loads((entry / "entry.json").read_text())["variant"] == "sac"
+    assert main(["sweep", "collect", str(tmp_path / "more.yaml"), str(dest), "--zoo", str(tmp_path / "zoo")]) == 3
+    assert "in zoo" in capsys.readouterr().out
     assert main(["sweep", "collect", str(spec_path), str(spec.out)]) == 2  # into itself: refused
     assert "is the sweep's own directory" in capsys.readouterr().err
     (tmp_path / "a_file").write_text("")

@@ -355,16 +355,19 @@ class Model:
         }
 
     def load_model_state(self, state: dict[str, Any]) -> None:
+        slim = bool(state.get("slim"))  # a zoo entry's: no target critics, no optimiser state (model_file.py)
         self.actor.load_state_dict(state["actor"])
         self.critic.load_state_dict(state["critic"])
-        self.critic_target.load_state_dict(state["critic_target"])
-        self.actor_opt.load_state_dict(state["actor_opt"])
-        self.critic_opt.load_state_dict(state["critic_opt"])
+        self.critic_target.load_state_dict(state["critic" if slim else "critic_target"])
+        if not slim:
+            self.actor_opt.load_state_dict(state["actor_opt"])
+            self.critic_opt.load_state_dict(state["critic_opt"])
         self.normalizer.load_state_dict(state["normalizer"])
         if self.log_alpha is not None and self.alpha_opt is not None:
             with torch.no_grad():
                 self.log_alpha.copy_(state["log_alpha"])
-            self.alpha_opt.load_state_dict(state["alpha_opt"])
+            if not slim:
+                self.alpha_opt.load_state_dict(state["alpha_opt"])
         self.selected = int(state["selected"])
         self.steps_trained = state.get("steps_trained")
         self.updates = (

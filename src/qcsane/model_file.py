@@ -1,5 +1,7 @@
 """A saved model's file: its format number, and reading it back (spaces, config, state), checked
-against an environment's spaces when one is given. :meth:`qcsane.model.Model.save` writes it."""
+against an environment's spaces when one is given. :meth:`qcsane.model.Model.save` writes it; a zoo
+entry's model (:mod:`qcsane.rundir.zoo`) is the same format with the training-only parts left out
+(``slim``)."""
 
 from __future__ import annotations
 
@@ -13,21 +15,16 @@ from qcsane.config import Config
 from qcsane.envs import EnvLike, SpaceSpec, spec_of
 from qcsane.errors import CorruptFileError, ModelError
 from qcsane.files import unseal
-from qcsane.rundir.layout import MODEL_BEST
+from qcsane.rundir.zoo import resolve_model
 
 MODEL_FORMAT = 1
 """The layout of the state a model file holds; a file of another is refused."""
 
 
 def read_model(path: str | Path, env: EnvLike | None = None) -> tuple[SpaceSpec, Config, dict[str, Any]]:
-    """(spaces, config, state) of a saved model; with ``env``, refuse one whose spaces differ."""
-    path = Path(path)
-    if path.is_dir():
-        if not (path / MODEL_BEST).exists():
-            raise ModelError(f"{path} has no model_best.pt (is it a run directory that finished an epoch?)")
-        path = path / MODEL_BEST
-    if not path.exists():
-        raise ModelError(f"no model at {path}")
+    """(spaces, config, state) of a saved model (a file, a run directory or a zoo entry); with ``env``, refuse one
+    whose spaces differ."""
+    path = resolve_model(path)[0]  # a run directory's best model, or a zoo entry's (checked against its manifest)
     try:
         state = torch.load(io.BytesIO(unseal(path)), map_location="cpu", weights_only=False)
         if state.get("format") != MODEL_FORMAT:

@@ -12,7 +12,7 @@ import sys
 import traceback
 
 from qcsane import __version__
-from qcsane.cli import attack, bench, energy, evaluate, export, reference, report, studies, sweep, train
+from qcsane.cli import attack, bench, energy, evaluate, export, reference, report, studies, sweep, train, zoo
 from qcsane.errors import QcsaneError, Terminated
 from qcsane.files import git_commit
 from qcsane.signals import STOP_SIGNALS, exit_status
@@ -29,7 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"qcsane {__version__}")
     parser.add_argument("--debug", action="store_true", help="show the traceback of every error")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for module in (train, evaluate, bench, studies, attack, sweep, report, energy, export, reference):
+    for module in (train, evaluate, bench, studies, attack, sweep, report, energy, export, reference, zoo):
         module.register(sub)
     _exact_flags(parser)
     return parser

@@ -102,8 +102,8 @@ def _add_output_flags(p: argparse.ArgumentParser, name: str) -> None:
 
 def _load(args: argparse.Namespace) -> Subject:
     """The model (its best, or with --match the nearest snapshot), the agent and the output folder."""
+    from qcsane.rundir.zoo import resolve_model
     from qcsane.studies.matched import MATCHED, nearest_snapshot
-    from qcsane.studies.robustness import resolve_model
     from qcsane.studies.subject import Subject
 
     context: dict[str, Any] = {}

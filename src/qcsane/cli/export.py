@@ -65,7 +65,7 @@ def export_path(out: str, fmt: str) -> Path:
 def cmd_export(args: argparse.Namespace) -> int:
     from qcsane.deploy import require
     from qcsane.model import Model
-    from qcsane.studies.robustness import resolve_model
+    from qcsane.rundir.zoo import resolve_model
 
     if args.episodes < 1:
         raise CLIError("--episodes must be at least 1")

@@ -26,6 +26,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="A:B",
         help="also compare variant A with B seed by seed (repeatable; e.g. qc-sane:qc-sane-mse for the critic loss)",
     )
+    p.add_argument(
+        "--primary",
+        action="append",
+        metavar="A:B[:kept]",
+        help="a comparison fixed before the runs (repeatable): A against B on the final return, or with :kept on the "
+        "share of clean return kept under the strongest attack at the standard eps; Holm-corrected across them, "
+        "every other p of the report exploratory",
+    )
     p.set_defaults(func=cmd_report)
 
     plot = sub.add_parser("plot", help="figures: learning curves of a sweep, or a run's states by acting agent")
@@ -50,11 +58,13 @@ def register(sub: argparse._SubParsersAction) -> None:
 def cmd_report(args: argparse.Namespace) -> int:
     from qcsane.studies.aggregate import metric_column
     from qcsane.studies.pairs import parse_pair
+    from qcsane.studies.primary import parse_primary
     from qcsane.studies.report import build_report
 
     pairs = [parse_pair(p) for p in args.pair or []]
+    primary = [parse_primary(p) for p in args.primary or []]
     path = build_report(
-        args.sweep, args.out, command_line(args), metric_column(args.metric), args.baseline, args.target, pairs
+        args.sweep, args.out, command_line(args), metric_column(args.metric), args.baseline, args.target, pairs, primary
     )
     record_command(args.sweep, args)
     figures = sorted(p.name for p in path.parent.glob("*.png") if p.name != "curves.png")

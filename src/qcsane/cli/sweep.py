@@ -42,6 +42,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--dry-run", action="store_true", help="print the trials (settings, directory, status) only")
     p.add_argument("--smoke", action="store_true", help="use the spec's smoke form (tiny budgets)")
     p.add_argument("--json", action="store_true", help="print the final status as one JSON object")
+    p.add_argument(
+        "--zoo", help="collect: also add each done trial's best model to this trained-agent folder (qcsane zoo)"
+    )
     p.set_defaults(func=cmd_sweep)
 
 
@@ -88,6 +91,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     status_only = mode == "status"
     if mode == "collect":
         return _collect(spec, dest or "", args)
+    if args.zoo:
+        raise CLIError("--zoo is for 'qcsane sweep collect SPEC DEST --zoo DIR'")
     if status_only or args.dry_run:
         if args.dry_run and not status_only:
             for t in spec.trials():
@@ -115,7 +120,7 @@ def _collect(spec: Spec, dest: str, args: argparse.Namespace) -> int:
     from qcsane.sweep.collect import collect
 
     try:
-        got = collect(spec, dest)
+        got = collect(spec, dest, args.zoo)
     except ValueError as exc:
         raise CLIError(str(exc)) from exc
     record_command(dest, args)  # DEST's commands.log says where its runs were copied from
@@ -125,6 +130,8 @@ def _collect(spec: Spec, dest: str, args: argparse.Namespace) -> int:
         print(f"updated  {name}")
     for trial, status in got.not_done:
         print(f"{status:8s} {trial}  (not done: left out)")
+    for entry in got.zoo:
+        print(f"{'in zoo' if entry.same else 'zoo':8s} {_shown(entry.path)} ({entry.model_bytes:,} bytes of model)")
     print(
         f"{len(got.new)} new, {len(got.updated)} updated, {len(got.same)} unchanged files in {dest}; "
         f"{len(got.not_done)} trials not done"

@@ -4,7 +4,8 @@ A run is any folder under the sweep with ``config.json`` and ``metrics.csv``. In
 layout (``env/variant[/field=value...]/seed<N>``) its group is the path between the
 environment and the seed; elsewhere, the folder's name without its ``-seed<N>`` tail.
 
-Statistics over seeds (``n`` runs of one group): mean and (population) standard deviation;
+Statistics over seeds (``n`` runs of one group): mean and the sample standard deviation
+(ddof 1, :func:`sample_std`; none for one run);
 the 95% interval of the mean by the percentile bootstrap (from 3 runs up); the interquartile mean (IQM:
 the mean of the middle 50% of runs, Agarwal et al. 2021's robust aggregate), reported from 4 runs
 up, with its bootstrap interval from 5 runs up; with 4 runs the percentile bootstrap of an IQM
@@ -12,8 +13,10 @@ spans the range of the runs, so the range is reported and called the range; the
 probability of improvement P(X > Y) of one group over another (Agarwal et al. 2021: over
 every pair of runs, ties count half) with an interval that resamples each group's runs and
 the exact two-sided permutation p of the null "both groups' runs come from one distribution"
-(every relabelling of the pooled runs; with 4 runs against 4 the smallest p is 2/70 = 0.029,
-so a P of 1.00 says no more than that).
+(every relabelling of the pooled runs; its statistic is |P(X > Y) - 1/2|, which orders the
+relabellings as the Mann-Whitney U does: :data:`PERMUTATION_STATISTIC`; with 4 runs against 4
+the smallest p is 2/70 = 0.029, so a P of 1.00 says no more than that); Holm's step-down
+correction (:func:`holm`) across the comparisons a write-up names as primary.
 
 Metrics: ``heldout`` (``eval_return_heldout``, the selected agent on reset seeds no agent was
 selected on: the default for comparing variants) or ``published`` (``eval_return_selected``,
@@ -131,6 +134,32 @@ def grouped(runs: list[Run]) -> dict[tuple[str, str], list[Run]]:
 
 
 # ---------------------------------------------------------------------- statistics
+PERMUTATION_STATISTIC = "|P(X > Y) - 1/2| (the Mann-Whitney U's ordering)"
+"""What :func:`permutation_p` measures each relabelling by: the report prints it beside every p."""
+SIGN_FLIP_STATISTIC = "|mean of the paired differences|"
+"""What :func:`sign_flip_p` measures each sign assignment by."""
+
+
+def sample_std(values: Any, axis: int = 0) -> Any:
+    """The sample standard deviation (ddof 1) over ``axis``: NaN for fewer than two values (no spread to state)."""
+    x = np.asarray(values, dtype=float)
+    if x.shape[axis] < 2:
+        return np.full(np.delete(x.shape, axis), np.nan) if x.ndim > 1 else float("nan")
+    out = x.std(axis=axis, ddof=1)
+    return float(out) if np.ndim(out) == 0 else out
+
+
+def holm(ps: list[float]) -> list[float]:
+    """Holm's step-down adjusted p values, in the order given: the i-th smallest p times (m - i + 1), made
+    monotone and capped at 1; rejecting where the adjusted p is below alpha holds the family-wise error at alpha."""
+    order = sorted(range(len(ps)), key=lambda i: ps[i])
+    adjusted, running = [float("nan")] * len(ps), 0.0
+    for rank, i in enumerate(order):
+        running = max(running, min(1.0, (len(ps) - rank) * ps[i]))
+        adjusted[i] = running
+    return adjusted
+
+
 def bootstrap_interval(values: np.ndarray, statistic, seed: int = 0, level: float = 0.95) -> tuple[Any, Any]:
     """Percentile-bootstrap interval of ``statistic`` over the runs in ``values`` (axis 0)."""
     values = np.asarray(values, dtype=float)
@@ -257,13 +286,13 @@ def require_metric(runs: list[Run], metric: str) -> None:
 
 
 def summary(values: list[float]) -> dict[str, float]:
-    """Mean, std, 95% bootstrap interval of the mean, IQM and its interval (NaN below MIN_IQM_RUNS).
+    """Mean, sample std (ddof 1), 95% bootstrap interval of the mean, IQM and its interval (NaN below MIN_IQM_RUNS).
 
     ``iqm_interval`` says what ``iqm_low``/``iqm_high`` are: ``bootstrap`` (from
     MIN_IQM_INTERVAL_RUNS runs), ``range`` (the runs' min and max, below that) or ``none``.
     """
     x = np.asarray(values, dtype=float)
-    out: dict[str, Any] = {"n": len(x), "mean": float(x.mean()), "std": float(x.std())}
+    out: dict[str, Any] = {"n": len(x), "mean": float(x.mean()), "std": sample_std(x)}
     out["ci_low"], out["ci_high"] = (float(v) for v in bootstrap_interval(x, np.mean))
     out["iqm"] = out["iqm_low"] = out["iqm_high"] = float("nan")
     out["iqm_interval"] = "none"
@@ -278,7 +307,7 @@ def summary(values: list[float]) -> dict[str, float]:
 
 # ---------------------------------------------------------------------- curves
 def curves(runs: list[Run], metric: str = HELDOUT) -> list[dict[str, Any]]:
-    """One row per (env, group, step): mean, std and the 95% bootstrap interval over the seeds."""
+    """One row per (env, group, step): mean, sample std (ddof 1) and the 95% bootstrap interval over the seeds."""
     require_metric(runs, metric)
     rows = []
     for (env, group), members in grouped(runs).items():
@@ -294,7 +323,7 @@ def curves(runs: list[Run], metric: str = HELDOUT) -> list[dict[str, Any]]:
                     "step": int(step),
                     "seeds": len(members),
                     "mean": float(values[:, i].mean()),
-                    "std": float(values[:, i].std()),
+                    "std": sample_std(values[:, i]),
                     "ci_low": float(low[i]),
                     "ci_high": float(high[i]),
                 }

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from qcsane.studies.aggregate import Run, grouped, improvement
+from qcsane.studies.aggregate import Run, grouped, improvement, sample_std
 from qcsane.studies.attack_study import finished, masking
 from qcsane.studies.attacks import GRADIENT_FREE, METHODS, method_of
 from qcsane.studies.matched import MATCHED
@@ -81,7 +81,7 @@ def attack_section(runs: list[Run], folder: Path, baseline: str | None = None) -
     best, lines, eps_all = _attack_rows(grids)
     if not best:
         return note
-    text, xlabel, ylabel = "", "eps (normalised units, l_inf)", "mean return (+- std over seeds)"
+    text, xlabel, ylabel = "", "eps (normalised units, l_inf)", "mean return (+- sample std over seeds)"
     for (env, method), points in lines.items():  # the strongest per eps, then one figure per attack
         name = f"attack_{env.lower().replace('-', '_')}" + ("" if method == STRONGEST else f"_{method}")
         title = f"{env}: " + ("strongest attack per eps" if method == STRONGEST else f"the {method} attack")
@@ -171,12 +171,12 @@ def _attack_rows(
         have = [{(c["method"], c["eps"]) for c in r["cells"]} for r in results]
         for method in (m for m in METHODS if all((m, e) in h for h in have for e in eps_all)):
             points = lines.setdefault((env, method), [])
-            points.append({"variant": group, "eps": 0.0, "mean_return": clean.mean(), "std_return": clean.std()})
+            points.append({"variant": group, "eps": 0.0, "mean_return": clean.mean(), "std_return": sample_std(clean)})
             for eps in eps_all:
                 at = np.array([_cell(r, method, eps)["mean_return"] for r in results])
-                points.append({"variant": group, "eps": eps, "mean_return": at.mean(), "std_return": at.std()})
+                points.append({"variant": group, "eps": eps, "mean_return": at.mean(), "std_return": sample_std(at)})
         points = lines.setdefault((env, STRONGEST), [])
-        points.append({"variant": group, "eps": 0.0, "mean_return": clean.mean(), "std_return": clean.std()})
+        points.append({"variant": group, "eps": 0.0, "mean_return": clean.mean(), "std_return": sample_std(clean)})
         for eps in eps_all:
             values = np.array([s[eps]["return"] for s in strongest[(env, group)]])
             methods = ", ".join(sorted({s[eps]["method"] for s in strongest[(env, group)]}))
@@ -186,7 +186,9 @@ def _attack_rows(
                 f"{np.median(values):.1f} ({values.mean():.1f}; {100 * kept:.0f}%; {methods}; "
                 f"gradient-free stronger: {masked}/{len(results)})"
             )
-            points.append({"variant": group, "eps": eps, "mean_return": values.mean(), "std_return": values.std()})
+            points.append(
+                {"variant": group, "eps": eps, "mean_return": values.mean(), "std_return": sample_std(values)}
+            )
         rows.append(row)
     return rows, dict(sorted(lines.items(), key=lambda kv: (kv[0][0], kv[0][1] != STRONGEST))), eps_all
 
@@ -239,7 +241,12 @@ def masking_section(grids: Grids) -> str:
 
 def _clean(results: list[dict[str, Any]]) -> np.ndarray:
     """Each grid's clean return (its cell of method 'clean')."""
-    return np.array([_cell(r, "clean", 0.0)["mean_return"] for r in results])
+    return np.array([clean_return(r) for r in results])
+
+
+def clean_return(result: dict[str, Any]) -> float:
+    """A grid's clean return (its cell of method 'clean')."""
+    return float(_cell(result, "clean", 0.0)["mean_return"])
 
 
 def _cell(result: dict[str, Any], method: str, eps: float) -> dict[str, Any]:

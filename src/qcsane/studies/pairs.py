@@ -16,7 +16,15 @@ from typing import Any
 import numpy as np
 
 from qcsane.errors import StudyError
-from qcsane.studies.aggregate import Run, grouped, improvement, p_text, sign_flip_p
+from qcsane.studies.aggregate import (
+    PERMUTATION_STATISTIC,
+    SIGN_FLIP_STATISTIC,
+    Run,
+    grouped,
+    improvement,
+    p_text,
+    sign_flip_p,
+)
 from qcsane.studies.tables import markdown_table
 
 HEADER = [
@@ -99,7 +107,9 @@ def pairs_section(runs: list[Run], metric: str, pairs: list[tuple[str, str]]) ->
         "Each pair: the final of A minus the final of B for each seed both have at the same step; the paired "
         "permutation p of no difference (each seed's two runs swapped or not: 2^m assignments of m differences, so m "
         "differences of one sign give p = 2 / 2^m, 0.125 for 4 and 0.0078 for 8); beside it the unpaired "
-        "P(A > B) over every pair of runs and its permutation p. Every pair together: each (pair, seed) "
-        "difference counted as one exchangeable pair.\n\n"
+        f"P(A > B) over every pair of runs and its permutation p (statistic: {PERMUTATION_STATISTIC}). Every pair "
+        "together: each (pair, seed) difference counted as one exchangeable pair. Statistic of the paired test: "
+        f"{SIGN_FLIP_STATISTIC}. Every p here is exploratory (uncorrected for the other tests of the page) "
+        "unless its comparison is listed under Primary comparisons.\n\n"
     )
     return text + markdown_table(HEADER, rows), csv_rows

@@ -28,6 +28,7 @@ from qcsane.studies.aggregate import (
     MIN_CI_RUNS,
     MIN_IQM_INTERVAL_RUNS,
     MIN_IQM_RUNS,
+    PERMUTATION_STATISTIC,
     PUBLISHED,
     Run,
     curves,
@@ -37,10 +38,12 @@ from qcsane.studies.aggregate import (
     improvement,
     metric_label,
     require_metric,
+    sample_std,
     summary,
 )
 from qcsane.studies.pairs import pairs_section
 from qcsane.studies.plots import curve_panels, heatmaps
+from qcsane.studies.primary import Comparison, primary_section
 from qcsane.studies.reproduce import summary as reproduction
 from qcsane.studies.robustness import CLEAN, heatmap_matrix, kept, read_summary
 from qcsane.studies.tables import markdown_table
@@ -54,11 +57,11 @@ def _pm(s: dict[str, float]) -> str:
 
 
 def _mean_std(values: Any, std: float | None = None) -> str:
-    """mean ± std over seeds; with one seed there is no spread to state."""
+    """mean ± sample std (ddof 1) over seeds; with one seed there is no spread to state."""
     x = np.asarray(values, dtype=float)
     if len(x) < 2:
         return f"{x.mean():.1f} (1 seed)"
-    return f"{x.mean():.1f} ± {x.std() if std is None else std:.1f}"
+    return f"{x.mean():.1f} ± {sample_std(x) if std is None else std:.1f}"
 
 
 def _with_interval(s: dict[str, Any], key: str) -> str:
@@ -136,15 +139,15 @@ def returns_table(
         row += [_evaluated(members), f"{minutes:.1f}", commits, out["reproduced"]]
         rows.append(row)
         csv_rows.append(out)
-    header = ["env", "variant", "n (seeds)", "steps", "final (mean ± std)", "final: mean [95% CI]"]
-    header += ["final: IQM [95% CI, or the range below 5 seeds]", "best (mean ± std)"]
+    header = ["env", "variant", "n (seeds)", "steps", "final (mean ± sample std)", "final: mean [95% CI]"]
+    header += ["final: IQM [95% CI, or the range below 5 seeds]", "best (mean ± sample std)"]
     if metric != PUBLISHED:
-        header.append("final published metric (mean ± std)")
+        header.append("final published metric (mean ± sample std)")
     if baseline is not None:
-        header.append(f"P(final > {baseline}) [95% CI], permutation p")
+        header.append(f"P(final > {baseline}) [95% CI], permutation p (exploratory)")
     if target is not None:
         header.append(f"first step >= {target:g} (per seed)")
-    header += ["evaluate: best model (mean ± std over seeds)", "minutes/run", "commits (runs)"]
+    header += ["evaluate: best model (mean ± sample std over seeds)", "minutes/run", "commits (runs)"]
     header.append("reproduced by the code (qcsane reproduce)")
     return markdown_table(header, rows), csv_rows
 
@@ -264,13 +267,15 @@ def build_report(
     baseline: str | None = None,
     target: float | None = None,
     pairs: list[tuple[str, str]] | None = None,
+    primary: list[Comparison] | None = None,
 ) -> Path:
     """Write ``report.md`` (and its figures and CSVs) for the runs under ``sweep_dir``; returns its path.
 
     ``metric`` is the column the variants are compared on (default: the held-out test return);
     ``baseline`` and ``target`` add the probability of improvement and the steps to a return
     (:func:`returns_table`); ``pairs`` ((A, B) variants) the seed-by-seed comparisons of
-    :mod:`qcsane.studies.pairs`. ``command`` (this report's own command line) is listed after the
+    :mod:`qcsane.studies.pairs`; ``primary`` the comparisons fixed before the runs, Holm-corrected
+    (:mod:`qcsane.studies.primary`). ``command`` (this report's own command line) is listed after the
     sweep's ``commands.log``.
     """
     root = Path(sweep_dir)
@@ -279,6 +284,9 @@ def build_report(
     folder.mkdir(parents=True, exist_ok=True)
     table, csv_rows = returns_table(runs, metric, baseline, target)
     write_csv(folder / "returns.csv", csv_rows)
+    first, first_rows = primary_section(runs, metric, primary) if primary else ("", [])
+    if first_rows:
+        write_csv(folder / "primary.csv", first_rows)
     paired, paired_rows = pairs_section(runs, metric, pairs) if pairs else ("", [])
     if paired_rows:
         write_csv(folder / "pairs.csv", paired_rows)
@@ -297,14 +305,15 @@ def build_report(
         f"{len(runs)} runs under `{root}`; qcsane {__version__}; written {time.strftime('%Y-%m-%d %H:%M')}.\n",
         "## Test returns\n",
         f"Compared on: **{label}** (`{metric}`). {other}"
-        "Final: at the end of the last epoch; best: the best epoch; mean ± std over seeds, the 95% "
+        "Final: at the end of the last epoch; best: the best epoch; mean ± the sample std (ddof 1) over seeds, the 95% "
         f"percentile-bootstrap interval of the mean (from {MIN_CI_RUNS} seeds) and the interquartile mean "
         f"(from {MIN_IQM_RUNS} seeds; its bootstrap interval from {MIN_IQM_INTERVAL_RUNS}, below that the "
         "range of the runs, which is what a percentile bootstrap of so few runs gives)"
         + (
             f"; P(final > {baseline}): the probability of improvement over {baseline} (pairs of runs), "
-            "its bootstrap interval and the exact two-sided permutation p of no difference (with 4 runs "
-            "against 4 the smallest possible p is 0.029)"
+            "its bootstrap interval and the exact two-sided permutation p of no difference (statistic: "
+            f"{PERMUTATION_STATISTIC}; with 4 runs against 4 the smallest possible p is 0.029); these are "
+            "exploratory, uncorrected for multiplicity, unless a comparison is listed under Primary comparisons"
             if baseline
             else ""
         )
@@ -314,6 +323,7 @@ def build_report(
         "epochs `qcsane reproduce RUN` retrained and compared, at the commit named (bit for bit, or the largest "
         "relative difference of a metric).\n",
         table,
+        *(["\n## Primary comparisons\n", first] if first else []),
         *([f"\n## Pairs, seed by seed ({metric})\n", paired] if paired else []),
         "\n## Learning curves\n",
         f"![curves](curves.png)\n\n{label}: {drawn}. Data: `curves.csv`.\n",

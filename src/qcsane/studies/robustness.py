@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from qcsane.errors import StudyError
+from qcsane.errors import ModelError, StudyError
 from qcsane.evaluation import Episode, run_episodes
 from qcsane.files import (
     append_lines,
@@ -40,6 +40,7 @@ from qcsane.files import (
     write_csv,
 )
 from qcsane.model import Model
+from qcsane.rundir.zoo import resolve_model
 from qcsane.seeds import SeedStream, derive_seed
 from qcsane.studies import defaults
 from qcsane.studies.noise import GaussianSensorNoise
@@ -210,19 +211,6 @@ def grid_params(**settings: Any) -> dict[str, Any]:
     return out
 
 
-def resolve_model(target: str | Path, which: str = "best") -> tuple[Path, Path]:
-    """(model file, folder the outputs go to) for a run directory or a model file."""
-    path = Path(target)
-    if path.is_dir():
-        model = path / f"model_{which}.pt"
-        if not model.exists():
-            raise StudyError(f"run {path} has no model_{which}.pt (has it finished an epoch?)")
-        return model, path
-    if not path.exists():
-        raise StudyError(f"no run directory or model at {path}")
-    return path, path.parent
-
-
 def run_robustness(
     target: str | Path,
     params: dict[str, Any],
@@ -388,7 +376,7 @@ def cached_or_run(run: str | Path, params: dict[str, Any], workers: int | None, 
     runs never writes into them: a run's own (perhaps expensive) grid is never replaced."""
     try:
         digest: str | None = file_sha256(resolve_model(run, params["model"])[0])
-    except StudyError:  # a study's small files keep the grid, not the model: the run's own grid is all there is
+    except ModelError:  # a study's small files keep the grid, not the model: the run's own grid is all there is
         digest = None
     for folder in (Path(run), out):
         meta = read_meta(folder)

@@ -10,7 +10,8 @@ recomputed from the small files alone. Trials that are not done are left out and
 Each file is written durably (:func:`qcsane.files.atomic_write_bytes`) and only when it is new
 or differs, so collecting again after more trials finish copies only theirs; a file whose
 copy in DEST differs is replaced (the run directory is the record) and reported as updated,
-and nothing in DEST is ever deleted.
+and nothing in DEST is ever deleted. With ``zoo``, each done trial's best model is also added to
+that trained-agent folder (:mod:`qcsane.rundir.zoo`), an entry that holds it already left as it is.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from qcsane.files import atomic_write_bytes, is_tmp
+from qcsane.rundir import zoo as zoo_folder
 from qcsane.rundir.layout import SNAPSHOTS, is_checkpoint
 from qcsane.sweep.spec import Spec
 from qcsane.sweep.trial import trial_status
@@ -37,6 +39,7 @@ class Collected:
     updated: list[str] = field(default_factory=list)
     same: list[str] = field(default_factory=list)
     not_done: list[tuple[str, str]] = field(default_factory=list)
+    zoo: list[zoo_folder.Added] = field(default_factory=list)
 
 
 def small_files(run_dir: Path) -> list[Path]:
@@ -52,8 +55,9 @@ def small_files(run_dir: Path) -> list[Path]:
     return kept
 
 
-def collect(spec: Spec, dest: str | Path) -> Collected:
-    """Copy every done trial's small files from ``spec.out`` into ``dest`` (see the module)."""
+def collect(spec: Spec, dest: str | Path, zoo: str | Path | None = None) -> Collected:
+    """Copy every done trial's small files from ``spec.out`` into ``dest``, and with ``zoo`` its best model into
+    that folder (see the module)."""
     dest = Path(dest)
     if dest.resolve() == spec.out.resolve():
         raise ValueError(f"{dest} is the sweep's own directory: collect copies out of it")
@@ -76,4 +80,6 @@ def collect(spec: Spec, dest: str | Path) -> Collected:
             (done.updated if target.exists() else done.new).append(name)
             target.parent.mkdir(parents=True, exist_ok=True)
             atomic_write_bytes(target, data)
+        if zoo is not None:
+            done.zoo.append(zoo_folder.add(run_dir, zoo, variant=trial.variant))
     return done
