@@ -150,7 +150,7 @@ def test_machine_faults_are_one_line_and_exit_2_and_lose_nothing(tmp_path, capsy
 
     from qcsane import files
 
-    def read_only(path, write):
+    def read_only(path, write, fence=None):
         raise OSError(errno.EROFS, os.strerror(errno.EROFS), str(path))
 
     monkeypatch.setattr(files, "atomic_write", read_only)

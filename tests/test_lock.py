@@ -28,7 +28,7 @@ def test_a_live_holder_refuses_every_other_writer_and_kill_9_frees_it(tmp_path, 
     try:
         with pytest.raises(RunDirLocked, match=f"in use by pid {holder.pid} on {os.uname().nodename}"):
             Trainer(agent, run_dir=run, overwrite=True, tensorboard=False)
-        assert sorted(p.name for p in run.iterdir()) == sorted([*before, LEASE_NAME])  # nothing deleted
+        assert sorted(p.name for p in run.iterdir()) == before  # nothing deleted (the lease a release keeps)
         assert main(["train", "--resume", str(run), "--no-progress"]) == 2
         assert f"in use by pid {holder.pid}" in capsys.readouterr().err
         assert lock_state(run)[0] == "live"
@@ -37,10 +37,12 @@ def test_a_live_holder_refuses_every_other_writer_and_kill_9_frees_it(tmp_path, 
         holder.wait()
     assert lock_state(run)[0] == "stale"
     Trainer(agent, run_dir=run, overwrite=True, tensorboard=False).run()  # taken over at once
-    assert not (run / LEASE_NAME).exists() and (run / LOCK_NAME).exists()  # the lock file itself stays
+    state, last = lock_state(run)  # released: free, naming its last holder for a successor's messages
+    assert state == "free" and last is not None and last["pid"] == os.getpid() and "released" in last
+    assert (run / LOCK_NAME).exists()  # the lock file itself stays
     with RunLock(run), RunLock(run):  # re-entrant within one process
         assert lock_state(run)[0] == "live"
-    assert lock_state(run) == ("free", None)
+    assert lock_state(run)[0] == "free"
 
 
 def test_a_lock_file_of_an_older_version_held_by_a_live_process_is_respected(tmp_path) -> None:

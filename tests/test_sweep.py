@@ -13,6 +13,7 @@ import yaml
 
 from qcsane.cli import main
 from qcsane.files import read_csv
+from qcsane.rundir.lock import lock_state
 from qcsane.sweep import load_spec, parse_spec, run_sweep
 from qcsane.sweep import trial as trial_mod
 from qcsane.sweep.spec import SpecError
@@ -298,7 +299,7 @@ def test_ctrl_c_or_sigterm_stops_a_sweep_with_checkpoints_and_a_rerun_finishes_i
     assert proc.returncode == 128 + getattr(signal, stop), out
     state = json.loads((run / "trial.json").read_text())
     assert state["status"] == "interrupted" and "interrupted at step" in state["error"], state
-    assert not (run / "run.lease").exists() and "interrupted" in out
+    assert lock_state(run)[0] == "free" and "interrupted" in out
     stopped_at = json.loads((run / "checkpoint.json").read_text())["step"]
     assert 0 < stopped_at < 600
     assert main(["sweep", str(spec_file)]) == 0  # resumed from the checkpoint, then finished
@@ -338,7 +339,7 @@ def test_sigterm_during_a_trials_studies_stops_it_there_and_a_rerun_finishes_the
     assert time.time() - sent < 60, "the sweep waited for its worker to finish the study"
     state = json.loads((run / "trial.json").read_text())
     assert state["status"] == "interrupted" and not (run / "evaluate.json").exists(), state
-    assert not (run / "run.lease").exists()
+    assert lock_state(run)[0] == "free"
     assert main(["sweep", str(spec_file)]) == 0
     assert len(json.loads((run / "evaluate.json").read_text())["returns"][0]) == 40
 

@@ -26,6 +26,7 @@ import torch
 from torch import Tensor
 
 from qcsane.caches import use_compile_cache
+from qcsane.errors import TrainingError
 from qcsane.fast.mode import Executes, Mode, update_scope
 from qcsane.model import Model
 from qcsane.runtime import Runtime, has_bf16_units
@@ -33,32 +34,55 @@ from qcsane.runtime import Runtime, has_bf16_units
 Step = Callable[[dict[str, Tensor], dict[str, Tensor]], dict[str, Tensor]]
 
 
-def compile_update(step: Step, cuda_graphs: bool = False) -> Step:
+def compile_update(
+    step: Step, cuda_graphs: bool = False, snapshot: Callable[[], Callable[[], None]] | None = None
+) -> Step:
     """``step`` under torch.compile as a whole (critics, agents, optimisers, Polyak: one program).
 
     Compiled on the first call (30-120 s on a CPU, a fraction with warm caches); the selected
-    agent is data, so selecting another does not recompile. Where compilation fails, the
-    first failure is reported once as a warning and ``step`` runs eagerly from then on.
+    agent is data, so selecting another does not recompile. Where the first call fails, the failure
+    is reported once as a warning and ``step`` runs eagerly from then on, on the state from before
+    that call: ``snapshot()`` (taken before the first call only) returns what restores it, since a
+    compiled program can fail after it changed parameters or optimiser state in place. A later
+    failure (a generated kernel that fails at run time) stops the run with one line instead: its
+    state may be partly updated, and a checkpoint is the exact way back.
     ``cuda_graphs``: torch.compile's mode "reduce-overhead", which replays the update as CUDA graphs.
     """
     use_compile_cache()  # (qcsane's import did; a process that imported only this module needs it too)
     # Adam's step carries profiler annotations that dynamo ignores (harmlessly) and says so once per run
     logging.getLogger("torch._dynamo.variables.ctx_manager").setLevel(logging.ERROR)
     compiled = torch.compile(step, mode="reduce-overhead" if cuda_graphs else None)
-    failed = False
+    failed, calls = False, 0
 
     def run(b: dict[str, Tensor], noise: dict[str, Tensor]) -> dict[str, Tensor]:
-        nonlocal failed
+        nonlocal failed, calls
         if failed:
             return step(b, noise)
+        restore = snapshot() if snapshot is not None and calls == 0 else None
         try:
-            return compiled(b, noise)
+            out = compiled(b, noise)
         except Exception as exc:  # noqa: BLE001 - any compiler failure; a real bug re-raises eagerly below
+            if calls:
+                raise TrainingError(
+                    f"the compiled update failed at run time in update {calls + 1} ({exc!r:.200}); the model may be "
+                    "partly updated, so it is not retried: resume from the last checkpoint, with --backend stacked "
+                    "if it fails again"
+                ) from exc
+            if restore is not None:
+                restore()
             warnings.warn(f"torch.compile of the whole update failed, running it eagerly: {exc!r:.300}", stacklevel=2)
             failed = True
             return step(b, noise)
+        calls += 1
+        return out
 
     return run
+
+
+def _snapshot(model: Model) -> Callable[[], None]:
+    """What puts ``model``'s trainable state (networks, optimisers, alpha) back as it is now."""
+    saved = copy.deepcopy(model.model_state())
+    return lambda: model.load_model_state(saved)
 
 
 class NumpyActing:
@@ -134,6 +158,10 @@ def accelerate(model: Model, runtime: Runtime) -> Model:
             stacklevel=2,
         )
     runtime.apply_precision()
+    if runtime.portable and device.type == "cpu":
+        from qcsane import portable
+
+        portable.apply()  # refuses where the process was not started pinned
     # compiled-update traces the eager kernels whole; compiled calls the per-kernel compiled ones
     mode = Mode(compiled=runtime.backend == "compiled", bf16=runtime.precision == "bf16")
     for net in (model.actor, model.critic, model.critic_target):
@@ -142,7 +170,7 @@ def accelerate(model: Model, runtime: Runtime) -> Model:
     if runtime.backend == "compiled":
         step = _in_update_scope(step)
     elif runtime.backend == "compiled-update":
-        step = compile_update(step, cuda_graphs=model.device.type == "cuda")
+        step = compile_update(step, cuda_graphs=model.device.type == "cuda", snapshot=lambda: _snapshot(model))
     model.acting = NumpyActing(model) if runtime.acting == "numpy" else None
     if model.acting is not None:
         step = _then(step, model.acting.updated)

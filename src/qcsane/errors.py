@@ -41,3 +41,29 @@ class Terminated(KeyboardInterrupt):
     """SIGTERM stopped a sweep as Ctrl-C would (its trials checkpointed); the command line exits 143."""
 
     signum = signal.SIGTERM
+
+
+ABORTED_STATUS = 4
+"""Exit status of a run that a second stop signal aborted before it could save: not 130 or 143 (a saved stop)."""
+
+
+class Aborted(KeyboardInterrupt):
+    """A second stop signal (Ctrl-C twice, SIGTERM then SIGINT) stopped a run inside a step, where no checkpoint
+    can be taken: nothing of that step was saved. The message says from where ``--resume`` continues."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(message)
+        self.message = message
+
+    @classmethod
+    def during(cls, step: int, run_dir: object, last: int | None) -> Aborted:
+        """The abort of ``step``; ``last``: the step of the run's last checkpoint, None when it has none."""
+        where = (
+            f"--resume {run_dir} continues from step {last}, its last checkpoint"
+            if last is not None
+            else "the run has no checkpoint: it starts again from step 0"
+        )
+        return cls(
+            f"aborted by a second signal during step {step}: nothing of it was saved, no checkpoint was "
+            f"written; {where}"
+        )

@@ -55,8 +55,20 @@ def _commit(tmp: Path, path: Path) -> None:
     fsync_dir(path.parent)
 
 
-def atomic_write(path: Path, write: Callable[[BinaryIO], Any]) -> Path:
-    """Call ``write`` on a temp file next to ``path``; once complete and fsynced, it replaces ``path``."""
+Fence = Callable[[], None]
+"""Called right before a write takes effect (the rename, the append): raises when this process may no longer
+write there (it lost its run directory's lease: :meth:`qcsane.rundir.lock.RunLock.check`)."""
+
+
+def _fenced(fence: Fence | None) -> None:
+    if fence is not None:
+        fence()
+
+
+def atomic_write(path: Path, write: Callable[[BinaryIO], Any], fence: Fence | None = None) -> Path:
+    """Call ``write`` on a temp file next to ``path``; once complete and fsynced, ``fence`` is asked, then it
+    replaces ``path``. A write that fails asks ``fence`` too: a holder whose temporary file another holder
+    removed is told it lost the directory, not shown the missing file."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=TMP_SUFFIX, dir=path.parent)
@@ -66,9 +78,12 @@ def atomic_write(path: Path, write: Callable[[BinaryIO], Any]) -> Path:
             write(fh)
             fh.flush()
             os.fsync(fh.fileno())
+        _fenced(fence)
         _commit(Path(tmp), path)
-    except BaseException:
+    except BaseException as exc:
         Path(tmp).unlink(missing_ok=True)
+        if isinstance(exc, OSError):
+            _fenced(fence)
         raise
     return path
 
@@ -122,16 +137,16 @@ def verify_dir(path: Path) -> None:
             )
 
 
-def atomic_dir(path: Path, files: dict[str, Callable[[BinaryIO], Any]]) -> Path:
+def atomic_dir(path: Path, files: dict[str, Callable[[BinaryIO], Any]], fence: Fence | None = None) -> Path:
     """Create the directory ``path`` holding ``files`` (name -> writer) and their :data:`MANIFEST` as one unit;
-    ``path`` must not exist."""
+    ``path`` must not exist. ``fence`` as for :func:`atomic_write`."""
     path = Path(path)
     if path.exists():
         raise FileExistsError(f"{path} exists: a committed directory is never modified")
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=TMP_SUFFIX, dir=path.parent))
-    os.chmod(tmp, 0o777 & ~_umask())
     try:
+        os.chmod(tmp, 0o777 & ~_umask())
         digests: dict[str, str] = {}
         for name, write in {**files, MANIFEST: lambda fh: fh.write(json_bytes(digests))}.items():
             with open(tmp / name, "wb") as fh:
@@ -141,9 +156,12 @@ def atomic_dir(path: Path, files: dict[str, Callable[[BinaryIO], Any]]) -> Path:
             if name != MANIFEST:
                 digests[name] = file_sha256(tmp / name)
         fsync_dir(tmp)
+        _fenced(fence)
         _commit(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         shutil.rmtree(tmp, ignore_errors=True)
+        if isinstance(exc, OSError):
+            _fenced(fence)
         raise
     return path
 
@@ -191,14 +209,14 @@ def _umask() -> int:
     return mask
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> Path:
+def atomic_write_bytes(path: Path, data: bytes, fence: Fence | None = None) -> Path:
     """Write ``data`` to ``path`` atomically."""
-    return atomic_write(path, lambda fh: fh.write(data))
+    return atomic_write(path, lambda fh: fh.write(data), fence)
 
 
-def atomic_write_json(path: Path, obj: Any) -> Path:
+def atomic_write_json(path: Path, obj: Any, fence: Fence | None = None) -> Path:
     """Write ``obj`` as indented JSON to ``path`` atomically."""
-    return atomic_write_bytes(path, json_bytes(obj))
+    return atomic_write_bytes(path, json_bytes(obj), fence)
 
 
 def earlier_cells(path: Path, same: Callable[[dict[str, Any]], bool]) -> list[dict[str, Any]]:
@@ -235,9 +253,9 @@ def csv_bytes(rows: list[dict[str, Any]]) -> bytes:
     return text.getvalue().encode()
 
 
-def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+def write_csv(path: Path, rows: list[dict[str, Any]], fence: Fence | None = None) -> None:
     """All rows, columns in order of first appearance, written atomically."""
-    atomic_write_bytes(path, csv_bytes(rows))
+    atomic_write_bytes(path, csv_bytes(rows), fence)
 
 
 def read_csv(path: Path) -> list[dict[str, str]]:

@@ -27,7 +27,7 @@ from qcsane.config import Config
 from qcsane.envs import EnvLike, SpaceSpec
 from qcsane.errors import ModelError, StudyError
 from qcsane.fast.mode import plain_scope
-from qcsane.files import atomic_write_bytes, sealed
+from qcsane.files import Fence, atomic_write_bytes, sealed
 from qcsane.model_file import MODEL_FORMAT, read_model
 from qcsane.neurons import neuron_model
 from qcsane.nn.actors import Actor, MLPActor, SpikingActor
@@ -376,11 +376,12 @@ class Model:
         if self.acting is not None:
             self.acting.updated()
 
-    def save(self, path: str | Path) -> Path:
-        """Write the model to ``path`` atomically (a crash leaves the previous file intact)."""
+    def save(self, path: str | Path, fence: Fence | None = None) -> Path:
+        """Write the model to ``path`` atomically (a crash leaves the previous file intact); ``fence`` is asked
+        right before the file replaces the old one (:func:`qcsane.files.atomic_write`)."""
         buf = io.BytesIO()
         torch.save(self.model_state(), buf)
-        return atomic_write_bytes(Path(path), sealed(buf.getvalue()))  # its SHA-256 inside: checked on load
+        return atomic_write_bytes(Path(path), sealed(buf.getvalue()), fence)  # its SHA-256 inside: checked on load
 
     @classmethod
     def load(cls: type[M], path: str | Path, device: str | None = None, env: EnvLike | None = None) -> M:

@@ -59,6 +59,8 @@ class Runtime:
     """torch CPU threads (None: torch's default)."""
     acting: str = "numpy"
     """One action at a time (training, predict): 'numpy' (on a CPU copy of the weights) or 'torch' (on the device)."""
+    portable: bool = False
+    """Every kernel family pinned to AVX2 (:mod:`qcsane.portable`): bit for bit across CPU kinds, slower."""
 
     def __post_init__(self) -> None:
         if self.device.split(":")[0] not in DEVICES:
@@ -69,6 +71,8 @@ class Runtime:
             raise ConfigError(f"precision must be one of {', '.join(PRECISIONS)}; got {self.precision!r}")
         if self.acting not in ACTING:
             raise ConfigError(f"acting must be one of {', '.join(ACTING)}; got {self.acting!r}")
+        if not isinstance(self.portable, bool):
+            raise ConfigError(f"portable must be true or false, got {self.portable!r}")
         if self.threads is not None and (isinstance(self.threads, bool) or self.threads < 1):
             raise ConfigError(f"threads must be a positive integer, got {self.threads!r}")
 

@@ -13,7 +13,7 @@ import traceback
 
 from qcsane import __version__
 from qcsane.cli import attack, bench, energy, evaluate, export, reference, report, studies, sweep, train, zoo
-from qcsane.errors import QcsaneError, Terminated
+from qcsane.errors import ABORTED_STATUS, Aborted, QcsaneError, Terminated
 from qcsane.files import git_commit
 from qcsane.signals import STOP_SIGNALS, exit_status
 
@@ -87,6 +87,10 @@ def main(argv: list[str] | None = None) -> int:
     args.argv = list(sys.argv[1:] if argv is None else argv)  # what commands.log records
     git_commit()  # read before the command runs: what it records is the code it loaded, not a later commit
     try:
+        if getattr(args, "portable", None) or train.recorded_portable(args):  # before torch loads: it reads the pins
+            from qcsane.portable import enter
+
+            enter()
         status = int(args.func(args) or 0)
         if status in (exit_status(signal.SIGINT), exit_status(signal.SIGTERM)) and argv is None:
             _ignore_further_stops()
@@ -110,6 +114,11 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 2
+    except Aborted as exc:  # a second signal: not the status of a saved stop, so a scheduler tells them apart
+        if argv is None:
+            _ignore_further_stops()
+        print(f"qcsane {args.command}: {exc.message}", file=sys.stderr)
+        return ABORTED_STATUS
     except KeyboardInterrupt as exc:  # Ctrl-C (130) or, for a sweep, SIGTERM (143), as a shell reports them
         if argv is None:  # the process's own command line (a caller passing argv keeps its handlers)
             _ignore_further_stops()

@@ -66,6 +66,12 @@ def add_runtime_flags(parser: argparse.ArgumentParser, threads: bool = True) -> 
     )
     if threads:
         group.add_argument("--threads", type=int, help="torch CPU threads (default torch's; 1 for one run per core)")
+    group.add_argument(
+        "--portable",
+        action="store_true",
+        default=None,
+        help="pin every kernel family to AVX2 (ATen, oneDNN, MKL, Inductor): bit for bit across CPU kinds, slower",
+    )
 
 
 def runtime_from_args(args: argparse.Namespace, base: Runtime | None = None) -> Runtime:
@@ -73,8 +79,14 @@ def runtime_from_args(args: argparse.Namespace, base: Runtime | None = None) -> 
     threads = getattr(args, "threads", None)
     if threads is not None and threads < 1:
         raise CLIError("--threads must be at least 1")
+    portable = getattr(args, "portable", None)  # its pins were set before torch loaded (cli.main)
     return (base or Runtime()).replace(
-        device=args.device, backend=args.backend, precision=args.precision, threads=threads, acting=args.acting
+        device=args.device,
+        backend=args.backend,
+        precision=args.precision,
+        threads=threads,
+        acting=args.acting,
+        portable=portable,
     )
 
 

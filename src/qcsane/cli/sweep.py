@@ -43,6 +43,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--smoke", action="store_true", help="use the spec's smoke form (tiny budgets)")
     p.add_argument("--json", action="store_true", help="print the final status as one JSON object")
     p.add_argument(
+        "--portable",
+        action="store_true",
+        default=None,
+        help="pin every kernel family to AVX2 in this sweep's processes (needed by a spec whose runtime says "
+        "portable: true; local backend)",
+    )
+    p.add_argument(
         "--zoo", help="collect: also add each done trial's best model to this trained-agent folder (qcsane zoo)"
     )
     p.set_defaults(func=cmd_sweep)

@@ -129,6 +129,20 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def recorded_portable(args: argparse.Namespace) -> bool:
+    """Whether ``qcsane reproduce`` was given a run trained in portable mode: it is retrained so, in a process
+    pinned before torch loads (read from config.json alone: nothing here may load torch)."""
+    if getattr(args, "command", None) != "reproduce":
+        return False
+    for run in args.runs:
+        try:
+            if json.loads((Path(run) / "config.json").read_text()).get("runtime", {}).get("portable"):
+                return True
+        except (OSError, ValueError, AttributeError):
+            continue  # reproduce itself says what is wrong with the run
+    return False
+
+
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from qcsane.studies.reproduce import reproduce, verdict
 

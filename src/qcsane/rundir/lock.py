@@ -15,10 +15,12 @@
   for a free directory in the instant between reading and writing the lease: the lease
   narrows that window (the loser sees the winner's token and backs off) but cannot close it.
 
-Only the owner (its token) refreshes or removes the lease. A holder that finds its lease
-taken over (it stalled past the timeout, e.g. a suspended machine) stops writing:
-:meth:`RunLock.check` raises. The lock is re-entrant within one process (a sweep's trial,
-then the Trainer inside it).
+Only the owner (its token) refreshes or releases the lease. Releasing keeps the holder's identity
+in the file, marked ``released`` (a free directory), so a holder that stalled past its lease and
+wakes after its successor finished can still say who took over. A holder that finds its lease
+taken over (e.g. a suspended machine) stops writing: :meth:`RunLock.check` raises, and every write
+to the run directory asks it right before it takes effect (the fence of :mod:`qcsane.files`).
+The lock is re-entrant within one process (a sweep's trial, then the Trainer inside it).
 """
 
 from __future__ import annotations
@@ -67,12 +69,19 @@ def lease_timeout() -> float:
     return value
 
 
-def describe(holder: dict[str, Any]) -> str:
-    """'pid P on HOST (since T, last heartbeat N s ago)'."""
-    since = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(float(holder.get("since", holder.get("time", 0)))))
-    beat = holder.get("heartbeat")
-    age = f", last heartbeat {time.time() - float(beat):.0f} s ago" if beat is not None else ""
-    return f"pid {holder.get('pid')} on {holder.get('host')} (since {since}{age})"
+def describe(holder: dict[str, Any] | None) -> str:
+    """'pid P on HOST (since T, last heartbeat N s ago)', '... released N s ago', or 'another process' when the
+    lease names no one (gone, or unreadable)."""
+    if not holder or holder.get("pid") in (None, "?"):
+        return "another process (its lease names no holder)"
+    when = holder.get("since", holder.get("time"))
+    since = "" if when is None else time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(float(when)))
+    beat, released = holder.get("heartbeat"), holder.get("released")
+    if released is not None:
+        age = f", released {time.time() - float(released):.0f} s ago"
+    else:
+        age = f", last heartbeat {time.time() - float(beat):.0f} s ago" if beat is not None else ""
+    return f"pid {holder.get('pid')} on {holder.get('host')} ({'since ' + since if since else 'start unknown'}{age})"
 
 
 class RunDirLocked(TrainingError):
@@ -115,6 +124,8 @@ def lock_state(run_dir: Path) -> tuple[str, dict[str, Any] | None]:
     holder = read_lease(run_dir)
     if holder is None:
         return "free", None
+    if holder.get("released") is not None:
+        return "free", holder  # its last holder released it (and is named for a successor's messages)
     if str((Path(run_dir) / LOCK_NAME).resolve()) in _HELD:
         return "live", holder
     if holder.get("host") != socket.gethostname():
@@ -142,10 +153,10 @@ def holder_of(run_dir: Path) -> dict[str, Any] | None:
 class RunLock:
     """``with RunLock(dir):`` or ``acquire()`` / ``release()``; the directory is created if needed."""
 
-    def __init__(self, run_dir: str | Path, heartbeat_s: float = HEARTBEAT_S) -> None:
+    def __init__(self, run_dir: str | Path, heartbeat_s: float | None = None) -> None:
         self.run_dir = Path(run_dir)
         self.path = self.run_dir / LOCK_NAME
-        self.heartbeat_s = heartbeat_s
+        self.heartbeat_s = HEARTBEAT_S if heartbeat_s is None else heartbeat_s
         self.held = False
         self.lost: dict[str, Any] | None = None  # the holder that took our lease over
         self._fd: int | None = None
@@ -178,7 +189,7 @@ class RunLock:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             os.close(fd)
-            raise RunDirLocked(self.run_dir, read_lease(self.run_dir) or {"pid": "?", "host": "?"}) from None
+            raise RunDirLocked(self.run_dir, read_lease(self.run_dir) or {}) from None
         try:
             state, holder = lock_state(self.run_dir)
             # we hold this host's lock, so a holder on this host is gone, unless it is an older
@@ -208,7 +219,7 @@ class RunLock:
         while not self._stop.wait(self.heartbeat_s):
             holder = read_lease(self.run_dir)
             if holder is None or holder.get("token") != self._token:
-                self.lost = holder or {"pid": "?", "host": "?"}
+                self.lost = holder or {}
                 return
             try:
                 atomic_write_json(self.run_dir / LEASE_NAME, {**self._lease, "heartbeat": time.time()})
@@ -225,12 +236,16 @@ class RunLock:
         if owner.lost is None and owner.held and owner._token:
             holder = read_lease(self.run_dir)
             if holder is None or holder.get("token") != owner._token:
-                owner.lost = holder or {"pid": "?", "host": "?"}
+                owner.lost = holder or {}
         if owner.lost is not None:
             raise TrainingError(
                 f"lost the lock of {self.run_dir} to {describe(owner.lost)} (this process stalled longer than the "
                 "lease timeout); stopping without writing"
             )
+
+    def fence(self) -> None:
+        """:meth:`check`, for the write primitives of :mod:`qcsane.files` to ask right before a write takes effect."""
+        self.check()
 
     def release(self) -> None:
         if not self.held:
@@ -250,8 +265,11 @@ class RunLock:
             self._thread.join()
             self._thread = None
         holder = read_lease(self.run_dir)
-        if holder is not None and holder.get("token") == self._token:
-            (self.run_dir / LEASE_NAME).unlink(missing_ok=True)  # only the owner removes its lease
+        if holder is not None and holder.get("token") == self._token:  # only the owner releases its lease
+            try:  # who held it stays named until a successor writes its own
+                atomic_write_json(self.run_dir / LEASE_NAME, {**self._lease, "released": time.time()})
+            except OSError:
+                (self.run_dir / LEASE_NAME).unlink(missing_ok=True)
         if self._fd is not None:
             fcntl.flock(self._fd, fcntl.LOCK_UN)
             os.close(self._fd)

@@ -9,20 +9,25 @@ code on this machine trains the run as it was trained; otherwise the first diffe
 the largest relative difference per column say how far apart they are: parts in a million are
 rounding of a logged mean; parts in a thousand and more mean some action changed, by a change of
 the code or by a last-bit difference (another CPU's kernels) that carried a membrane potential
-across its threshold, which a check on one machine cannot tell apart. The verdict is written to ``RUN/reproduce.json``
-(with the commit and CPU that checked it) and ``qcsane report`` lists it beside the runs' commits.
+across its threshold. The run's ``config.json`` records the hardware that trained it (:mod:`qcsane.hardware`:
+the CPU and the instruction set of each kernel family); where the reproducing machine's kernels differ, the
+verdict says so ("hardware differs": bit-for-bit equality is not expected there) and sets the size of the
+difference beside the seed-to-seed spread of the same column (the sample std over the run's sibling seeds,
+``<variant>/seed<N>``), instead of "not reproduced" alone. A run recorded in portable mode is retrained in
+portable mode (``QCSANE_PORTABLE=1``, :mod:`qcsane.portable`), where kernels of every x86-64 kind are AVX2's.
+The verdict is written to ``RUN/reproduce.json`` (with the commit and hardware that checked it) and
+``qcsane report`` lists it beside the runs' commits.
 """
 
 from __future__ import annotations
 
 import json
 import math
-import platform
 import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from qcsane import rundir
+from qcsane import hardware, rundir
 from qcsane.errors import ConfigError, StudyError
 from qcsane.files import atomic_write_json, git_commit, read_csv
 from qcsane.studies.aggregate import parse_number
@@ -34,32 +39,18 @@ RESULT = "reproduce.json"
 """The verdict, in the run directory."""
 WALL_CLOCK = {"time_s", "fps"}
 """Columns that measure the machine, not the training: never compared."""
+COUNTERS = {"step", "epoch"}
+"""Columns that count, not measure: equal by construction, so they alone are nothing compared."""
 ROUNDING = 1e-6
 """Differences no larger than this (relative; a float32 ulp is 6e-8) are rounding of a logged mean, not another
 training. Anything that changes one action moves an epoch's returns and losses by 1e-3 and more: a change of
 the code, or a last-bit difference that carries a spiking neuron across its threshold."""
 
 
-VECTOR_UNITS = ("avx2", "avx512f", "avx512_bf16", "amx_tile")
-"""The CPU features that change which kernels torch runs, and so the rounding of a float sum."""
-
-
-def cpu_model() -> str:
-    """The CPU's model name and its vector units (Linux: /proc/cpuinfo), else what the platform says."""
-    try:
-        lines = Path("/proc/cpuinfo").read_text().splitlines()
-    except OSError:
-        return platform.processor() or platform.machine()
-    name = next((ln.split(":", 1)[1].strip() for ln in lines if ln.startswith("model name")), platform.machine())
-    flags = next((ln.split(":", 1)[1].split() for ln in lines if ln.startswith("flags")), [])
-    units = [u for u in VECTOR_UNITS if u in flags]
-    return f"{name} ({', '.join(units) or 'no AVX2'})"
-
-
 def compare_rows(recorded: list[dict[str, str]], now: list[dict[str, Any]]) -> dict[str, Any]:
     """Every column both have but the wall clock, row by row: equal, the first difference, the largest
     relative difference per column (|now - recorded| / max(|recorded|, 1e-12); NaN equal to NaN)."""
-    columns = [c for c in recorded[0] if c in now[0] and c not in WALL_CLOCK]
+    columns = [c for c in recorded[0] if now and c in now[0] and c not in WALL_CLOCK]
     first: dict[str, Any] | None = None
     largest: dict[str, float] = {}
     for old, new in zip(recorded, now):
@@ -77,7 +68,7 @@ def compare_rows(recorded: list[dict[str, str]], now: list[dict[str, Any]]) -> d
     return {
         "rows": min(len(recorded), len(now)),
         "columns": columns,
-        "not_compared": sorted(set(recorded[0]) ^ set(now[0])),
+        "not_compared": sorted(set(recorded[0]) ^ set(now[0] if now else ())),
         "bit_for_bit": first is None,
         "first_difference": first,
         "largest_relative_difference": dict(sorted(differ.items(), key=lambda kv: -kv[1])),
@@ -127,18 +118,45 @@ def reproduce(
         agent.learn(until=until, run_dir=where, tensorboard=False, snapshots=snapshots, **how)
         assert agent.trainer is not None
         now = list(agent.trainer.rows)
+    here = hardware.identity(compiled=runtime.backend != "stacked")
+    compared = compare_rows(recorded, now)
     result = {
         "run_commit": info.get("git_commit"),
         "commit": git_commit(),
-        "cpu": cpu_model(),
+        "cpu": hardware.describe(here),
+        "hardware": here,
+        "run_hardware": info.get("hardware"),
+        "kernels_differ": hardware.kernel_differences(info.get("hardware"), here),
         "epochs": epochs,
         "runtime": info.get("runtime", {}),
         "defaults_filled": filled,
         "kept": None if keep is None else str(Path(keep).resolve()),
-        **compare_rows(recorded, now),
+        **compared,
+        "seed_spread": seed_spread(run, compared["first_difference"]),
     }
     atomic_write_json(run / RESULT, result)
     return result
+
+
+def seed_spread(run: Path, first: dict[str, Any] | None) -> dict[str, Any] | None:
+    """Where the retrain first differs: the sample std over the run's sibling seeds (``../seed<N>``) of that column
+    at that step, and the difference in units of it (None without a difference or fewer than two seeds)."""
+    from qcsane.studies.aggregate import sample_std
+
+    if first is None:
+        return None
+    values = []
+    for sibling in sorted(run.parent.glob("seed*")):
+        rows = read_csv(sibling / rundir.METRICS) if (sibling / rundir.METRICS).exists() else []
+        at = [r for r in rows if r.get("step") == first["step"] and first["column"] in r]
+        value = parse_number(at[0][first["column"]]) if at else None
+        if isinstance(value, float) and math.isfinite(value):
+            values.append(value)
+    if len(values) < 2:
+        return None
+    std = sample_std(values)
+    gap = abs(float(parse_number(str(first["now"]))) - float(parse_number(str(first["recorded"]))))
+    return {"seeds": len(values), "std": std, "difference_in_std": gap / std if std > 0 else math.inf}
 
 
 def _continue(keep: Path, run: Path, info: dict[str, Any], config: Config, until: int) -> dict[str, Any]:
@@ -166,10 +184,15 @@ def _continue(keep: Path, run: Path, info: dict[str, Any], config: Config, until
 
 
 def kind(result: dict[str, Any]) -> str:
-    """'bit for bit', 'to rounding' (every relative difference at most ROUNDING) or 'differs'."""
+    """'not compared' (no column both have), 'bit for bit', 'to rounding' (every relative difference at most
+    ROUNDING), 'hardware differs' (other kernels trained it: bit for bit was not expected) or 'differs'."""
+    if not set(result.get("columns", ["?"])) - COUNTERS or not result.get("rows", 1):
+        return "not compared"
     if result["bit_for_bit"]:
         return "bit for bit"
-    return "to rounding" if max(result["largest_relative_difference"].values()) <= ROUNDING else "differs"
+    if max(result["largest_relative_difference"].values(), default=0.0) <= ROUNDING:
+        return "to rounding"
+    return "hardware differs" if result.get("kernels_differ") else "differs"
 
 
 def verdict(result: dict[str, Any]) -> str:
@@ -178,6 +201,11 @@ def verdict(result: dict[str, Any]) -> str:
     commit = (result.get("commit") or "uncommitted code")[:7]
     found = kind(result)
     kept = f"; the retrained run is in {result['kept']}" if result.get("kept") else ""
+    if found == "not compared":
+        return (
+            f"nothing to compare at {commit} ({head}): the retrain and the recorded metrics.csv share no column "
+            f"but the wall clock (recorded: {', '.join(result.get('not_compared', [])) or 'none'}){kept}"
+        )
     if found == "bit for bit":
         return f"reproduced bit for bit at {commit} ({head}, {len(result['columns'])} columns){kept}"
     first = result["first_difference"]
@@ -185,7 +213,19 @@ def verdict(result: dict[str, Any]) -> str:
     where = f"first at step {first['step']}, {first['column']} {first['recorded']} recorded, {first['now']} now"
     if found == "to rounding":
         return f"reproduced to rounding at {commit} ({head}): largest relative differences {worst}; {where}{kept}"
-    return f"not reproduced at {commit} ({head}): {where}; largest relative differences {worst}{kept}"
+    spread = result.get("seed_spread")
+    size = (
+        f"; that difference is {spread['difference_in_std']:.2f} sample std of the column over the run's "
+        f"{spread['seeds']} seeds ({spread['std']:.3g})"
+        if spread
+        else ""
+    )
+    if found == "hardware differs":
+        return (
+            f"not bit for bit at {commit} ({head}), on other hardware: {'; '.join(result['kernels_differ'])}: "
+            f"bit-for-bit equality is not expected; {where}; largest relative differences {worst}{size}{kept}"
+        )
+    return f"not reproduced at {commit} ({head}): {where}; largest relative differences {worst}{size}{kept}"
 
 
 def _read(path: Path) -> dict[str, Any]:
@@ -213,7 +253,10 @@ def summary(run_dirs: list[Path]) -> str:
     )
     if kinds.count("to rounding"):
         text += f", {kinds.count('to rounding')} to rounding (<= {ROUNDING:.0e})"
-    differ = [r for r, k in zip(found, kinds) if k == "differs"]
+    for other, said in (("hardware differs", "on other hardware (not expected bit for bit)"), ("not compared", "")):
+        if kinds.count(other):
+            text += f", {kinds.count(other)} {said or other}"
+    differ = [r for r, k in zip(found, kinds) if k == "differs"]  # same kernels, other numbers: the code
     if differ:
         worst: dict[str, float] = {}
         for r in differ:

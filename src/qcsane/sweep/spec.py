@@ -35,7 +35,7 @@ from qcsane.studies import defaults
 
 TOP_KEYS = ("extends", "out", "base", "grid", "runtime", "resources", "studies", "retries", "snapshots", "smoke")
 NAMED = ("env", "variant", "seed")  # the grid fields that make the fixed part of a trial's path
-RUNTIME_KEYS = ("device", "backend", "precision", "acting")
+RUNTIME_KEYS = ("device", "backend", "precision", "acting", "portable")
 RESOURCE_KEYS = ("cpus", "gpus")
 STUDY_KEYS: dict[str, dict[str, Any]] = {
     "evaluate": defaults.EVALUATE,

@@ -72,7 +72,7 @@ class RunLogger:
         if self.run_dir is not None:
             self._check()
             if self.rows:
-                write_csv(self.run_dir / METRICS, self.rows)
+                write_csv(self.run_dir / METRICS, self.rows, self._check)
             else:
                 (self.run_dir / METRICS).unlink(missing_ok=True)
 
@@ -139,6 +139,24 @@ class RunLogger:
             return
         self.message(message)
 
+    def announce_compile(self, model: Any) -> bool:
+        """Before the first update of a compiled update in this process: say it compiles (minutes on a CPU
+        with an empty cache: a silent first epoch looks like a stall). True when it is that update."""
+        if model.update_compiled or model.runtime.backend != "compiled-update":
+            return False
+        from qcsane.caches import compile_cache_dir
+
+        model.update_compiled = True
+        cache = compile_cache_dir()
+        warm = cache.is_dir() and any(cache.iterdir())
+        how = (
+            "its compile cache is warm: usually under a minute"
+            if warm
+            else "first time on this machine: one to several minutes on a CPU; later runs reuse its cache"
+        )
+        self.notice(f"compiling the update (torch.compile of the whole update; {how}) ...")
+        return True
+
     def compiled(self, seconds: float) -> None:
         """The compile took ``seconds``: leave them out of the rate (and so of the time left), say so."""
         if not self.progress_enabled:
@@ -157,7 +175,7 @@ class RunLogger:
             self._check()
         self.rows.append(row)
         if self.run_dir is not None:
-            write_csv(self.run_dir / METRICS, self.rows)
+            write_csv(self.run_dir / METRICS, self.rows, self._check)
         writer = self._tb()
         if writer is not None:
             for k, v in row.items():

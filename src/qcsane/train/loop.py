@@ -28,16 +28,16 @@ import torch
 
 from qcsane.buffer import ReplayBuffer
 from qcsane.envs import EnvLike, EnvSource, checked_observation, env_source
-from qcsane.errors import TrainingError
+from qcsane.errors import Aborted, TrainingError
 from qcsane.evaluation import epoch_test_episodes, heldout_test_episodes, run_episodes
 from qcsane.files import atomic_write_json
 from qcsane.model import Model
-from qcsane.rundir.layout import CONFIG, MODEL_BEST, MODEL_LAST, clear, has_files, snapshot_name
+from qcsane.rundir.layout import CONFIG, MODEL_BEST, MODEL_LAST, clear, has_files, latest, snapshot_name
 from qcsane.rundir.lock import LEASE_NAME, LOCK_NAME, RunLock
 from qcsane.runtime import oversubscription
 from qcsane.seeds import SeedStream, derive_seed
 from qcsane.signals import STOP_SIGNALS, StopFlag, in_main_thread
-from qcsane.train import checkpoint, diagnostics, rng
+from qcsane.train import checkpoint, diagnostics, provenance, rng
 from qcsane.train.logger import RunLogger
 from qcsane.train.state import TrainerState
 
@@ -118,16 +118,21 @@ class Trainer:
         self.state = TrainerState()
         self.state.obs = self._reset(0)
         self.saved_at = -1  # the step of the last checkpoint this trainer wrote or resumed from
+        self._owned: set[str] = set()  # the checkpoint folder it wrote or resumed from: the only one it may delete
         self._rng: dict[str, Any] | None = None  # the random streams when the last run() returned
         self._stop = False
+        self._saving = False  # a checkpoint is being written: a second signal waits for it
         self.stop_signal: int | None = None
         """The signal (SIGINT or SIGTERM) that stopped the last run(), None when none did."""
         self.logger = RunLogger(self.run_dir, progress=progress, tensorboard=tensorboard, guard=self._guard)
         if resume:
             assert self.run_dir is not None
-            self._restore(checkpoint.load(self.run_dir, self.config))
+            restored = checkpoint.load(self.run_dir, self.config)
+            checkpoint.remove_orphans(self.run_dir, self._guard)  # what a crashed writer left, under our lease
+            self._owned = {restored.folder}
+            self._restore(restored)
         elif self.run_dir is not None:
-            atomic_write_json(self.run_dir / CONFIG, self.run_info())
+            atomic_write_json(self.run_dir / CONFIG, self.run_info(), self._guard)
 
     # ------------------------------------------------------------------ main loop
     def run(self, total_steps: int | None = None, callback: Callable[[dict[str, Any]], Any] | None = None) -> None:
@@ -171,6 +176,8 @@ class Trainer:
                     action = self.env.action_space.sample()
                 else:
                     action = model.act_fast(model.normalizer.normalize(self.state.obs[None]), deterministic=False)[0]
+                    if not np.all(np.isfinite(action)):  # before the simulator: MuJoCo would only print a warning
+                        raise TrainingError(f"the policy returned a non-finite action at step {t + 1}: {action}")
                 next_obs, raw_reward, terminated, truncated, _ = self.env.step(action)
                 reward = float(raw_reward)
                 next_obs = checked_observation(next_obs, model.spec, f"at step {t + 1}")
@@ -189,7 +196,7 @@ class Trainer:
                     self.logger.scalar("train/episode_return", self.state.ep_ret, t + 1)
                     self._new_episode()
                 if t >= c.update_after and t % c.update_every == 0:
-                    compiling = self._announce_compile()
+                    compiling = self.logger.announce_compile(model)
                     for _ in range(c.update_every):
                         began = time.perf_counter()
                         stats = model.update(self.buffer.sample(c.batch_size, self.sample_rng))
@@ -231,7 +238,7 @@ class Trainer:
             return
         info = json.loads((self.run_dir / CONFIG).read_text())
         if info.get("total_steps") != total:
-            atomic_write_json(self.run_dir / CONFIG, {**info, "total_steps": total})
+            atomic_write_json(self.run_dir / CONFIG, {**info, "total_steps": total}, self._guard)
 
     def close(self) -> None:
         """Release the run directory (run() does this when it returns)."""
@@ -239,11 +246,15 @@ class Trainer:
             self.lock.release()
 
     def _request_stop(self, signum, frame) -> None:
-        # Finish the current step (and update round) first: the checkpoint is then consistent.
-        if self._stop:
-            raise KeyboardInterrupt
-        self._stop = True
-        self.stop_signal = signum
+        # Finish the current step (and update round) first: the checkpoint is then consistent. A second signal
+        # aborts at once, except while a checkpoint is being written (seconds at most): that one is let finish.
+        if not self._stop:
+            self._stop, self.stop_signal = True, signum
+            return
+        if self._saving:
+            return
+        last = latest(self.run_dir) if self.run_dir is not None else None
+        raise Aborted.during(self.state.t + 1, self.run_dir, None if last is None else last.step)
 
     def _reset(self, episode: int) -> np.ndarray:
         """Reset the training env for episode ``episode`` (its seed is a function of it alone)."""
@@ -315,28 +326,9 @@ class Trainer:
             ):
                 if wanted:
                     self._guard()
-                    model.save(self.run_dir / name)
+                    model.save(self.run_dir / name, self._guard)
             self._save_checkpoint()
         return row
-
-    def _announce_compile(self) -> bool:
-        """Before the first update of a compiled update in this process: say it compiles (minutes on a CPU
-        with an empty cache: a silent first epoch looks like a stall). True when it is that update."""
-        model = self.model
-        if model.update_compiled or model.runtime.backend != "compiled-update":
-            return False
-        from qcsane.caches import compile_cache_dir
-
-        model.update_compiled = True
-        cache = compile_cache_dir()
-        warm = cache.is_dir() and any(cache.iterdir())
-        how = (
-            "its compile cache is warm: usually under a minute"
-            if warm
-            else "first time on this machine: one to several minutes on a CPU; later runs reuse its cache"
-        )
-        self.logger.notice(f"compiling the update (torch.compile of the whole update; {how}) ...")
-        return True
 
     @property
     def t(self) -> int:
@@ -363,7 +355,16 @@ class Trainer:
         self._guard()
         self.state.rng = rng.capture(self.sample_rng, self.env.action_space)
         model, spec = self.model, self.model.spec
-        checkpoint.save(self.run_dir, self.state, model.model_state(), self.buffer, self.config, spec.act_dim)
+        checkpoint.save(
+            self.run_dir,
+            self.state,
+            model.model_state(),
+            self.buffer,
+            self.config,
+            spec.act_dim,
+            self._guard,
+            self._owned,
+        )
         self.saved_at = self.state.t
 
     def _restore(self, restored: checkpoint.Restored) -> None:
@@ -392,17 +393,6 @@ class Trainer:
         self.logger.resume(saved.rows, saved.t)
 
     def run_info(self) -> dict[str, Any]:
-        """What ``config.json`` records: the config, the environment's spaces, the runtime and provenance."""
-        from qcsane import __version__
-        from qcsane.files import git_commit
-
-        return {
-            "config": self.config.to_dict(),
-            "env": self.model.spec.to_dict(),
-            "runtime": self.model.runtime.to_dict(),
-            "qcsane_version": __version__,
-            "torch_version": torch.__version__,
-            "git_commit": git_commit(),
-            "observation_space": str(self.env.observation_space),
-            "action_space": str(self.env.action_space),
-        }
+        """What ``config.json`` records: the config, the environment's spaces, the runtime, the hardware and
+        provenance (:func:`qcsane.train.provenance.run_info`)."""
+        return provenance.run_info(self.model, self.env)
