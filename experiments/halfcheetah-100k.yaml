@@ -5,8 +5,14 @@
 # with TQC's critic: the repair of eq. 2-3 that takes Hopper out of its plateau). The 50,000-step
 # runs' checkpoints are gone, so these train from step 0 in their own directories: their first
 # 50,000 steps are compared with halfcheetah.yaml's committed runs (docs/results/halfcheetah.md).
-# Trials run seed-major. Each finished trial's final model goes into the zoo (`qcsane zoo add`).
-#   qcsane sweep experiments/halfcheetah-100k.yaml --workers 2 && qcsane report runs/halfcheetah-100k --baseline popsan
+# Trials run seed-major. Each finished trial's best model goes into the zoo (sweep collect --zoo zoo).
+# Primary comparisons, fixed here before the runs (Holm across the five; every other p exploratory):
+# the final held-out return at 100,000 steps of QC_SANE against PopSAN, qc-sane-tqc against QC_SANE,
+# against PopSAN and against SAC, and the share of the clean return kept under the strongest attack
+# (field protocol, eps 0.15) of QC_SANE against PopSAN.
+#   qcsane sweep experiments/halfcheetah-100k.yaml --workers 2
+#   qcsane report runs/halfcheetah-100k --baseline popsan --primary qc-sane:popsan --primary qc-sane-tqc:qc-sane \
+#     --primary qc-sane-tqc:popsan --primary qc-sane-tqc:sac --primary qc-sane:popsan:kept
 extends: halfcheetah.yaml
 out: ../runs/halfcheetah-100k
 base: {total_steps: 100000}

@@ -1,7 +1,8 @@
 """Update speed in portable mode against the default, side by side: `qcsane bench` (one update of the default
-configuration at HalfCheetah's sizes (obs 17, act 6: bench's default), fp32, one thread) in a fresh process per measurement, alternating a default
-process and one started with portable mode's pins (qcsane.portable), ROUNDS times; prints each process's median
-and the ratio of the medians of medians. The pins must be set before torch loads, hence one process each.
+configuration at HalfCheetah's sizes, obs 17 and act 6: bench's default; fp32, one thread) in a fresh process
+per measurement, alternating a default process and one started with portable mode's pins (qcsane.portable),
+ROUNDS times; prints every measurement and the ratio of the medians. One process each: the pins must be set
+before torch loads.
     python experiments/portable_bench.py [ROUNDS] [BACKEND ...]   (default 3 rounds, stacked)
 """
 

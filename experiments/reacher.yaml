@@ -3,7 +3,11 @@
 # Reacher-v4: the paper's 11 state dimensions (Reacher-v5 drops one). Table I's schedule:
 # 10,000 steps per epoch and test round, 10,000 random start steps, updates every 50 steps,
 # 10 test episodes; fp32, compiled-update; QC_SANE, PopSAN and SAC x seeds 0-3, seed-major.
-#   qcsane sweep experiments/reacher.yaml --workers 2 && qcsane report runs/reacher --baseline popsan
+# Primary comparisons, fixed here before the runs (Holm across the two): the final held-out return at
+# 50,000 steps of QC_SANE against PopSAN and against SAC; every other p exploratory.
+#   qcsane sweep experiments/reacher.yaml --workers 2 && qcsane sweep collect experiments/reacher.yaml \
+#     docs/results/reacher --zoo zoo
+#   qcsane report docs/results/reacher --baseline popsan --primary qc-sane:popsan --primary qc-sane:sac
 out: ../runs/reacher
 base:
   env: Reacher-v4
