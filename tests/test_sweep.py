@@ -523,3 +523,43 @@ def test_smoke_spec_through_ray(tmp_path, capsys) -> None:
         (tmp_path / "runs/hopper-smoke" / t / "robustness_summary.csv").exists()
         for t in ("Hopper-v5/qc-sane/seed0", "Hopper-v5/popsan/seed0", "Hopper-v5/sac/seed0")
     )
+
+
+@pytest.mark.slow
+def test_an_unfinished_trial_is_carried_through_the_repository_and_resumes_exactly(tmp_path, tiny_spec, capsys):
+    """A bare machine each session: the checkpoint goes into the repository, comes back, and resumes exactly."""
+    import shutil
+
+    tiny_spec(tmp_path, grid={"variant": ["qc-sane"], "seed": [0]})
+    first = tmp_path / "sweep.yaml"
+    data = yaml.safe_load(first.read_text())
+    spe = int(data["base"]["steps_per_epoch"])
+    data["base"]["total_steps"] = spe
+    first.write_text(yaml.safe_dump(data))
+    assert main(["sweep", str(first), "--workers", "1"]) == 0
+    data["base"]["total_steps"] = 2 * spe  # the same trial, not done at this budget: its checkpoint resumes it
+    longer = tmp_path / "longer.yaml"
+    longer.write_text(yaml.safe_dump(data))
+    spec = load_spec(longer)
+    trial = spec.trials()[0].dir
+    untouched = tmp_path / "untouched"
+    shutil.copytree(spec.out, untouched)
+    carry = tmp_path / "repo" / "carry"
+    capsys.readouterr()
+    assert main(["sweep", "collect", str(longer), str(tmp_path / "repo" / "kept"), "--carry", str(carry)]) == 3
+    assert f"carried  {trial} (checkpoint of step {spe})" in capsys.readouterr().out
+    kept = sorted(p.name for p in (carry / trial).iterdir())
+    assert kept == sorted(
+        ["checkpoint.json", "config.json", "metrics.csv", "model_best.pt", "trial.json", f"checkpoint_{spe:09d}"]
+    )
+    shutil.rmtree(spec.out)  # the next session's machine: nothing but the repository
+    assert main(["sweep", "restore", str(longer), str(carry)]) == 0
+    assert f"restored {trial} (checkpoint of step {spe})" in capsys.readouterr().out
+    assert main(["sweep", str(longer), "--workers", "1"]) == 0
+    data["out"] = str(untouched)  # the same continuation where the machine kept everything
+    (tmp_path / "kept.yaml").write_text(yaml.safe_dump(data))
+    assert main(["sweep", str(tmp_path / "kept.yaml"), "--workers", "1"]) == 0
+    assert _metrics(spec.out / trial / "metrics.csv") == _metrics(untouched / trial / "metrics.csv")
+    assert main(["sweep", "collect", str(longer), str(tmp_path / "repo" / "kept"), "--carry", str(carry)]) == 0
+    assert f"uncarried {trial} (done)" in capsys.readouterr().out and not (carry / trial).exists()
+    assert main(["sweep", "restore", str(longer), str(tmp_path / "nothing")]) == 2

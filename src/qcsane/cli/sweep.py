@@ -19,8 +19,8 @@ NOT_FINISHED = 3
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "sweep",
-        usage="qcsane sweep [status|collect] SPEC [DEST] [--backend local|ray] [--ray-address ADDR] [--workers K] "
-        "[--dry-run] [--smoke] [--json]",
+        usage="qcsane sweep [status|collect|restore] SPEC [DEST] [--backend local|ray] [--ray-address ADDR] "
+        "[--workers K] [--dry-run] [--smoke] [--json]",
         help="run a YAML sweep of trials (train + studies) here or on a Ray cluster; 'sweep status SPEC'; "
         "'sweep collect SPEC DEST'",
         description="Run every trial of SPEC that is not done: finished trials are skipped, interrupted ones "
@@ -33,7 +33,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "words",
         nargs="+",
-        metavar="[status|collect] SPEC [DEST]",
+        metavar="[status|collect|restore] SPEC [DEST]",
         help="the spec file, after 'status' for counts; after 'collect', then the folder to copy into",
     )
     p.add_argument("--backend", choices=["local", "ray"], default="local", help="where trials run (default local)")
@@ -52,6 +52,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--zoo", help="collect: also add each done trial's best model to this trained-agent folder (qcsane zoo)"
     )
+    p.add_argument(
+        "--carry",
+        help="collect: also copy each unfinished trial's checkpoint (what resumes it) into this folder, for a "
+        "machine that keeps nothing but the repository; 'qcsane sweep restore SPEC CARRY' puts them back",
+    )
     p.set_defaults(func=cmd_sweep)
 
 
@@ -62,10 +67,10 @@ def _words(args: argparse.Namespace) -> tuple[str, str, str | None]:
         if len(words) != 2:
             raise CLIError("usage: qcsane sweep status SPEC")
         return "status", words[1], None
-    if words[0] == "collect":
+    if words[0] in ("collect", "restore"):
         if len(words) != 3:
-            raise CLIError("usage: qcsane sweep collect SPEC DEST")
-        return "collect", words[1], words[2]
+            raise CLIError(f"usage: qcsane sweep {words[0]} SPEC {'DEST' if words[0] == 'collect' else 'CARRY'}")
+        return words[0], words[1], words[2]
     if len(words) != 1:
         raise CLIError(f"one spec file expected, got {' '.join(words)}")
     return "run", words[0], None
@@ -98,8 +103,19 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     status_only = mode == "status"
     if mode == "collect":
         return _collect(spec, dest or "", args)
-    if args.zoo:
-        raise CLIError("--zoo is for 'qcsane sweep collect SPEC DEST --zoo DIR'")
+    if args.zoo or args.carry:
+        raise CLIError("--zoo and --carry are for 'qcsane sweep collect SPEC DEST'")
+    if mode == "restore":
+        from qcsane.sweep.carry import restore
+
+        try:
+            back = restore(spec, dest or "")
+        except ValueError as exc:
+            raise CLIError(str(exc)) from exc
+        for trial, step in back:
+            print(f"restored {trial} (checkpoint of step {step})")
+        print(f"{len(back)} trials restored into {_shown(spec.out)}; 'qcsane sweep {path}' resumes them")
+        return 0
     if status_only or args.dry_run:
         if args.dry_run and not status_only:
             for t in spec.trials():
@@ -139,6 +155,17 @@ def _collect(spec: Spec, dest: str, args: argparse.Namespace) -> int:
         print(f"{status:8s} {trial}  (not done: left out)")
     for entry in got.zoo:
         print(f"{'in zoo' if entry.same else 'zoo':8s} {_shown(entry.path)} ({entry.model_bytes:,} bytes of model)")
+    if args.carry:
+        from qcsane.sweep.carry import carry
+
+        try:
+            moved = carry(spec, args.carry)
+        except ValueError as exc:
+            raise CLIError(str(exc)) from exc
+        for trial, step in moved.carried:
+            print(f"carried  {trial} (checkpoint of step {step}) to {args.carry}")
+        for trial in moved.removed:
+            print(f"uncarried {trial} (done)")
     print(
         f"{len(got.new)} new, {len(got.updated)} updated, {len(got.same)} unchanged files in {dest}; "
         f"{len(got.not_done)} trials not done"
