@@ -340,3 +340,14 @@ def test_primary_comparisons_are_holm_corrected_and_the_rest_marked_exploratory(
     assert "a primary comparison is A:B" in capsys.readouterr().err
     assert main(["report", str(sweep), "--primary", "qc-sane:popsan"]) == 2
     assert "'popsan' is not a variant" in capsys.readouterr().err
+
+
+def test_the_report_names_the_cpu_kinds_a_comparison_mixes(sweep) -> None:
+    for seed, flags in ((0, ["avx2"]), (1, ["avx2", "avx512f"])):
+        config = sweep / "Hopper-v5" / "sac" / f"seed{seed}" / "config.json"
+        info = json.loads(config.read_text())
+        info["hardware"] = {"cpu": "AMD EPYC", "flags": flags}
+        config.write_text(json.dumps(info))
+    text = build_report(sweep).read_text()
+    assert "| abc1234; 2 CPU kinds: AMD EPYC (avx2) / AMD EPYC (avx2, avx512f) |" in text
+    assert "| abc1234 |" in text  # qc-sane's runs recorded no hardware: nothing claimed of them

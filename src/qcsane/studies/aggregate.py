@@ -79,6 +79,8 @@ class Run:
     rows: tuple[dict[str, Any], ...]
     commits: tuple[str, ...] = ()
     """The source commits the run trained on (where it began, and its last checkpoint's, if kept)."""
+    cpu_kind: str = "unrecorded"
+    """The CPU and vector units that trained it (config.json's ``hardware``; 'unrecorded' before runs kept it)."""
 
 
 def find_runs(root: str | Path) -> list[Run]:
@@ -101,7 +103,7 @@ def find_runs(root: str | Path) -> list[Run]:
             group = re.sub(r"-seed\d+$", "", folder.name)
         typed = tuple({k: parse_number(v) for k, v in r.items()} for r in rows)
         seed = int(info["config"]["seed"])
-        runs.append(Run(folder, info["env"]["env_id"], group, seed, typed, _commits(folder, info)))
+        runs.append(Run(folder, info["env"]["env_id"], group, seed, typed, _commits(folder, info), cpu_kind(info)))
     if not runs:
         raise StudyError(f"no runs (config.json with metrics.csv) under {root}")
     return runs
@@ -115,6 +117,14 @@ def _commits(folder: Path, info: dict[str, Any]) -> tuple[str, ...]:
     except (OSError, ValueError, AttributeError):
         pass  # the small files of a finished study keep no checkpoint
     return tuple(dict.fromkeys(c for c in found if isinstance(c, str) and c))
+
+
+def cpu_kind(info: dict[str, Any]) -> str:
+    """'CPU model (vector units)' of a run's config.json, the kind that decides its kernels' rounding."""
+    hw = info.get("hardware")
+    if not isinstance(hw, dict):
+        return "unrecorded"
+    return f"{hw.get('cpu')} ({', '.join(hw.get('flags', [])) or 'no AVX2'})"
 
 
 def parse_number(value: str) -> Any:

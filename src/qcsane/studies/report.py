@@ -135,6 +135,13 @@ def returns_table(
             row.append(_steps_to(members, metric, target))
             out["steps_to_target"] = [first_step_reaching(m, metric, target) for m in members]
         commits, out["commits"] = _commits(members)
+        kinds = sorted({m.cpu_kind for m in members})
+        out["cpu_kinds"] = kinds
+        commits += (
+            ""
+            if kinds == ["unrecorded"]
+            else f"; {len(kinds)} CPU kind{'s' if len(kinds) > 1 else ''}: " + " / ".join(kinds)
+        )
         out["reproduced"] = reproduction([m.path for m in members])
         row += [_evaluated(members), f"{minutes:.1f}", commits, out["reproduced"]]
         rows.append(row)
@@ -147,7 +154,7 @@ def returns_table(
         header.append(f"P(final > {baseline}) [95% CI], permutation p (exploratory)")
     if target is not None:
         header.append(f"first step >= {target:g} (per seed)")
-    header += ["evaluate: best model (mean ± sample std over seeds)", "minutes/run", "commits (runs)"]
+    header += ["evaluate: best model (mean ± sample std over seeds)", "minutes/run", "commits (runs); CPU kinds"]
     header.append("reproduced by the code (qcsane reproduce)")
     return markdown_table(header, rows), csv_rows
 
@@ -319,9 +326,11 @@ def build_report(
         )
         + ". Evaluate: the best model's deterministic episodes after training. Commits: the source "
         "commits the runs trained on (from each run's config.json and last checkpoint); runs of "
-        "different commits are comparable only where those commits train alike; reproduced: the runs whose first "
-        "epochs `qcsane reproduce RUN` retrained and compared, at the commit named (bit for bit, or the largest "
-        "relative difference of a metric).\n",
+        "different commits are comparable only where those commits train alike; CPU kinds: the CPUs, with their vector "
+        "units, the runs trained on (config.json's hardware), which a comparison that mixes kinds names: their "
+        "kernels round differently, so its runs are not bit for bit what one kind trains; reproduced: the runs "
+        "whose first epochs `qcsane reproduce RUN` retrained and compared, at the commit named (bit for bit, or the "
+        "largest relative difference of a metric).\n",
         table,
         *(["\n## Primary comparisons\n", first] if first else []),
         *([f"\n## Pairs, seed by seed ({metric})\n", paired] if paired else []),
