@@ -111,7 +111,8 @@ def add(
     run directory's parent folder (a sweep's ``<env>/<variant>/seed<N>`` layout).
 
     An entry that holds the same model is left as it is; one that holds another is refused unless
-    ``replace``, and then swapped for the new one in one rename (a crash leaves one of the two).
+    ``replace``: the new entry is written whole beside it, then the old one is renamed aside and the new one
+    into its place (a crash between the two renames leaves both, whole, beside the place: nothing is lost).
     """
     run_dir, zoo = Path(run_dir), Path(zoo)
     if which not in WHICH:
