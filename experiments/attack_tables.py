@@ -63,7 +63,8 @@ def cell_table(root: Path, seed: int, matched: bool, variants: list[str]) -> Non
         sys.exit(f"no attack.json of seed {seed} under {root}")
     cells = {v: cells_of(g) for v, g in grids.items()}
     methods = sorted({m for c in cells.values() for m in c}, key=rank)
-    print("| attack (evaluations per action) | " + " | ".join(f"{v}: mean ± std | kept" for v in grids) + " |")
+    heads = " | ".join(f"{v}: mean ± episode std (ddof 0) | kept" for v in grids)
+    print(f"| attack (evaluations per action) | {heads} |")
     print("|---" * (1 + 2 * len(grids)) + "|")
     if matched:
         snap = [
