@@ -44,6 +44,7 @@ def test_every_preset_trains_and_writes_a_run_directory(tmp_path, tiny_agent, pr
         "precision": "fp32",
         "threads": None,
         "acting": "numpy",
+        "portable": False,
     }
     # the selected agent is the arg-max of the logged test returns
     returns = [float(rows[-1][f"eval_return_agent{i}"]) for i in range(n)]
