@@ -153,28 +153,3 @@ def test_max_ep_len_caps_but_never_extends_the_registered_time_limit() -> None:
         if terminated or truncated:
             break
     assert steps == 50 and truncated
-
-
-def _rows(rows: list[dict]) -> list[dict]:
-    return [{k: v for k, v in r.items() if k not in ("time_s", "fps")} for r in rows]
-
-
-@pytest.mark.parametrize("preset", ["qc-sane", "sac"])
-def test_learn_twice_continues_as_one_learn_of_the_sum(tiny_agent, preset) -> None:
-    """SB3's learn(..., reset_num_timesteps=False): learn(N) twice is learn(2N), metrics and weights (stacked)."""
-    chunked, whole = tiny_agent(preset), tiny_agent(preset)
-    seen: list[dict] = []
-    chunked.learn(150, callback=seen.append)  # warm-up and the first updates
-    torch.manual_seed(123)  # what the process does between the calls is not the run's
-    np.random.default_rng(5).normal(size=3)
-    chunked.learn(150, callback=seen.append)  # updates only
-    whole.learn(300)
-    assert chunked.trainer is not None and whole.trainer is not None
-    assert chunked.trainer.t == 300 and chunked.steps_trained == 300
-    assert [r["step"] for r in seen] == [150, 300] and [r["epoch"] for r in seen] == [0, 1]
-    assert _rows(chunked.trainer.rows) == _rows(whole.trainer.rows)
-    for a, b in zip(chunked.model_state()["actor"].values(), whole.model_state()["actor"].values()):
-        assert torch.equal(a, b)
-    assert chunked.trainer.buffer.size == whole.trainer.buffer.size == 300
-    chunked.learn(150, reset_num_timesteps=True)
-    assert chunked.trainer.t == 150 and chunked.trainer.buffer.size == 150

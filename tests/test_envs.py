@@ -52,20 +52,20 @@ def test_unregistered_wrapped_env_trains_with_its_wrapper(tiny_agent, cpu, tmp_p
     env = CountSteps(gym.wrappers.TimeLimit(PointMass(), 40))
     agent = tiny_agent("popsan", env=env)
     assert agent.env_id == "PointMass" and agent.spec.obs_dim == 3
-    agent.learn(total_steps=300, run_dir=tmp_path / "run", tensorboard=False)
+    agent.learn(total_timesteps=300, run_dir=tmp_path / "run", tensorboard=False)
     assert env.steps == 300  # the user's wrapper saw every training step; test episodes ran on copies
     agent.save(tmp_path / "m.pt")
     loaded = QCSANE.load(tmp_path / "m.pt", env=PointMass, runtime=cpu)  # a factory: the class itself
     obs = np.zeros((4, 3))
     np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], agent.predict(obs, deterministic=True)[0])
-    loaded.learn(total_steps=150, tensorboard=False)  # and it can go on learning there
+    loaded.learn(total_timesteps=150, tensorboard=False)  # and it can go on learning there
 
 
 def test_nan_from_a_user_wrapper_stops_training_naming_the_step(tiny_agent) -> None:
     env = CountSteps(gym.wrappers.TimeLimit(PointMass(), 40), nan_at=123)
     agent = tiny_agent("popsan", env=env)
     with pytest.raises(TrainingError, match="non-finite observation or reward at step 122"):
-        agent.learn(total_steps=300, tensorboard=False)
+        agent.learn(total_timesteps=300, tensorboard=False)
 
 
 def test_factory_and_eval_env(tiny_agent) -> None:

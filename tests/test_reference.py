@@ -137,7 +137,7 @@ def both_loops(cpu, tmp_path, total: int, change=None) -> tuple[list[dict], list
     ref_rows = train("InvertedPendulum-v5", cfg, total_steps=total, dtype=torch.float64, ref=ref)
     torch.set_rng_state(state)
     rows: list[dict] = []
-    model.learn(total_steps=total, callback=rows.append, run_dir=tmp_path / "run", tensorboard=False)
+    model.learn(total_timesteps=total, callback=rows.append, run_dir=tmp_path / "run", tensorboard=False)
     return ref_rows, rows
 
 

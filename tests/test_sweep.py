@@ -411,18 +411,36 @@ def test_a_finished_trial_with_other_settings_in_the_spec_is_refused_not_reporte
 
 
 @pytest.mark.slow
-def test_a_budget_that_would_cross_a_cut_evaluation_is_refused(tmp_path, tiny_spec) -> None:
-    """250 steps in epochs of 100 end with an evaluation at 250; 290 could only continue inexactly."""
+def test_a_budget_ending_inside_an_epoch_is_continued_exactly_by_a_longer_one(tmp_path, tiny_spec) -> None:
+    """250 steps in epochs of 100 stop at 250 without a test there; a budget of 290 then continues exactly: the
+    trial is the one a budget of 290 trains at once. A run that tested at 250 (an older qcsane) is refused."""
+    import torch
+
+    from qcsane.model_file import read_model
+
     tiny_spec(tmp_path, base={"total_steps": 250}, grid={"variant": ["sac"], "seed": [0]})
     path = tmp_path / "sweep.yaml"
     assert main(["sweep", str(path), "--workers", "1"]) == 0
     data = yaml.safe_load(path.read_text())
+    straight = {**data, "out": str(tmp_path / "straight"), "base": {**data["base"], "total_steps": 290}}
+    (tmp_path / "straight.yaml").write_text(yaml.safe_dump(straight))
+    assert main(["sweep", str(tmp_path / "straight.yaml"), "--workers", "1"]) == 0
+    spec = load_spec(path)
+    run = spec.out / spec.trials()[0].dir
+    assert [r["step"] for r in read_csv(run / "metrics.csv")] == ["100", "200"]
     data["base"]["total_steps"] = 290
     path.write_text(yaml.safe_dump(data))
-    assert main(["sweep", str(path), "--workers", "1"]) == 3
-    spec = load_spec(path)
-    status, detail = trial_mod.trial_status(spec, spec.trials()[0])
-    assert status == "failed" and "finished a budget of 250 steps inside an epoch of 100 steps" in str(detail)
+    assert main(["sweep", str(path), "--workers", "1"]) == 0
+    other = load_spec(tmp_path / "straight.yaml")
+    twice, once = run / "model_last.pt", other.out / other.trials()[0].dir / "model_last.pt"
+    for a, b in zip(read_model(twice)[2]["actor"].values(), read_model(once)[2]["actor"].values()):
+        assert torch.equal(a, b)
+    with open(run / "metrics.csv", "a") as fh:  # what an older qcsane wrote: a test where its budget ended
+        fh.write(open(run / "metrics.csv").read().splitlines()[-1].replace("200,", "290,", 1) + "\n")
+    data["base"]["total_steps"] = 390
+    path.write_text(yaml.safe_dump(data))
+    status, detail = trial_mod.trial_status(load_spec(path), load_spec(path).trials()[0])
+    assert status == "failed" and "finished a budget of 290 steps inside an epoch of 100 steps" in str(detail)
 
 
 @pytest.mark.slow

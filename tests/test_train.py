@@ -208,14 +208,14 @@ def test_the_progress_says_when_the_update_compiles_and_leaves_it_out_of_the_tim
     """A first epoch that compiles for minutes must not read as a stall or as a five-hour run (issue: first hour)."""
     agent = tiny_agent("sac", epochs=2)
     agent.runtime = agent.runtime.replace(backend="compiled-update")  # announced as compiling; runs eagerly here
-    agent.learn(progress=True)
+    agent.learn(progress_bar=True)
     out = capsys.readouterr().out
     assert out.count("compiling the update (torch.compile of the whole update;") == 1
     assert "compiled the update in" in out and "left out of the time-left estimate" in out
     assert "random warm-up: the time left is known after it" in out and "(100%)" in out
     last = [line for line in out.splitlines() if line.startswith("train: step 300/300")]
     assert last and last[0].endswith(", done")  # no "time left known after it" at 100%
-    agent.learn(150, progress=True)  # the same process: compiled already, nothing to announce
+    agent.learn(150, progress_bar=True)  # the same process: compiled already, nothing to announce
     assert "compiling the update" not in capsys.readouterr().out
 
 

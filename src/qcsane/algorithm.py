@@ -8,16 +8,18 @@ meaning), its :class:`~qcsane.runtime.Runtime` applied by :func:`~qcsane.acceler
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from qcsane.accelerate import accelerate
+from qcsane.callbacks import sb3_callback
 from qcsane.config import Config
 from qcsane.envs import EnvLike, EnvSource, SpaceSpec, env_source
+from qcsane.errors import TrainingError
 from qcsane.model import Model
 from qcsane.model_file import read_model
 from qcsane.runtime import Runtime
+from qcsane.signals import StopFlag
 from qcsane.train import Trainer
 
 
@@ -31,7 +33,7 @@ class QCSANE(Model):
     ``backend`` shortcuts) says where and how the math runs; it is not part of the model.
 
     >>> agent = QCSANE("InvertedPendulum-v5", Config.preset("qc-sane", seed=0))  # doctest: +SKIP
-    >>> agent.learn(total_steps=20_000)                                        # doctest: +SKIP
+    >>> agent.learn(total_timesteps=20_000)                                      # doctest: +SKIP
     >>> action, _ = agent.predict(obs, deterministic=True)                      # doctest: +SKIP
     """
 
@@ -73,44 +75,112 @@ class QCSANE(Model):
 
     def learn(
         self,
-        total_steps: int | None = None,
-        callback: Callable[[dict[str, Any]], Any] | None = None,
-        run_dir: str | Path | None = None,
-        progress: bool = False,
-        reset_num_timesteps: bool = False,
+        total_timesteps: int | None = None,
+        callback: Any = None,
         *,
-        until: int | None = None,
-        **kwargs: Any,
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+        run_dir: str | Path | None = None,
+        tensorboard: bool = True,
+        snapshots: bool = False,
+        stop: StopFlag | None = None,
+        resume: bool = False,
+        overwrite: bool = False,
+        seed_globals: bool = False,
     ) -> QCSANE:
-        """Run Algorithm 1 (:mod:`qcsane.train`) for ``total_steps`` more steps (default: the config's budget).
+        """Run Algorithm 1 (:mod:`qcsane.train`) for ``total_timesteps`` environment steps (default: the config's
+        budget, ``Config.total_steps``), as Stable-Baselines3's ``OffPolicyAlgorithm.learn``.
 
-        As Stable-Baselines3's ``learn``: a second call continues the first (step counter, replay
-        buffer, normaliser, optimisers, random streams, best return, epoch numbering, callback steps),
-        so ``learn(N)`` twice is ``learn(2N)``; ``reset_num_timesteps=True`` starts a fresh run
-        (new buffer, step 0) from the current weights. ``until`` trains to that step instead of
-        ``total_steps`` more (what ``qcsane train --total-steps`` does). ``callback(row)`` gets
-        every epoch's metrics row; returning False stops training. ``kwargs`` go to a new
-        :class:`~qcsane.train.Trainer` (resume, overwrite, tensorboard, snapshots, stop), which
-        also starts anew, as does another ``run_dir``.
+        ``reset_num_timesteps`` means what it means in SB3, with its default (True): a call that resets starts
+        a new run at step 0 (episode 0, new metrics rows, random exploration for ``start_steps`` again) from
+        the current weights, with the replay buffer kept; ``reset_num_timesteps=False`` continues the previous
+        call exactly (step counter, buffer, normaliser, optimisers, random streams, the running episode, the
+        epoch's progress, best return), for any N: ``learn(150)``, ``learn(250)``, ``learn(600)`` (each but the
+        first with ``reset_num_timesteps=False``) is ``learn(1000)``. Test rounds come at epoch ends only.
+
+        ``callback``: ``callback(row)`` gets every epoch's metrics row, or an SB3 ``BaseCallback`` (or a list
+        of them) gets SB3's per-step calls (``_on_step`` with ``self.locals``; ``self.model`` is this agent,
+        with ``num_timesteps`` and ``get_env()``); either returning False stops training. ``tensorboard``,
+        ``snapshots``, ``stop`` and ``progress_bar`` may change between calls; ``run_dir``, ``resume``,
+        ``overwrite`` and ``seed_globals`` (:class:`~qcsane.train.Trainer`) start a run and are refused on a
+        call that continues one.
         """
-        trainer = self._trainer_for(run_dir, progress, reset_num_timesteps, kwargs)
-        if until is None:
-            until = trainer.t + (int(total_steps) if total_steps is not None else self.config.total_steps)
-        trainer.run(until, callback)
+        kept: Trainer | None = getattr(self, "_trainer", None)
+        if kept is not None and not reset_num_timesteps:
+            trainer = self._continuing(kept, run_dir, resume, overwrite, seed_globals)
+            trainer.logger.progress_enabled = progress_bar
+            trainer.logger.tensorboard, trainer.snapshots, trainer.stop_event = tensorboard, snapshots, stop
+        else:
+            if kept is not None and run_dir is not None and kept.run_dir == Path(run_dir) and not overwrite:
+                raise TrainingError(
+                    f"learn(reset_num_timesteps=True) starts a new run, and {run_dir} holds the previous one: "
+                    "continue it with reset_num_timesteps=False, or give the new run another run_dir"
+                )
+            env = self.env_source if self.env_source is not None else self.env_id
+            trainer = Trainer(
+                self,
+                env,
+                run_dir=run_dir,
+                progress=progress_bar,
+                resume=resume,
+                overwrite=overwrite,
+                tensorboard=tensorboard,
+                snapshots=snapshots,
+                stop=stop,
+                seed_globals=seed_globals,
+                buffer=kept.buffer if kept is not None else None,  # SB3 keeps the buffer on a reset
+            )
+            if kept is not None:
+                trainer.continue_streams(kept)
+            self._trainer = trainer
+        steps = int(total_timesteps) if total_timesteps is not None else self.config.total_steps
+        if steps < 1:
+            raise TrainingError(f"total_timesteps must be at least 1, got {steps}")
+        with sb3_callback(callback, self, trainer.t + steps) as (rows, on_step):
+            trainer.run(trainer.t + steps, rows, on_step)
         return self
+
+    def run(self, total_steps: int | None = None, run_dir: str | Path | None = None, **options: Any) -> Trainer:
+        """Train a run until it has taken ``total_steps`` steps (default ``Config.total_steps``), and return its
+        trainer: the quantity ``qcsane train --total-steps`` and config.json's ``total_steps`` name, counted from
+        the run's step 0, so a run resumed from its checkpoint (``resume=True``) trains the steps it lacks.
+
+        What the command line and sweeps call; ``options`` go to :class:`~qcsane.train.Trainer` (resume,
+        overwrite, keep, tensorboard, snapshots, stop, progress, seed_globals). A later :meth:`learn` with
+        ``reset_num_timesteps=False`` continues this run.
+        """
+        env = self.env_source if self.env_source is not None else self.env_id
+        self._trainer = trainer = Trainer(self, env, run_dir=run_dir, **options)
+        trainer.run(total_steps)
+        return trainer
+
+    @staticmethod
+    def _continuing(kept: Trainer, run_dir: str | Path | None, resume: bool, overwrite: bool, seeds: bool) -> Trainer:
+        """The previous learn()'s trainer, or why a setting given to this call cannot continue it."""
+        refused = [name for name, given in (("resume", resume), ("overwrite", overwrite)) if given]
+        if seeds != kept.seed_globals:
+            refused.append("seed_globals")
+        if run_dir is not None and (kept.run_dir is None or Path(run_dir) != kept.run_dir):
+            refused.append("run_dir")
+        if refused:
+            raise TrainingError(
+                f"learn(reset_num_timesteps=False) continues the previous run ({kept.run_dir or 'in memory'}, "
+                f"step {kept.t}); {', '.join(refused)} would start another: pass reset_num_timesteps=True for that"
+            )
+        return kept
 
     @property
     def trainer(self) -> Trainer | None:
         """The trainer of the last :meth:`learn` (its step, rows, best return, stop signal); None before one."""
         return getattr(self, "_trainer", None)
 
-    def _trainer_for(self, run_dir: str | Path | None, progress: bool, reset: bool, kwargs: dict[str, Any]) -> Trainer:
-        """The trainer of the previous learn() when this one continues it, else a new one."""
-        kept: Trainer | None = getattr(self, "_trainer", None)
-        same_dir = run_dir is None or (kept is not None and kept.run_dir == Path(run_dir))
-        if kept is not None and not reset and not kwargs and same_dir:
-            kept.logger.progress_enabled = progress
-            return kept
-        env = self.env_source if self.env_source is not None else self.env_id
-        self._trainer = Trainer(self, env, run_dir=run_dir, progress=progress, **kwargs)
-        return self._trainer
+    @property
+    def num_timesteps(self) -> int:
+        """Environment steps of the current run (SB3's counter: a ``reset_num_timesteps=True`` call restarts it)."""
+        trainer = self.trainer
+        return trainer.t if trainer is not None else 0
+
+    def get_env(self) -> Any:
+        """The environment the current run trains on (SB3's ``get_env``; a Gymnasium env, not a VecEnv), or None."""
+        trainer = self.trainer
+        return trainer.env if trainer is not None else None

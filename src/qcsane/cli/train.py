@@ -109,10 +109,15 @@ def cmd_train(args: argparse.Namespace) -> int:
         env_id, out = args.env, Path(args.out or DEFAULT_OUT)
     agent = QCSANE(env_id, config, runtime)
     total = args.total_steps if args.total_steps is not None else config.total_steps
-    options = dict(resume=bool(args.resume), overwrite=args.overwrite, tensorboard=not args.no_tensorboard)
-    agent.learn(until=total, run_dir=out, progress=not args.no_progress, snapshots=args.snapshots, **options)
-    trainer = agent.trainer
-    assert trainer is not None
+    trainer = agent.run(  # --total-steps: the run's length from its step 0, whatever a resume restored
+        total,
+        out,
+        progress=not args.no_progress,
+        resume=bool(args.resume),
+        overwrite=args.overwrite,
+        tensorboard=not args.no_tensorboard,
+        snapshots=args.snapshots,
+    )
     if trainer.t < total:  # stopped by Ctrl-C or SIGTERM: its checkpoint is saved; the shell's status for it
         print(
             f"qcsane train: interrupted at step {trainer.t} of {total}; continue with --resume {out}", file=sys.stderr

@@ -110,14 +110,13 @@ def reproduce(
     # Compile afresh, as the run's own process did: a previous check's compiled frames count against torch's
     # recompile limit, and past it torch runs them eagerly, which rounds differently.
     torch._dynamo.reset()
-    until = epochs * config.steps_per_epoch
-    how = {} if keep is None else _continue(Path(keep), run, info, config, until)
+    total_steps = epochs * config.steps_per_epoch
+    how = {} if keep is None else _continue(Path(keep), run, info, config, total_steps)
     with tempfile.TemporaryDirectory(prefix="qcsane-reproduce-") as tmp:
         agent = QCSANE(info["env"]["env_id"], config, runtime)
         where = Path(keep) if keep is not None else Path(tmp) / "run"
-        agent.learn(until=until, run_dir=where, tensorboard=False, snapshots=snapshots, **how)
-        assert agent.trainer is not None
-        now = list(agent.trainer.rows)
+        trainer = agent.run(total_steps, where, tensorboard=False, snapshots=snapshots, **how)
+        now = list(trainer.rows)
     here = hardware.identity(compiled=runtime.backend != "stacked")
     compared = compare_rows(recorded, now)
     result = {
@@ -159,7 +158,7 @@ def seed_spread(run: Path, first: dict[str, Any] | None) -> dict[str, Any] | Non
     return {"seeds": len(values), "std": std, "difference_in_std": gap / std if std > 0 else math.inf}
 
 
-def _continue(keep: Path, run: Path, info: dict[str, Any], config: Config, until: int) -> dict[str, Any]:
+def _continue(keep: Path, run: Path, info: dict[str, Any], config: Config, total_steps: int) -> dict[str, Any]:
     """How to train into ``keep``: anew when it is empty or absent; from its checkpoint when it holds an earlier
     ``--keep`` retrain of this run (same environment and config; an interrupted one, or fewer epochs); anew over it
     when that retrain stopped before its first checkpoint. Any other folder is refused: nothing of it is touched."""
@@ -178,8 +177,10 @@ def _continue(keep: Path, run: Path, info: dict[str, Any], config: Config, until
     pointer = rundir.latest(keep)
     if pointer is None:
         return {"overwrite": True}  # a retrain of this run that never reached its first epoch's end
-    if pointer.step > until:
-        raise StudyError(f"{refuse}: its retrain of this run has {pointer.step} steps, more than the {until} asked")
+    if pointer.step > total_steps:
+        raise StudyError(
+            f"{refuse}: its retrain of this run has {pointer.step} steps, more than the {total_steps} asked"
+        )
     return {"resume": True}
 
 

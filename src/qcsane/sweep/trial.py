@@ -30,9 +30,9 @@ from typing import TYPE_CHECKING, Any
 from qcsane import rundir
 from qcsane.config import Config
 from qcsane.errors import QcsaneError, TrainingError
-from qcsane.files import atomic_write_json
+from qcsane.files import atomic_write_json, read_csv
 from qcsane.rundir import RunDirLocked, RunLock, describe, lock_state
-from qcsane.rundir.layout import CONFIG
+from qcsane.rundir.layout import CONFIG, METRICS
 from qcsane.signals import StopFlag
 from qcsane.sweep.spec import Spec, Trial
 
@@ -92,13 +92,22 @@ def identity_problem(run_dir: Path, trial: Trial) -> str | None:
     spe = int(wanted["steps_per_epoch"])
     if step > trial.total_steps:
         return f"trained {step} steps, more than the spec's budget of {trial.total_steps}"
-    trained = read_state(run_dir).get("trained")  # a finished budget; an interruption leaves none
-    if trained is not None and int(trained) % spe and int(trained) != trial.total_steps:
-        return (  # its last evaluation came inside an epoch: a longer run would not have made it
-            f"finished a budget of {trained} steps inside an epoch of {spe} steps (a cut final evaluation), "
-            f"which a budget of {trial.total_steps} steps cannot continue exactly"
+    tested = _last_test(run_dir)  # test rounds come at epoch ends; an older qcsane also tested at a budget's end
+    if tested is not None and tested % spe and tested != trial.total_steps:
+        return (  # a longer run would not have tested there
+            f"finished a budget of {tested} steps inside an epoch of {spe} steps with a test there (as an older "
+            f"qcsane did), which a budget of {trial.total_steps} steps cannot continue exactly"
         )
     return None
+
+
+def _last_test(run_dir: Path) -> int | None:
+    """The step of the run's last test round (metrics.csv's last row), None before its first."""
+    metrics = run_dir / METRICS
+    if not metrics.exists():
+        return None
+    rows = read_csv(metrics)
+    return int(float(rows[-1]["step"])) if rows else None
 
 
 def _unreadable(run_dir: Path, exc: BaseException) -> str:
@@ -259,17 +268,17 @@ def _train(spec: Spec, trial: Trial, run_dir: Path, show_progress: bool, stop: S
             atomic_write_json(run_dir / CONFIG, {**info, "config": trial.config})
     model = QCSANE(trial.env, Config.from_dict(trial.config), spec.runtime)
     # no checkpoint yet means no epoch finished: nothing to keep, start afresh
-    model.learn(
-        run_dir=run_dir,
+    trainer = model.run(
+        trial.total_steps,
+        run_dir,
         progress=show_progress,
-        until=trial.total_steps,
         resume=resume,
         overwrite=not resume,
         keep=(STATE,),
         snapshots=spec.snapshots,
         stop=stop,
     )
-    reached = model.trainer.t if model.trainer is not None else 0
+    reached = trainer.t
     if reached < trial.total_steps:
         raise TrialInterrupted(f"interrupted at step {reached}; its checkpoint is saved and a rerun resumes it")
 

@@ -7,6 +7,10 @@ termination on the episode's max_ep_len-th step), and from t >= update_after eve
 steps run update_every updates. After every steps_per_epoch steps: test every agent
 (batched deterministic episodes), follow the winner (select), log, save.
 
+The budget is a step count, whatever it is: a run told to stop at step N stops there, inside an
+epoch or at its end. Test rounds come at the end of every epoch and nowhere else, so a run stopped
+at step 150 of a 1,000-step epoch and continued to 1,000 is the run that went to 1,000 at once.
+
 Reproducibility: every training episode is reset with a seed derived from (seed, episode
 index) (:class:`~qcsane.seeds.SeedStream`), so a checkpoint can rebuild the environment
 mid-episode exactly by resetting it with that seed and replaying the episode's actions
@@ -16,7 +20,6 @@ mid-episode exactly by resetting it with that seed and replaying the episode's a
 from __future__ import annotations
 
 import json
-import random
 import signal
 import time
 from collections.abc import Callable
@@ -27,9 +30,9 @@ import numpy as np
 import torch
 
 from qcsane.buffer import ReplayBuffer
+from qcsane.callbacks import step_locals
 from qcsane.envs import EnvLike, EnvSource, checked_observation, env_source
 from qcsane.errors import Aborted, TrainingError
-from qcsane.evaluation import epoch_test_episodes, heldout_test_episodes, run_episodes
 from qcsane.files import atomic_write_json
 from qcsane.model import Model
 from qcsane.rundir.layout import CONFIG, MODEL_BEST, MODEL_LAST, clear, has_files, latest, snapshot_name
@@ -37,7 +40,7 @@ from qcsane.rundir.lock import LEASE_NAME, LOCK_NAME, RunLock
 from qcsane.runtime import oversubscription
 from qcsane.seeds import SeedStream, derive_seed
 from qcsane.signals import STOP_SIGNALS, StopFlag, in_main_thread
-from qcsane.train import checkpoint, diagnostics, provenance, rng
+from qcsane.train import checkpoint, epoch, provenance, rng
 from qcsane.train.logger import RunLogger
 from qcsane.train.state import TrainerState
 
@@ -56,6 +59,9 @@ class Trainer:
     of several runs at matched quality later); by default only the best and the last are kept.
     ``stop``: an event another thread sets to stop the run as Ctrl-C does (at the end of the
     current step and update round, with a checkpoint), e.g. Ray Tune stopping a trial.
+    ``seed_globals`` also seeds (and checkpoints) Python's ``random`` and NumPy's global stream, for an
+    environment that draws from them; the run's own streams are generators and torch's either way.
+    ``buffer``: a replay buffer to go on filling (``learn(reset_num_timesteps=True)`` keeps it, as SB3 does).
     """
 
     def __init__(
@@ -70,9 +76,11 @@ class Trainer:
         keep: tuple[str, ...] = (),
         snapshots: bool = False,
         stop: StopFlag | None = None,
+        seed_globals: bool = False,
+        buffer: ReplayBuffer | None = None,
     ) -> None:
         self.model, self.config = model, model.config
-        self.snapshots = snapshots
+        self.snapshots, self.seed_globals = snapshots, seed_globals
         self.stop_event = stop
         self.run_dir = Path(run_dir) if run_dir is not None else None
         # held from here until run() ends (or close()): no second writer, not even --overwrite
@@ -90,20 +98,28 @@ class Trainer:
             if overwrite and not resume:
                 clear(self.lock.run_dir, keep)
         try:
-            self._setup(env, progress, resume, tensorboard)
+            self._setup(env, progress, resume, tensorboard, buffer)
         except BaseException:
             self.close()
             raise
 
-    def _setup(self, env: EnvLike | EnvSource | None, progress: bool, resume: bool, tensorboard: bool) -> None:
+    def _setup(
+        self,
+        env: EnvLike | EnvSource | None,
+        progress: bool,
+        resume: bool,
+        tensorboard: bool,
+        buffer: ReplayBuffer | None,
+    ) -> None:
         c, model = self.config, self.model
         self.source = env_source(env if env is not None else model.env_id)
         self.env = self.source.train_env(c.max_ep_len)
         self.test_envs = [self.source.test_env(c.max_ep_len) for _ in range(c.n_agents * c.num_test_episodes)]
         # the model's normaliser: the selected agent acts with the statistics it learns from
-        self.buffer = ReplayBuffer(model.spec.obs_dim, model.spec.act_dim, c.replay_size, model.normalizer)
-        # The process's state belongs to the run: threads, and every generator seeded from the config
-        # (torch's continues the stream the model's initialisation drew from; a resume restores all).
+        self.buffer = buffer or ReplayBuffer(model.spec.obs_dim, model.spec.act_dim, c.replay_size, model.normalizer)
+        # The run's threads, and its generators seeded from the config (torch's continues the stream the
+        # model's initialisation drew from; a resume restores all). The process's global streams are not the
+        # run's unless asked: a library that reseeds them changes its user's program.
         model.runtime.apply_threads()
         if model.init_rng_state is not None:
             torch.set_rng_state(model.init_rng_state)
@@ -112,8 +128,8 @@ class Trainer:
             model.init_rng_state = None  # once: a second learn() continues where the first left off
         self.env.action_space.seed(c.seed)
         self.sample_rng = np.random.default_rng(c.seed)
-        np.random.seed(c.seed)
-        random.seed(c.seed)
+        if self.seed_globals:
+            rng.seed_globals(c.seed)
         # the run's progress, as one record (a resume restores it whole; sums hold tensors: no device sync)
         self.state = TrainerState()
         self.state.obs = self._reset(0)
@@ -135,17 +151,29 @@ class Trainer:
             atomic_write_json(self.run_dir / CONFIG, self.run_info(), self._guard)
 
     # ------------------------------------------------------------------ main loop
-    def run(self, total_steps: int | None = None, callback: Callable[[dict[str, Any]], Any] | None = None) -> None:
-        """Train until ``total_steps`` (default epochs * steps_per_epoch) or Ctrl-C (saved, then returns)."""
+    def run(
+        self,
+        total_steps: int | None = None,
+        callback: Callable[[dict[str, Any]], Any] | None = None,
+        on_step: Callable[[dict[str, Any]], Any] | None = None,
+    ) -> None:
+        """Train until the run has taken ``total_steps`` steps (default: the config's, epochs * steps_per_epoch),
+        Ctrl-C or SIGTERM (saved, then returns), or a callback's False.
+
+        ``total_steps`` is the quantity ``Config.total_steps``, ``qcsane train --total-steps`` and config.json's
+        ``total_steps`` name: the run's length in environment steps, counted from its step 0. ``callback(row)``
+        gets every epoch's metrics row, ``on_step(locals)`` every step's transition (SB3's callback locals);
+        either returning False stops the run there (with a checkpoint, in a run directory).
+        """
         c, model = self.config, self.model
         total = int(total_steps) if total_steps is not None else c.total_steps
         if total < 1:
             raise TrainingError(f"total_steps must be positive, got {total}")
         last = int(self.state.rows[-1]["step"]) if self.state.rows else 0
         if last == self.state.t and self.state.t % c.steps_per_epoch and total > self.state.t:
-            raise TrainingError(
-                f"this run's budget ended inside an epoch, with a test at step {self.state.t}; a run with a budget of "
-                f"{total} steps would not have tested there, so it cannot continue exactly: start a new run"
+            raise TrainingError(  # only an older qcsane tested where a budget ended inside an epoch
+                f"this run tested at step {self.state.t}, inside an epoch (where its budget ended: older qcsane did); "
+                f"a run to {total} steps would not have tested there, so it cannot continue exactly: start a new run"
             )
         # Ctrl-C and SIGTERM (kill, Slurm preemption, docker stop) both stop after the current step
         previous = {s: signal.getsignal(s) for s in STOP_SIGNALS}
@@ -166,6 +194,7 @@ class Trainer:
         if crowded is not None and not _SAID["crowded"]:
             _SAID["crowded"] = True  # once per process
             self.logger.notice(crowded)
+        stopped = False
         try:
             while self.state.t < total and not self._stop:
                 if self.stop_event is not None and self.stop_event.is_set():
@@ -210,22 +239,33 @@ class Trainer:
                 self.state.t = t + 1
                 model.steps_trained = self.state.t
                 self.logger.advance(self.state.t)
-                if self.state.t % c.steps_per_epoch == 0 or self.state.t == total:
+                if (
+                    on_step is not None
+                    and on_step(step_locals(action, reward, next_obs, terminated, truncated)) is False
+                ):
+                    stopped = True
+                if self.state.t % c.steps_per_epoch == 0:
                     now = time.perf_counter()
                     self.state.elapsed = base_elapsed + now - run_start
                     fps = (self.state.t - start_t) / max(now - start, 1e-9)
                     row = self._end_epoch(fps)
                     start, start_t = time.perf_counter(), self.state.t
                     if callback is not None and callback(row) is False:
-                        break
+                        stopped = True
+                if stopped:
+                    break
+            if self.run_dir is not None and self.saved_at != self.state.t:  # else the epoch's checkpoint holds it
+                # stopped inside an epoch (budget, signal, callback): a later run continues exactly from here
+                self.state.elapsed = base_elapsed + time.perf_counter() - run_start
+                if not self._stop:  # the budget's or a callback's stop: the last model is this one
+                    self._guard()
+                    model.save(self.run_dir / MODEL_LAST, self._guard)
+                self._save_checkpoint()
             if self._stop and self.run_dir is not None:
-                if self.saved_at != self.state.t:  # else the epoch's checkpoint holds this very state: never rewrite it
-                    self.state.elapsed = base_elapsed + time.perf_counter() - run_start
-                    self._save_checkpoint()
                 self.logger.message(f"interrupted at step {self.state.t}: checkpoint saved in {self.run_dir}")
         finally:
             # what the process does between two runs is not the run's
-            self._rng = rng.capture(self.sample_rng, self.env.action_space)
+            self._rng = rng.capture(self.sample_rng, self.env.action_space, self.seed_globals)
             if in_main:
                 for s, handler in previous.items():
                     signal.signal(s, handler)
@@ -277,38 +317,8 @@ class Trainer:
 
     # ------------------------------------------------------------------ epochs
     def _end_epoch(self, fps: float) -> dict[str, Any]:
-        c, model = self.config, self.model
-        sums, n_updates, train_returns = self.state.sums, self.state.n_updates, self.state.train_returns
-        self.state.sums, self.state.n_updates, self.state.train_returns = {}, 0, []
-        epoch = (self.state.t - 1) // c.steps_per_epoch
-        episodes = epoch_test_episodes(c.n_agents, c.num_test_episodes, c.seed, epoch)
-        returns, _ = run_episodes(model, self.source, episodes, c.max_ep_len, envs=self.test_envs)
-        per_agent = returns.reshape(c.n_agents, c.num_test_episodes).mean(1)
-        selected = model.select(per_agent)
-        # The published metric is the best of n means on the episodes that chose it (optimistic);
-        # the held-out return is the chosen agent's on reset seeds no agent was selected on.
-        trajectories = diagnostics.Trajectories()
-        heldout = heldout_test_episodes(selected, c.num_test_episodes, c.seed, epoch)
-        heldout_returns, _ = run_episodes(
-            model, self.source, heldout, c.max_ep_len, envs=self.test_envs, observer=trajectories.observe
-        )
-        row: dict[str, Any] = {
-            "step": self.state.t,
-            "epoch": epoch,
-            "time_s": round(self.state.elapsed, 3),
-            "fps": round(fps, 2),
-        }
-        for i, r in enumerate(per_agent):
-            row[f"eval_return_agent{i}"] = float(r)
-        row["eval_return_selected"] = float(per_agent[selected])
-        row["eval_return_heldout"] = float(heldout_returns.mean())
-        row["selected_agent"] = selected
-        row["train_episode_return"] = float(np.mean(train_returns)) if train_returns else float("nan")
-        row["updates"] = n_updates
-        for k, v in sums.items():
-            row[k] = float(v) / max(n_updates, 1)
-        row["alpha"] = model.alpha
-        row.update(diagnostics.epoch_diagnostics(model, self.buffer, trajectories, epoch))
+        model = self.model
+        row = epoch.run_test_round(model, self.source, self.test_envs, self.buffer, self.state, fps)
         self.state.rows.append(row)
         # the best model is chosen among models with gradient updates: never the untrained network by accident
         improved = bool(model.updates) and row["eval_return_selected"] > self.state.best_return
@@ -353,7 +363,7 @@ class Trainer:
         assert self.run_dir is not None
         self.logger.sync()  # the TensorBoard events up to this step are on disk before the checkpoint is
         self._guard()
-        self.state.rng = rng.capture(self.sample_rng, self.env.action_space)
+        self.state.rng = rng.capture(self.sample_rng, self.env.action_space, self.seed_globals)
         model, spec = self.model, self.model.spec
         checkpoint.save(
             self.run_dir,
@@ -391,6 +401,10 @@ class Trainer:
         self.state = saved
         self.saved_at = saved.t
         self.logger.resume(saved.rows, saved.t)
+
+    def continue_streams(self, other: Trainer) -> None:
+        """Draw on from where ``other``'s random streams stopped (a run started anew on a trained model)."""
+        self._rng = other._rng
 
     def run_info(self) -> dict[str, Any]:
         """What ``config.json`` records: the config, the environment's spaces, the runtime, the hardware and
