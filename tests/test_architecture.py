@@ -109,3 +109,27 @@ def test_every_docstring_is_where_python_reads_it() -> None:
     found = {str(f.relative_to(ROOT)): misplaced_docstrings(f.read_text()) for f in ROOT.rglob("*.py")}
     assert {f: names for f, names in found.items() if names} == {}
     assert misplaced_docstrings('def f():\n    import torch\n\n    """What f does."""\n') == ["f (line 1)"]
+
+
+def root_names(source: str) -> list[str]:
+    """Names a module takes from the package root that are not submodules (``from qcsane import QCSANE``):
+    an arrow back up to the top, through the package's lazy public table."""
+    found = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module == "qcsane":
+            found += [
+                a.name
+                for a in node.names
+                if not (ROOT / f"{a.name}.py").exists() and not (ROOT / a.name / "__init__.py").exists()
+            ]
+    return found
+
+
+def test_no_module_reads_a_name_through_the_package_root() -> None:
+    """The version is a leaf (qcsane.version); the root's public names are for users, not for qcsane's modules."""
+    found = {str(f.relative_to(ROOT)): root_names(f.read_text()) for f in ROOT.rglob("*.py")}
+    assert {f: names for f, names in found.items() if names} == {}
+    assert root_names("from qcsane import __version__, losses\n") == ["__version__"]
+    top = ast.parse((ROOT / "__init__.py").read_text()).body  # what importing the package runs (not TYPE_CHECKING)
+    eager = {n.module for n in top if isinstance(n, ast.ImportFrom) and (n.module or "").startswith("qcsane")}
+    assert eager == {"qcsane.version"} and imports()["qcsane.version"] == set()

@@ -250,18 +250,30 @@ def test_ctrl_c_of_train_exits_130_without_a_done_line(tmp_path, user_envs, monk
 
 
 @pytest.mark.slow
-def test_info_shows_the_budget_of_the_last_resume_and_a_cut_epoch_is_not_continued(tmp_path, capsys) -> None:
-    run = tmp_path / "run"
-    argv = ["train", "--env", "Pendulum-v1", "--variant", "sac", "--out", str(run), "--no-progress"]
-    argv += ["--total-steps", "150", "--steps-per-epoch", "100", "--start-steps", "50", "--update-after", "50"]
+def test_info_shows_the_budget_of_the_last_resume_and_a_budget_inside_an_epoch_continues_exactly(
+    tmp_path, capsys
+) -> None:
+    """--total-steps 150 in epochs of 100 stops at 150 without a test there; --resume to 250 continues it, and
+    is the run that went to 250 at once."""
+    run, once = tmp_path / "run", tmp_path / "once"
+    argv = ["train", "--env", "Pendulum-v1", "--variant", "sac", "--no-progress", "--no-tensorboard"]
+    argv += ["--steps-per-epoch", "100", "--start-steps", "50", "--update-after", "50"]
     argv += ["--batch-size", "16", "--hidden-sizes", "8", "8", "--num-test-episodes", "1", "--backend", "stacked"]
-    assert main([*argv, "--no-tensorboard"]) == 0  # epochs of 100: tests at 100 and at 150 (cut short)
+    assert main([*argv, "--out", str(run), "--total-steps", "150"]) == 0
+    out = capsys.readouterr().out
+    assert "stopped at step 150, inside an epoch: the last test round was at step 100" in out
     assert main(["info", str(run)]) == 0
     assert "step 150 of 150" in capsys.readouterr().out
-    assert main(["train", "--resume", str(run), "--total-steps", "250", "--no-progress"]) == 2
-    assert "cannot continue exactly" in capsys.readouterr().err
-    steps = [r["step"] for r in read_csv(run / "metrics.csv")]
-    assert steps == ["100", "150"]  # no second row of the cut epoch
+    assert [r["step"] for r in read_csv(run / "metrics.csv")] == ["100"]
+    assert main(["train", "--resume", str(run), "--total-steps", "250", "--no-progress"]) == 0
+    assert main([*argv, "--out", str(once), "--total-steps", "250"]) == 0
+    assert main(["info", str(run)]) == 0
+    assert "step 250 of 250" in capsys.readouterr().out
+
+    def rows(where):
+        return [{k: v for k, v in r.items() if k not in ("time_s", "fps")} for r in read_csv(where / "metrics.csv")]
+
+    assert [r["step"] for r in rows(run)] == ["100", "200"] and rows(run) == rows(once)
 
 
 @pytest.mark.slow
@@ -301,13 +313,25 @@ def test_export_out_may_be_a_folder(tmp_path) -> None:
 
 
 @pytest.mark.slow
-def test_the_compile_cache_is_where_the_docs_say(tmp_path) -> None:
+def test_the_compile_cache_is_where_the_docs_say_and_importing_qcsane_sets_nothing(tmp_path) -> None:
+    """qcsane's compiles go to $XDG_CACHE_HOME/qcsane/torch-compile; importing qcsane (all of its public names)
+    sets no environment variable, so a program's own compile keeps torch's folder until qcsane compiles."""
     import subprocess
     import sys
 
-    code = "import qcsane, torch; torch.compile(lambda x: (x * 2).sin())(torch.ones(3))"
+    code = (
+        "import os, torch, qcsane\n"
+        "from qcsane import QCSANE, Config, Model, Runtime\n"
+        "import qcsane.cli, qcsane.sweep, qcsane.studies.report, qcsane.deploy.nir_export\n"
+        "print('set on import:', 'TORCHINDUCTOR_CACHE_DIR' in os.environ)\n"
+        "from qcsane.fast.kernels import Kernel\n"
+        "Kernel(lambda x: (x * 2).sin())(True, torch.ones(3))\n"
+        "print(os.environ['TORCHINDUCTOR_CACHE_DIR'])\n"
+    )
     env = {k: v for k, v in os.environ.items() if k != "TORCHINDUCTOR_CACHE_DIR"} | {"XDG_CACHE_HOME": str(tmp_path)}
-    subprocess.run([sys.executable, "-c", code], env=env, check=True, timeout=600, capture_output=True)
+    out = subprocess.run([sys.executable, "-c", code], env=env, check=True, timeout=600, capture_output=True, text=True)
+    first, folder = out.stdout.strip().splitlines()
+    assert first == "set on import: False" and folder == str(tmp_path / "qcsane" / "torch-compile")
     assert any((tmp_path / "qcsane" / "torch-compile").rglob("*"))
 
 

@@ -153,3 +153,108 @@ def test_a_neuron_defined_in_a_test_trains_acts_is_attacked_counted_exported_and
     NEURON_MODELS.pop(adaptive)
     with pytest.raises(QcsaneError, match="unknown neuron model 'test-adaptive-lif'.*register_neuron"):
         QCSANE.load(path, device="cpu")
+
+
+IZHIKEVICH = '''
+from dataclasses import dataclass
+
+from qcsane.neurons import Neuron, fire, zeros_like
+
+
+@dataclass(frozen=True)
+class Izhikevich(Neuron):
+    """Izhikevich (2003) in dimensionless units, forward Euler: v' = v^2 - u + I, u' = a (b v - u);
+    after a spike (v > v_peak) v = c and u += d."""
+
+    a: float = 0.1
+    b: float = 0.25
+    c: float = -0.5
+    d: float = 0.1
+    dt: float = 0.5
+    v_peak: float = 1.0
+
+    name = "izhikevich"
+    leak_ops_per_step = 6
+
+    def initial(self, syn):
+        zero = zeros_like(syn)
+        return zero, zero, zero
+
+    def step(self, state, syn):
+        v, u, fired = state
+        v = v * (1.0 - fired) + self.c * fired
+        u = u + self.d * fired
+        v = v + self.dt * (v * v - u + syn)
+        u = u + self.dt * self.a * (self.b * v - u)
+        fired = fire(v, self.v_peak, self.surrogate_window)
+        return (v, u, fired), fired
+'''
+
+TINY_FLAGS = (
+    "--hidden-sizes 16 16 --epochs 1 --steps-per-epoch 150 --start-steps 100 --update-after 100 --update-every 25 "
+    "--batch-size 32 --num-test-episodes 1 --max-ep-len 50 --backend stacked --no-progress --no-tensorboard"
+).split()
+
+
+@pytest.mark.slow
+def test_a_neuron_named_by_its_import_path_trains_from_the_command_line_and_in_sweep_workers(tmp_path) -> None:
+    """Issue 47: ``--neuron mypkg.neurons:Izhikevich`` reaches every process (the CLI's, forkserver sweep
+    workers, a loader that never registered it); NIR export refuses it in one line naming it."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    import yaml
+
+    (tmp_path / "mypkg").mkdir()
+    (tmp_path / "mypkg" / "__init__.py").write_text("")
+    (tmp_path / "mypkg" / "neurons.py").write_text(IZHIKEVICH)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), os.environ.get("PYTHONPATH", "")])}
+    qcsane = [sys.executable, "-m", "qcsane"]
+
+    def run(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([*qcsane, *args], env=env, cwd=tmp_path, capture_output=True, text=True, timeout=600)
+
+    neuron = "mypkg.neurons:Izhikevich"
+    trained = run("train", "--env", "InvertedPendulum-v5", "--neuron", neuron, "--out", "run", *TINY_FLAGS)
+    assert trained.returncode == 0, trained.stderr
+    assert json.loads((tmp_path / "run" / "config.json").read_text())["config"]["neuron"] == neuron
+    probe = (
+        "from qcsane import QCSANE\nagent = QCSANE.load('run/model_last.pt', device='cpu')\n"
+        "print(type(agent.actor.neurons).__module__, type(agent.actor.neurons).__name__)"
+    )
+    loaded = subprocess.run([sys.executable, "-c", probe], env=env, cwd=tmp_path, capture_output=True, text=True)
+    assert loaded.stdout.split() == ["mypkg.neurons", "Izhikevich"], loaded.stderr
+    refused = run("export", "run", "--format", "nir", "--out", "policy.nir")
+    assert refused.returncode != 0 and not (tmp_path / "policy.nir").exists()
+    (error,) = [line for line in refused.stderr.splitlines() if "error" in line]  # one line, after the model's
+    assert "the neuron model 'izhikevich' has no NIR node" in error and "export ONNX instead" in error
+
+    spec = {
+        "out": "sweep",
+        "base": {
+            "env": "Pendulum-v1",
+            "neuron": neuron,
+            "hidden_sizes": [16, 16],
+            "epochs": 1,
+            "steps_per_epoch": 100,
+            "start_steps": 50,
+            "update_after": 50,
+            "update_every": 25,
+            "batch_size": 32,
+            "num_test_episodes": 1,
+            "max_ep_len": 40,
+        },
+        "runtime": {"backend": "stacked"},
+        "grid": {"variant": ["qc-sane"], "seed": [0]},
+        "resources": {"cpus": 1, "gpus": 0},
+    }
+    (tmp_path / "sweep.yaml").write_text(yaml.safe_dump(spec))
+    swept = run("sweep", "sweep.yaml", "--workers", "1")
+    assert swept.returncode == 0, swept.stdout + swept.stderr
+    (trial,) = (tmp_path / "sweep").glob("*/*/seed0")
+    assert json.loads((trial / "config.json").read_text())["config"]["neuron"] == neuron
+
+    wrong = run("train", "--env", "InvertedPendulum-v5", "--neuron", "mypkg.nowhere:X", "--out", "r2", *TINY_FLAGS)
+    assert wrong.returncode == 2 and "cannot import 'mypkg.nowhere'" in wrong.stderr

@@ -1,7 +1,8 @@
 """qcsane: QC_SANE, robust continuous control with spiking actor ensembles and quantile critics.
 
 The public names load on first use (PEP 562), so ``qcsane --version`` and ``--help`` answer
-without importing torch.
+without importing torch. Importing qcsane changes nothing of the process: no environment variable,
+no random seed, no torch setting (torch.compile's cache folder is set when qcsane first compiles).
 """
 
 from __future__ import annotations
@@ -9,11 +10,7 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
-__version__ = "0.1.0"
-
-from qcsane.caches import use_compile_cache  # noqa: E402
-
-use_compile_cache()  # before torch compiles anything: Inductor reads its cache folder once
+from qcsane.version import __version__
 
 if TYPE_CHECKING:
     from qcsane.algorithm import QCSANE

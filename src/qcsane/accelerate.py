@@ -48,7 +48,7 @@ def compile_update(
     state may be partly updated, and a checkpoint is the exact way back.
     ``cuda_graphs``: torch.compile's mode "reduce-overhead", which replays the update as CUDA graphs.
     """
-    use_compile_cache()  # (qcsane's import did; a process that imported only this module needs it too)
+    use_compile_cache()  # before Inductor first asks for its folder: it keeps the one it gets
     # Adam's step carries profiler annotations that dynamo ignores (harmlessly) and says so once per run
     logging.getLogger("torch._dynamo.variables.ctx_manager").setLevel(logging.ERROR)
     compiled = torch.compile(step, mode="reduce-overhead" if cuda_graphs else None)

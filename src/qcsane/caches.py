@@ -16,7 +16,8 @@ def compile_cache_dir() -> Path:
 
 
 def use_compile_cache() -> None:
-    """Point Inductor at :func:`compile_cache_dir`. Inductor fixes its folder the first time any compile asks
-    for it (and writes the default, the system temp folder, into the environment), so this runs when qcsane
-    is imported, before anything compiles."""
+    """Point Inductor at :func:`compile_cache_dir` unless a folder is set already. Inductor fixes its folder
+    the first time any compile asks for it (and writes it, the system temp folder by default, into the
+    environment), so qcsane's compile paths call this right before they compile; importing qcsane does not:
+    a program's own compiles keep torch's default until qcsane compiles."""
     os.environ.setdefault("TORCHINDUCTOR_CACHE_DIR", str(compile_cache_dir()))

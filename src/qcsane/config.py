@@ -72,7 +72,7 @@ class Config:
     spike_ts: int = 5
     """Spike time steps per forward pass."""
     neuron: str = "lif"
-    """Neuron model of the spiking layers: 'lif' (published current-based LIF) or one registered (qcsane.neurons)."""
+    """Neuron model of the spiking layers: 'lif' (published), an import path 'module:Name', or a registered one."""
     hidden_sizes: tuple[int, ...] = (256, 256)
     """Hidden layer sizes of the spiking network, the log-std MLP and the critics."""
     activation: str = "selu"

@@ -5,9 +5,10 @@ A neuron model (:class:`Neuron`) says everything every execution path needs: its
 arithmetic so it accepts torch tensors, differentiable through :func:`fire`'s surrogate,
 and NumPy arrays alike), the rectangular surrogate gradient around its threshold, its NIR
 node where NIR has one (:meth:`~Neuron.nir_node`) and what it records in exports
-(:meth:`~Neuron.describe`). A model is chosen by ``Config.neuron``, a name in
-:data:`NEURON_MODELS`; :func:`register_neuron` adds one (docs/architecture.md, "Adding a
-neuron"). The published current-based LIF (:class:`NeuronConstants`) also has a fused fast
+(:meth:`~Neuron.describe`). A model is chosen by ``Config.neuron``: a name in
+:data:`NEURON_MODELS`, or the import path ``module:Name`` of a model of the user's, imported in every
+process that builds the config (docs/architecture.md, "Adding a neuron"); :func:`register_neuron`
+adds a name in one process. The published current-based LIF (:class:`NeuronConstants`) also has a fused fast
 path (:mod:`qcsane.fast.spiking`, a hand-written adjoint) that tests hold equal to its plain
 autograd form; any other model runs on autograd everywhere (training, acting, attacks,
 energy, ONNX). :mod:`qcsane.reference` writes the LIF out again on purpose, independently,
@@ -168,15 +169,53 @@ def register_neuron(name: str, make: Callable[[], Neuron]) -> None:
 
 
 def neuron_model(name: str) -> Neuron:
-    """The neuron model ``Config.neuron`` names."""
+    """The neuron model ``Config.neuron`` names: a registered name, or an import path ``module:Name``.
+
+    An import path (``mypkg.neurons:Izhikevich``: a :class:`Neuron` subclass, or a function returning a
+    neuron) is imported wherever a config naming it is built: the command line, sweep workers, Ray tasks
+    and the loading of a saved model all reach the user's neuron without registering it in each process.
+    """
     from qcsane.errors import ConfigError
 
+    if name not in NEURON_MODELS and ":" in name:
+        NEURON_MODELS[name] = _imported(name)
     if name not in NEURON_MODELS:
         raise ConfigError(
             f"unknown neuron model {name!r} (known: {', '.join(sorted(NEURON_MODELS))}); a model of your own "
-            "must be registered with qcsane.neurons.register_neuron before a config or model names it"
+            "is named by its import path, module:Name (every process imports it), or registered with "
+            "qcsane.neurons.register_neuron before a config or model names it"
         )
     return NEURON_MODELS[name]()
+
+
+def _imported(path: str) -> Callable[[], Neuron]:
+    """``module:Name`` imported, as a function making the neuron, or a ConfigError saying what is wrong."""
+    import importlib
+
+    from qcsane.errors import ConfigError
+
+    module_name, _, attr = path.partition(":")
+    if not module_name or not attr:
+        raise ConfigError(f"neuron {path!r}: an import path is module:Name, e.g. mypkg.neurons:Izhikevich")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise ConfigError(
+            f"neuron {path!r}: cannot import {module_name!r} ({exc}); it must be importable in every process "
+            "that trains or loads the model (installed, or on PYTHONPATH)"
+        ) from None
+    make = module
+    for part in attr.split("."):
+        make = getattr(make, part, None)
+        if make is None:
+            raise ConfigError(f"neuron {path!r}: module {module_name!r} has no {attr!r}")
+    made = make() if callable(make) else None
+    if not isinstance(made, Neuron):
+        raise ConfigError(
+            f"neuron {path!r}: {attr} must be a qcsane.neurons.Neuron subclass or a function returning one, "
+            f"got {type(made).__name__ if callable(make) else type(make).__name__}"
+        )
+    return make  # type: ignore[return-value]
 
 
 def heaviside(x: Array, threshold: float) -> Array:

@@ -11,11 +11,11 @@ import signal
 import sys
 import traceback
 
-from qcsane import __version__
 from qcsane.cli import attack, bench, energy, evaluate, export, reference, report, studies, sweep, train, zoo
 from qcsane.errors import ABORTED_STATUS, Aborted, QcsaneError, Terminated
 from qcsane.files import git_commit
 from qcsane.signals import STOP_SIGNALS, exit_status
+from qcsane.version import __version__
 
 DESCRIPTION = (
     "QC_SANE: soft actor-critic with an ensemble of population-coded spiking actors, quantile "

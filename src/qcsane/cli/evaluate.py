@@ -105,6 +105,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 def cmd_info(args: argparse.Namespace) -> int:
     from qcsane.config import Config
     from qcsane.files import read_csv
+    from qcsane.rundir import latest
 
     run = Path(args.run)
     if not (run / CONFIG).exists():
@@ -123,8 +124,11 @@ def cmd_info(args: argparse.Namespace) -> int:
             best = max(rows, key=lambda r: float(r["eval_return_selected"]))
             last = rows[-1]
             budget = info.get("total_steps", cfg.total_steps)  # the last budget asked for (--total-steps)
+            saved = latest(run)  # a run stopped inside an epoch is further than its last test round
+            step = saved.step if saved is not None else int(last["step"])
+            tested = "" if step == int(last["step"]) else f" (last test round at step {last['step']})"
             print(
-                f"  {len(rows)} epochs, step {last['step']} of {budget}, "
+                f"  {len(rows)} epochs, step {step} of {budget}{tested}, "
                 f"{float(last['time_s']):.0f} s, {float(last['fps']):.0f} steps/s"
             )
             heldout = f", held-out {float(last['eval_return_heldout']):.2f}" if "eval_return_heldout" in last else ""

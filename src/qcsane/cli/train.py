@@ -123,7 +123,12 @@ def cmd_train(args: argparse.Namespace) -> int:
             f"qcsane train: interrupted at step {trainer.t} of {total}; continue with --resume {out}", file=sys.stderr
         )
         return exit_status(trainer.stop_signal or signal.SIGINT)
-    if trainer.rows:
+    if trainer.rows and trainer.rows[-1]["step"] != trainer.t:  # test rounds come at epoch ends only
+        print(
+            f"stopped at step {trainer.t}, inside an epoch: the last test round was at step "
+            f"{trainer.rows[-1]['step']}; --resume {out} --total-steps N continues it exactly"
+        )
+    elif trainer.rows:
         last = trainer.rows[-1]
         heldout = f"; held-out {last['eval_return_heldout']:.2f}" if "eval_return_heldout" in last else ""
         print(

@@ -75,7 +75,7 @@ def host_path(path: str | Path) -> Path:
 
 def graph_metadata(model: Model, member: int) -> dict[str, Any]:
     """The conventions a simulator needs to reproduce the graph, as the graph's metadata."""
-    from qcsane import __version__
+    from qcsane.version import __version__
 
     c, s = model.config, model.spec
     neurons = _spiking_arrays(model, member).neurons

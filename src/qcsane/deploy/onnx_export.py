@@ -159,7 +159,7 @@ def export_onnx(model: Model, path: str | Path, member: int | None = None) -> Pa
 
 def metadata(model: Model, member: int) -> dict[str, str]:
     """What the file says of itself (ONNX ``metadata_props``: strings; lists as JSON)."""
-    from qcsane import __version__
+    from qcsane.version import __version__
 
     s, c = model.spec, model.config
     return {

@@ -16,6 +16,8 @@ from typing import Any
 
 import torch
 
+from qcsane.caches import use_compile_cache
+
 KERNELS: list[Kernel] = []
 """Every kernel defined, for tests and diagnostics."""
 _warned = False
@@ -48,6 +50,7 @@ class Kernel:
             # dynamic: one graph serves every ensemble, batch and layer size (sizes 0 and 1 aside);
             # specialising on sizes would recompile per shape and, past torch's limit of 8 graphs
             # per function, fail.
+            use_compile_cache()  # qcsane's cache, unless Inductor already has a folder (the user's, or its own)
             self.compiled_fn = torch.compile(self.fn, fullgraph=True, dynamic=True)
         try:
             return self.compiled_fn(*args)

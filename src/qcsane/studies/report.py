@@ -20,7 +20,6 @@ from typing import Any
 
 import numpy as np
 
-from qcsane import __version__
 from qcsane.errors import StudyError
 from qcsane.files import atomic_write_bytes, write_csv
 from qcsane.studies.aggregate import (
@@ -47,6 +46,7 @@ from qcsane.studies.primary import Comparison, primary_section
 from qcsane.studies.reproduce import summary as reproduction
 from qcsane.studies.robustness import CLEAN, heatmap_matrix, kept, read_summary
 from qcsane.studies.tables import markdown_table
+from qcsane.version import __version__
 
 COMMANDS = "commands.log"
 """Each sweep directory's record of the qcsane commands run on it (appended by the CLI)."""

@@ -14,7 +14,7 @@ from qcsane.model import Model
 
 def run_info(model: Model, env: Any) -> dict[str, Any]:
     """``config.json`` of a run of ``model`` on ``env`` (the process's threads already applied)."""
-    from qcsane import __version__
+    from qcsane.version import __version__
 
     return {
         "config": model.config.to_dict(),
