@@ -204,7 +204,7 @@ def _imported(path: str) -> Callable[[], Neuron]:
             f"neuron {path!r}: cannot import {module_name!r} ({exc}); it must be importable in every process "
             "that trains or loads the model (installed, or on PYTHONPATH)"
         ) from None
-    make = module
+    make: Any = module
     for part in attr.split("."):
         make = getattr(make, part, None)
         if make is None:
