@@ -153,3 +153,33 @@ def test_max_ep_len_caps_but_never_extends_the_registered_time_limit() -> None:
         if terminated or truncated:
             break
     assert steps == 50 and truncated
+
+
+def _equal(a, b) -> bool:
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(_equal(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)):
+        return isinstance(b, (list, tuple)) and len(a) == len(b) and all(_equal(x, y) for x, y in zip(a, b))
+    if isinstance(a, torch.Tensor):
+        return isinstance(b, torch.Tensor) and torch.equal(a, b)
+    if isinstance(a, np.ndarray):
+        return np.array_equal(a, b)
+    return a == b
+
+
+@pytest.mark.slow
+def test_model_state_is_one_enumeration_saved_and_restored_part_by_part(tiny_agent) -> None:
+    """model_state and load_model_state read one table (model.STATE): a part written and not read back, or a key
+    written outside the table, fails here. Every part of the second model differs before the load."""
+    from qcsane.model import STATE
+    from qcsane.rundir.zoo import TRAINING_ONLY
+
+    trained, fresh = tiny_agent("qc-sane", alpha_auto=True), tiny_agent("qc-sane", alpha_auto=True, seed=1)
+    trained.learn(200)  # optimiser moments, normaliser statistics, steps, updates, a learned alpha
+    trained.selected = 2
+    state = trained.model_state()
+    assert set(state) == {"format", "config", "spec", *(part.name for part in STATE)}
+    assert set(TRAINING_ONLY) < {part.name for part in STATE}
+    assert [part.name for part in STATE if _equal(part.get(trained), part.get(fresh))] == []
+    fresh.load_model_state(state)
+    assert [part.name for part in STATE if not _equal(part.get(trained), part.get(fresh))] == []

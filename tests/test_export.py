@@ -283,8 +283,8 @@ def test_bias_neurons_leave_every_affine_bias_zero_and_act_as_predict(tmp_path, 
                 param.add_(torch.randn_like(param, generator=torch.Generator().manual_seed(1)))
     if quantize:
         quantize_actor(agent, "int8")
-    elif agent.acting is not None:
-        agent.acting.updated()
+    else:
+        agent.policy.updated()
     export_nir(agent, tmp_path / "affine" / "actor.nir")
     export_nir(agent, tmp_path / "actor.nir", bias="neuron")
     graph, plain = nir.read(str(tmp_path / "actor.nir")), nir.read(str(tmp_path / "affine" / "actor.nir"))

@@ -40,13 +40,13 @@ def test_acting_off_a_cpu_device_uses_a_mirror_refreshed_after_each_round(walker
     obs = np.full((1, walker_spec.obs_dim), 0.3, dtype=np.float32)
     live = model.actor.numpy_policy(0)
     first = model.act_fast(obs, True)
-    assert model.acting.mirror is not None and model.acting.mirror is not model.actor
+    assert model.policy.mirror is not None and model.policy.mirror is not model.actor
     np.testing.assert_array_equal(first, live.act(obs))
     model.device = torch.device("cpu")  # the update itself runs where the weights are
     for _ in range(5):
         model.update(batch(walker_spec, 16))
     model.device = torch.device("cuda")
-    assert model.acting.stale
+    assert model.policy.stale
     after = model.act_fast(obs, True)  # the first action after a round refreshes the copy
-    assert not model.acting.stale and not np.allclose(after, first)
+    assert not model.policy.stale and not np.allclose(after, first)
     np.testing.assert_array_equal(after, live.act(obs))

@@ -90,14 +90,16 @@ def test_agents_differ_and_select_switches_the_acting_agent(walker_spec) -> None
 
 
 def test_critic_target_uses_the_selected_agent(walker_spec, batch) -> None:
+    """The same batch and noise: the critics' loss (of the target y, built with the selected agent's a') differs.
+    Not the parameters: Adam's first step is lr * sign(gradient), which two targets often share everywhere."""
     data = batch(walker_spec, 16)
-    results = []
+    losses_q = []
     for sel in (0, 2):
         agent = make_model(walker_spec, Config.preset("qc-sane", seed=5, **SMALL))
         agent.selected = sel
-        agent.update(data, agent.draw_noise(16))
-        results.append([p.clone() for p in agent.critic.parameters()])
-    assert any(not torch.equal(a, b) for a, b in zip(*results))
+        torch.manual_seed(0)
+        losses_q.append(float(agent.update(data, agent.draw_noise(16))["loss_q"]))
+    assert losses_q[0] != losses_q[1]
 
 
 @pytest.mark.parametrize("preset", list(PRESETS))

@@ -1,10 +1,10 @@
-"""Speed applied from outside: a :class:`~qcsane.runtime.Runtime` put onto a :class:`~qcsane.model.Model`.
+"""Speed by composition: how a :class:`~qcsane.model.Model` runs as its :class:`~qcsane.runtime.Runtime` says.
 
-The model computes one function; this module changes how it runs, LeanRL's way: the
-networks get a :class:`~qcsane.fast.mode.Mode` (compiled elementwise kernels, bf16
-products), the model's plain :meth:`~qcsane.model.Model.update_step` is wrapped
-(``torch.compile`` as a whole, CUDA graphs on a GPU), and one action at a time runs in NumPy
-on the live weights (on a CPU) or on a CPU copy refreshed after each round of updates. The
+The model computes one function; this module says how it runs, LeanRL's way, and the model
+composes it when it is built (:func:`execution`): the networks get a
+:class:`~qcsane.fast.mode.Mode` (compiled elementwise kernels, bf16 products), the model's plain
+:meth:`~qcsane.model.Model.update_step` is wrapped (``torch.compile`` as a whole, CUDA graphs on a
+GPU), and one action at a time runs in NumPy (:mod:`qcsane.acting`, the runtime's acting). The
 tests hold every runtime equal to the plain model and the plain model to the reference.
 
 Compiled artifacts persist between processes in torch's caches under
@@ -21,14 +21,12 @@ import warnings
 from collections.abc import Callable
 from typing import Any
 
-import numpy as np
 import torch
 from torch import Tensor
 
 from qcsane.caches import use_compile_cache
 from qcsane.errors import TrainingError
 from qcsane.fast.mode import Executes, Mode, update_scope
-from qcsane.model import Model
 from qcsane.runtime import Runtime, has_bf16_units
 
 Step = Callable[[dict[str, Tensor], dict[str, Tensor]], dict[str, Tensor]]
@@ -79,73 +77,22 @@ def compile_update(
     return run
 
 
-def _snapshot(model: Model) -> Callable[[], None]:
+def _snapshot(model: Any) -> Callable[[], None]:
     """What puts ``model``'s trainable state (networks, optimisers, alpha) back as it is now."""
     saved = copy.deepcopy(model.model_state())
     return lambda: model.load_model_state(saved)
 
 
-class NumpyActing:
-    """The selected agent in NumPy, for one action at a time (training, predict): the function of Model.act.
-
-    At batch size one the torch forward is bound by per-operator overhead; NumPy's is a few
-    times smaller. On a CPU the policy reads zero-copy views of the live weights; off a CPU
-    it reads a CPU copy of the actor, refreshed lazily after each round of updates (one copy
-    per round instead of a launch-bound forward per step). The exploration noise is drawn
-    from torch's generator, as the torch forward draws it.
-    """
-
-    def __init__(self, model: Model) -> None:
-        self.model = model
-        self.reset()
-
-    def reset(self) -> None:
-        self.policies: dict[int, Any] = {}
-        self.mirror: Any = None
-        self.stale = False
-
-    def updated(self) -> None:
-        """The live weights changed: refresh the CPU copy before the next action."""
-        self.stale = self.mirror is not None
-
-    def rebuilt(self) -> None:
-        """The actor itself changed (e.g. its neuron model): make the CPU copy and the NumPy policies anew."""
-        self.mirror, self.stale = None, False
-        self.policies.clear()
-
-    def _actor(self) -> Any:
-        m = self.model
-        if m.device.type == "cpu":
-            return m.actor
-        if self.mirror is None:
-            self.mirror = copy.deepcopy(m.actor).to("cpu").requires_grad_(False)
-            self.stale = False
-        return self.mirror
-
-    @torch.no_grad()
-    def __call__(self, obs: np.ndarray, deterministic: bool) -> np.ndarray:
-        m = self.model
-        policy = self.policies.get(m.selected)
-        if policy is None:
-            policy = self.policies[m.selected] = self._actor().numpy_policy(m.selected)
-        if self.stale:
-            for mine, live in zip(self.mirror.parameters(), m.actor.parameters()):
-                mine.copy_(live)
-            self.stale = False
-        dtype = np.float64 if m.dtype == torch.float64 else np.float32
-        x = np.asarray(obs, dtype=dtype)
-        eps = None if deterministic else torch.randn(x.shape[0], m.spec.act_dim, dtype=m.dtype).numpy()
-        return policy.act(x, eps)
-
-
 _WARNED: list[bool] = []
 
 
-def accelerate(model: Model, runtime: Runtime) -> Model:
-    """Make ``model`` run as ``runtime`` says (backend, precision, acting), on the device it lives on; returns it.
+def execution(model: Any, runtime: Runtime) -> tuple[Step, Runtime]:
+    """How ``model`` (a :class:`~qcsane.model.Model` being built) runs as ``runtime`` says: its networks' mode
+    (backend, precision), and the update step to call with the runtime it records, on the model's device.
 
-    The function is unchanged (bf16: up to the rounding of its products). Threads and seeds
-    are not set here: they belong to the process (the trainer, the CLI).
+    The model composes this when it is built (``Model(..., runtime=...)``); nothing here assigns over a model.
+    The function is unchanged (bf16: up to the rounding of its products). Threads and seeds are not set
+    here: they belong to the process (the trainer, the CLI).
     """
     device = runtime.torch_device()
     if runtime.device != "auto" and device != model.device:
@@ -155,7 +102,7 @@ def accelerate(model: Model, runtime: Runtime) -> Model:
         warnings.warn(
             "precision bf16 on a CPU without bf16 units (AVX-512 BF16 or AMX): its products are emulated and the "
             "update is slower than fp32 (0.24x measured, docs/speed.md); use fp32 here",
-            stacklevel=2,
+            stacklevel=3,
         )
     runtime.apply_precision()
     if runtime.portable and device.type == "cpu":
@@ -171,12 +118,9 @@ def accelerate(model: Model, runtime: Runtime) -> Model:
         step = _in_update_scope(step)
     elif runtime.backend == "compiled-update":
         step = compile_update(step, cuda_graphs=model.device.type == "cuda", snapshot=lambda: _snapshot(model))
-    model.acting = NumpyActing(model) if runtime.acting == "numpy" else None
-    if model.acting is not None:
-        step = _then(step, model.acting.updated)
-    model.step_fn = step
-    model.runtime = runtime.replace(device=str(model.device))
-    return model
+    if runtime.acting == "numpy":
+        step = _then(step, model.policy.updated)  # the NumPy path's CPU copy is stale after each round
+    return step, runtime.replace(device=str(model.device))
 
 
 def set_mode(net: torch.nn.Module, mode: Mode) -> torch.nn.Module:

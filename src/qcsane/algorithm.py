@@ -2,8 +2,8 @@
 
 Stable-Baselines3's shape: ``QCSANE(env, config)``, ``learn``, ``predict``, ``save``,
 ``QCSANE.load``. It composes the pieces below it: the :class:`~qcsane.model.Model` (the
-meaning), its :class:`~qcsane.runtime.Runtime` applied by :func:`~qcsane.accelerate.accelerate`
-(the speed), and Algorithm 1 (:class:`~qcsane.train.Trainer`).
+meaning) built with its :class:`~qcsane.runtime.Runtime` (the speed: :mod:`qcsane.accelerate`),
+and Algorithm 1 (:class:`~qcsane.train.Trainer`).
 """
 
 from __future__ import annotations
@@ -11,7 +11,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from qcsane.accelerate import accelerate
 from qcsane.callbacks import sb3_callback
 from qcsane.config import Config
 from qcsane.envs import EnvLike, EnvSource, SpaceSpec, env_source
@@ -54,8 +53,7 @@ class QCSANE(Model):
             self.env_source = EnvSource(env, eval_env) if not isinstance(env, EnvSource) else env
             spec = self.env_source.spec
         runtime = (runtime or Runtime()).replace(device=device, backend=backend)
-        super().__init__(spec, config, runtime.torch_device())
-        accelerate(self, runtime)
+        super().__init__(spec, config, runtime.torch_device(), runtime)
 
     @classmethod
     def load(  # type: ignore[override]

@@ -21,7 +21,6 @@ from typing import Any
 import numpy as np
 import torch
 
-from qcsane.accelerate import accelerate
 from qcsane.config import Config
 from qcsane.envs import SpaceSpec
 from qcsane.model import Model
@@ -157,7 +156,7 @@ def time_first_update(problem: dict[str, int], backend: str, precision: str, dev
     """Seconds of a new model's first update in this process (compilation included, where it compiles)."""
     config, spec = bench_problem(**problem)
     runtime = Runtime(device=device, backend=backend, precision=precision)
-    model = accelerate(Model(spec, config, runtime.torch_device()), runtime)
+    model = Model(spec, config, runtime.torch_device(), runtime)
     data = random_batch(spec, config.batch_size)
     start = time.perf_counter()
     model.update(data)
@@ -220,7 +219,7 @@ def run_bench(
         for precision in precisions:
             name = f"{backend}/{precision}"
             runtime = Runtime(device=device, backend=backend, precision=precision)
-            model = models[name] = accelerate(Model(spec, config, runtime.torch_device()), runtime)
+            model = models[name] = Model(spec, config, runtime.torch_device(), runtime)
             start = time.perf_counter()
             model.update(data)  # compiles, where the backend compiles
             compile_s[name] = time.perf_counter() - start

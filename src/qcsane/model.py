@@ -3,9 +3,10 @@
 :class:`Model` knows the environment only through its spaces (:class:`~qcsane.envs.SpaceSpec`);
 the training loop drives it from above (:mod:`qcsane.train`, and :class:`qcsane.QCSANE`,
 which adds ``learn``). How it runs fast (compiled kernels or the whole update compiled,
-CUDA graphs, bf16 products, NumPy acting on a CPU copy) is applied to it from outside by
-:func:`qcsane.accelerate.accelerate`, which replaces :attr:`Model.step_fn` and
-:attr:`Model.acting`; constructing a model changes no process-wide state.
+CUDA graphs, bf16 products, NumPy acting on a CPU copy) is its :class:`~qcsane.runtime.Runtime`,
+given when it is built and composed by :func:`qcsane.accelerate.execution`; nothing is assigned
+over a built model. It acts through one object, :attr:`Model.policy` (:mod:`qcsane.acting`).
+Constructing a model changes no process-wide state, except what the runtime's precision needs.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from __future__ import annotations
 import io
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -22,6 +24,7 @@ from torch import Tensor
 from torch.func import functional_call
 
 from qcsane import losses
+from qcsane.acting import Acting
 from qcsane.buffer import RunningNormalizer
 from qcsane.config import Config
 from qcsane.envs import EnvLike, SpaceSpec
@@ -32,6 +35,7 @@ from qcsane.model_file import MODEL_FORMAT, read_model
 from qcsane.neurons import neuron_model
 from qcsane.nn.actors import Actor, MLPActor, SpikingActor
 from qcsane.nn.critics import CriticEnsemble
+from qcsane.rundir.zoo import TRAINING_ONLY
 from qcsane.runtime import Runtime
 
 M = TypeVar("M", bound="Model")
@@ -69,11 +73,17 @@ class Model:
     The initial weights are a function of ``config.seed`` alone (drawn from torch's generator
     seeded with it, which is then restored): the trainer continues that generator's stream
     (:attr:`init_rng_state`), so a run is a function of its config. ``runtime`` records how
-    the model runs (what :func:`qcsane.accelerate.accelerate` applied; plain eager torch
-    until then); it is not part of the model and is not saved with it.
+    the model runs (plain eager torch when none is given); it is not part of the model and is not
+    saved with it.
     """
 
-    def __init__(self, spec: SpaceSpec, config: Config | None = None, device: str | torch.device = "cpu") -> None:
+    def __init__(
+        self,
+        spec: SpaceSpec,
+        config: Config | None = None,
+        device: str | torch.device = "cpu",
+        runtime: Runtime | None = None,
+    ) -> None:
         self.config = config or Config()
         self.spec = spec
         self.env_id = self.spec.env_id
@@ -112,10 +122,14 @@ class Model:
         self.quantization: dict[str, Any] | None = None
         """How :func:`qcsane.deploy.quantize.quantize_actor` rounded the acting path's weights (None: float32)."""
         self._build_optimizers()
+        self.policy = Acting(self, numpy=runtime is not None and runtime.acting == "numpy")
+        """How the model acts (:mod:`qcsane.acting`): SB3's predict, the torch forward, the one fast path."""
         self.step_fn: Callable[[dict[str, Tensor], dict[str, Tensor]], dict[str, Tensor]] = self.update_step
-        """What :meth:`update` calls: :meth:`update_step`, or what accelerate() wrapped around it."""
-        self.acting: Any = None
-        """One action at a time (:meth:`act_fast`): None for the torch forward, or accelerate()'s NumPy acting."""
+        """What :meth:`update` calls: :meth:`update_step`, or its runtime's execution of it."""
+        if runtime is not None:
+            from qcsane.accelerate import execution
+
+            self.step_fn, self.runtime = execution(self, runtime)
 
     @property
     def selected(self) -> int:
@@ -166,8 +180,7 @@ class Model:
         if self.log_alpha is not None:
             self.log_alpha = self.log_alpha.detach().to(dtype).requires_grad_(True)
         self._build_optimizers()
-        if self.acting is not None:
-            self.acting.reset()
+        self.policy.reset()
         return self
 
     @property
@@ -256,31 +269,18 @@ class Model:
         self.selected = int(np.argmax(returns))
         return self.selected
 
-    # ------------------------------------------------------------------ acting
-    @torch.no_grad()
+    # ------------------------------------------------------------------ acting (one object: self.policy)
     def act(self, obs: np.ndarray, deterministic: bool, agent: int | None = None) -> np.ndarray:
-        """Actions [B, act] of one agent (default: the selected) for normalised obs [B, obs], in the policy's space."""
-        x = torch.as_tensor(obs, device=self.device, dtype=self.dtype).unsqueeze(0)
-        idx = self.selected if agent is None else agent
-        action, _ = self.actor(x, deterministic=deterministic, with_logprob=False, member=idx)
-        return action[0].cpu().numpy()
+        """Actions [B, act] of one agent (default: the selected) for normalised obs [B, obs] (the torch forward)."""
+        return self.policy.forward(obs, deterministic, agent)
 
-    @torch.no_grad()
     def act_all(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
         """Actions [n, B, act] of every agent, agent i on normalised obs[i] ([n, B, obs])."""
-        x = torch.as_tensor(obs, device=self.device, dtype=self.dtype)
-        action, _ = self.actor(x, deterministic=deterministic, with_logprob=False)
-        return action.cpu().numpy()
+        return self.policy.every(obs, deterministic)
 
     def act_fast(self, obs: np.ndarray, deterministic: bool) -> np.ndarray:
-        """The selected agent's actions for normalised obs [B, obs], one observation at a time (training, predict).
-
-        The function of :meth:`act` (the same noise stream too); faster where accelerate()
-        installed NumPy acting (:attr:`acting`).
-        """
-        if self.acting is None:
-            return self.act(obs, deterministic)
-        return self.acting(obs, deterministic)
+        """The selected agent's actions for normalised obs [B, obs] by the policy's fast path (training, predict)."""
+        return self.policy(obs, deterministic)
 
     def predict(
         self,
@@ -289,22 +289,8 @@ class Model:
         episode_start: np.ndarray | None = None,
         deterministic: bool = False,
     ) -> tuple[np.ndarray, Any]:
-        """Stable-Baselines3's signature: raw observation(s) -> (action(s) in the environment's own units, state).
-
-        For an asymmetric action box the policy acts in [-1, 1] (training rescales the env); the
-        action returned is mapped back onto the box, as a robot driving the raw env needs.
-        """
-        obs = np.asarray(observation, dtype=np.float64)
-        single = obs.ndim == 1
-        if obs.shape[-1] != self.spec.obs_dim or obs.ndim not in (1, 2):
-            raise ModelError(
-                f"observation must have shape ({self.spec.obs_dim},) or (B, {self.spec.obs_dim}), got {obs.shape}"
-            )
-        if not np.all(np.isfinite(obs)):
-            raise ModelError("observation contains NaN or inf")
-        batch = self.normalizer.normalize(obs.reshape(-1, self.spec.obs_dim))
-        action = self.spec.to_env_units(self.act_fast(batch, deterministic))
-        return (action[0] if single else action), state
+        """Stable-Baselines3's predict: raw observation(s) -> (action(s) in the environment's units, state)."""
+        return self.policy.predict(observation, state, episode_start, deterministic)
 
     def differentiable(self, agent: int | None = None) -> tuple[Policy, Value]:
         """One agent's deterministic policy and the critics' value, as differentiable functions of the input.
@@ -336,45 +322,24 @@ class Model:
 
     # ------------------------------------------------------------------ persistence
     def model_state(self) -> dict[str, Any]:
-        """Everything needed to act and to keep training (not the replay buffer)."""
+        """Everything needed to act and to keep training (not the replay buffer): the :data:`STATE` parts."""
         return {
             "format": MODEL_FORMAT,
             "config": self.config.to_dict(),
             "spec": self.spec.to_dict(),
-            "selected": self.selected,
-            "actor": self.actor.state_dict(),
-            "critic": self.critic.state_dict(),
-            "critic_target": self.critic_target.state_dict(),
-            "actor_opt": self.actor_opt.state_dict(),
-            "critic_opt": self.critic_opt.state_dict(),
-            "normalizer": self.normalizer.state_dict(),
-            "log_alpha": None if self.log_alpha is None else self.log_alpha.detach().clone(),
-            "alpha_opt": None if self.alpha_opt is None else self.alpha_opt.state_dict(),
-            "steps_trained": self.steps_trained,
-            "updates": self.updates,
+            **{part.name: part.get(self) for part in STATE},
         }
 
     def load_model_state(self, state: dict[str, Any]) -> None:
-        slim = bool(state.get("slim"))  # a zoo entry's: no target critics, no optimiser state (model_file.py)
-        self.actor.load_state_dict(state["actor"])
-        self.critic.load_state_dict(state["critic"])
-        self.critic_target.load_state_dict(state["critic" if slim else "critic_target"])
-        if not slim:
-            self.actor_opt.load_state_dict(state["actor_opt"])
-            self.critic_opt.load_state_dict(state["critic_opt"])
-        self.normalizer.load_state_dict(state["normalizer"])
-        if self.log_alpha is not None and self.alpha_opt is not None:
-            with torch.no_grad():
-                self.log_alpha.copy_(state["log_alpha"])
-            if not slim:
-                self.alpha_opt.load_state_dict(state["alpha_opt"])
-        self.selected = int(state["selected"])
-        self.steps_trained = state.get("steps_trained")
-        self.updates = (
-            state["updates"] if state.get("updates") is not None else updates_by(self.config, self.steps_trained)
-        )
-        if self.acting is not None:
-            self.acting.updated()
+        """Put a :meth:`model_state` back, part by part; a slim one (a zoo entry's) has no training-only parts."""
+        slim = bool(state.get("slim"))  # no target critics, no optimiser state (rundir/zoo.py)
+        for part in STATE:
+            if slim and part.name in TRAINING_ONLY:
+                if part.name == "critic_target":  # targets start equal to the critics, as in a new model
+                    part.put(self, state["critic"])
+                continue
+            part.put(self, state.get(part.name))
+        self.policy.updated()
 
     def save(self, path: str | Path, fence: Fence | None = None) -> Path:
         """Write the model to ``path`` atomically (a crash leaves the previous file intact); ``fence`` is asked
@@ -384,17 +349,68 @@ class Model:
         return atomic_write_bytes(Path(path), sealed(buf.getvalue()), fence)  # its SHA-256 inside: checked on load
 
     @classmethod
-    def load(cls: type[M], path: str | Path, device: str | None = None, env: EnvLike | None = None) -> M:
-        """Load a saved model (a file, or a run directory's best model) onto a device ('auto': CUDA when available).
-
-        A plain model (eager torch): :func:`qcsane.accelerate.accelerate` (or :meth:`qcsane.QCSANE.load`
-        with a runtime) makes it fast. With ``env`` (an id, an instance or a factory), refuse one
-        whose spaces differ.
+    def load(
+        cls: type[M],
+        path: str | Path,
+        device: str | None = None,
+        env: EnvLike | None = None,
+        runtime: Runtime | None = None,
+    ) -> M:
+        """Load a saved model (a file, a run directory's best model, a zoo entry) onto a device ('auto': CUDA when
+        available), built with ``runtime`` (default: plain eager torch). With ``env`` (an id, an instance or a
+        factory), refuse one whose spaces differ.
         """
         spec, config, state = read_model(path, env)
-        model = cls(spec, config, Runtime(device=device or "auto").torch_device())
+        runtime = runtime.replace(device=device) if runtime is not None else None
+        where = runtime.torch_device() if runtime is not None else Runtime(device=device or "auto").torch_device()
+        model = cls(spec, config, where, runtime)
         model.load_model_state(state)
         return model
+
+
+@dataclass(frozen=True)
+class Part:
+    """One part of a model's saved state: how it is read from a model and put back into one."""
+
+    name: str
+    get: Callable[[Model], Any]
+    put: Callable[[Model, Any], None]
+
+
+def _put_log_alpha(model: Model, value: Any) -> None:
+    if model.log_alpha is not None:
+        with torch.no_grad():
+            model.log_alpha.copy_(value)
+
+
+def _put_optimizer(name: str) -> Callable[[Model, Any], None]:
+    def put(model: Model, value: Any) -> None:
+        opt = getattr(model, name)
+        if opt is not None:
+            opt.load_state_dict(value)
+
+    return put
+
+
+def _put_updates(model: Model, value: Any) -> None:  # after steps_trained: a file from before updates were recorded
+    model.updates = value if value is not None else updates_by(model.config, model.steps_trained)
+
+
+STATE: tuple[Part, ...] = (
+    Part("selected", lambda m: m.selected, lambda m, v: setattr(m, "selected", int(v))),
+    Part("actor", lambda m: m.actor.state_dict(), lambda m, v: m.actor.load_state_dict(v)),
+    Part("critic", lambda m: m.critic.state_dict(), lambda m, v: m.critic.load_state_dict(v)),
+    Part("critic_target", lambda m: m.critic_target.state_dict(), lambda m, v: m.critic_target.load_state_dict(v)),
+    Part("actor_opt", lambda m: m.actor_opt.state_dict(), _put_optimizer("actor_opt")),
+    Part("critic_opt", lambda m: m.critic_opt.state_dict(), _put_optimizer("critic_opt")),
+    Part("normalizer", lambda m: m.normalizer.state_dict(), lambda m, v: m.normalizer.load_state_dict(v)),
+    Part("log_alpha", lambda m: None if m.log_alpha is None else m.log_alpha.detach().clone(), _put_log_alpha),
+    Part("alpha_opt", lambda m: None if m.alpha_opt is None else m.alpha_opt.state_dict(), _put_optimizer("alpha_opt")),
+    Part("steps_trained", lambda m: m.steps_trained, lambda m, v: setattr(m, "steps_trained", v)),
+    Part("updates", lambda m: m.updates, _put_updates),
+)
+"""A model's state, enumerated once: :meth:`Model.model_state` writes these parts and
+:meth:`Model.load_model_state` reads them back, in this order."""
 
 
 def updates_by(config: Config, steps: int | None) -> int | None:

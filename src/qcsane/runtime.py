@@ -91,7 +91,7 @@ class Runtime:
         return device
 
     def apply_precision(self) -> None:
-        """Switch what precision needs process-wide (tf32: torch's CUDA float32 products); called by accelerate()."""
+        """Switch what precision needs process-wide (tf32: torch's CUDA float32 products), as a model is built."""
         if self.precision == "tf32":
             import torch
 

@@ -74,8 +74,7 @@ def quantize_actor(model: Model, fmt: str = "int8") -> dict[str, Any]:
             w.copy_(quantized)
             b.copy_(torch.round(b / scale.view(-1, *([1] * (b.dim() - 1)))) * scale.view(-1, *([1] * (b.dim() - 1))))
             scales[weight_name.rsplit(".", 1)[0] if "." in weight_name else "decoder"] = [float(s) for s in scale]
-    if model.acting is not None:
-        model.acting.updated()  # the NumPy acting path reads the new weights
+    model.policy.updated()  # the NumPy acting path reads the new weights
     model.quantization = {
         "format": fmt,
         "bits": FORMATS[fmt],
@@ -123,8 +122,7 @@ def quantize_state(model: Model, bits: int, frac: int) -> dict[str, Any]:
     constants = ("current_decay", "voltage_decay", "threshold", "surrogate_window", "encoder_threshold")
     fixed = replace(FixedPointLIF(bits=bits, frac=frac), **{k: getattr(neurons, k) for k in constants})
     actor.neurons = fixed  # type: ignore[assignment]  # nn.Module.__setattr__ is typed for tensors
-    if model.acting is not None:
-        model.acting.rebuilt()  # the NumPy policies hold the neuron model they were made with
+    model.policy.rebuilt()  # the NumPy policies hold the neuron model they were made with
     record = {
         "state_bits": bits,
         "state_frac": frac,

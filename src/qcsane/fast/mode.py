@@ -10,7 +10,7 @@ Compiled kernels serve the passes whose shapes are fixed: those with gradient (o
 update has them) and every pass inside :func:`update_scope` (the update's target pass).
 Other passes (acting, test episodes) come in many batch shapes, each of which would cost
 another compilation, and run eagerly. The networks hold a :class:`Mode` (``stacked`` and
-fp32 until :func:`qcsane.accelerate.accelerate` sets another) and ask it for each pass.
+fp32 until :func:`qcsane.accelerate.execution` sets another) and ask it for each pass.
 """
 
 from __future__ import annotations

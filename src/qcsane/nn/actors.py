@@ -24,7 +24,7 @@ from qcsane.nn.stacked import Layout, Member, Stacked, StackedLinear, StackedMLP
 class Actor(Stacked, Executes):
     """Common interface of the actor ensembles: the mean path, the log-std path and sampling.
 
-    Its ``mode`` says how it executes (set from above: :func:`qcsane.accelerate.accelerate`).
+    Its ``mode`` says how it executes (set from above: :func:`qcsane.accelerate.execution`).
     """
 
     act_limit: float | Tensor

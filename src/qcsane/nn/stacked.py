@@ -69,7 +69,7 @@ class Stacked(nn.Module):
 class StackedLinear(nn.Module, Executes):
     """``members`` independent affine maps, weight [members, out, in] (nn.Linear layout per member).
 
-    Its ``mode`` says how its products execute (set from above: :func:`qcsane.accelerate.accelerate`).
+    Its ``mode`` says how its products execute (set from above: :func:`qcsane.accelerate.execution`).
     """
 
     def __init__(self, members: int, in_features: int, out_features: int) -> None:
