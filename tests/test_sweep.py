@@ -498,6 +498,21 @@ def test_collect_copies_the_done_trials_small_files_only_and_only_what_changed(t
     assert json.loads((entry / "entry.json").read_text())["variant"] == "sac"
     assert main(["sweep", "collect", str(tmp_path / "more.yaml"), str(dest), "--zoo", str(tmp_path / "zoo")]) == 3
     assert "in zoo" in capsys.readouterr().out
+    # a trial whose small files alone came back (from a repository) keeps its zoo entry; another model in an
+    # entry is a warning naming the trial, not the end of the collection
+    from qcsane.model import Model
+
+    only = tmp_path / "only.yaml"
+    only.write_text(yaml.safe_dump({**data, "grid": {**data["grid"], "seed": [0]}}))
+    (run / "model_best.pt").rename(tmp_path / "best.pt")
+    assert main(["sweep", "collect", str(only), str(dest), "--zoo", str(tmp_path / "zoo")]) == 0
+    assert f"in zoo   {spec.trials()[0].dir} (its models are not in the run directory" in capsys.readouterr().out
+    other = Model.load(tmp_path / "best.pt")
+    other.steps_trained = 1  # another model than the entry's
+    other.save(run / "model_best.pt")
+    assert main(["sweep", "collect", str(only), str(dest), "--zoo", str(tmp_path / "zoo")]) == 3
+    err = capsys.readouterr().err
+    assert f"warning: {spec.trials()[0].dir} not added to the zoo:" in err and "holds another model" in err
     assert main(["sweep", "collect", str(spec_path), str(spec.out)]) == 2  # into itself: refused
     assert "is the sweep's own directory" in capsys.readouterr().err
     (tmp_path / "a_file").write_text("")

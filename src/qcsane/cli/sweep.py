@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -28,7 +29,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "'qcsane sweep status SPEC' counts done / running / failed / pending trials. 'qcsane sweep collect "
         "SPEC DEST' copies the done trials' small files (results, records, plots; no models, checkpoints or "
         "logs) into DEST with the same layout, writing only new or changed files. Exit status (all three): "
-        f"0 when every trial is done, whoever trained it; {NOT_FINISHED}: some are not.",
+        f"0 when every trial is done, whoever trained it; {NOT_FINISHED}: some are not (collect: or the zoo "
+        "refused one, named).",
     )
     p.add_argument(
         "words",
@@ -155,6 +157,10 @@ def _collect(spec: Spec, dest: str, args: argparse.Namespace) -> int:
         print(f"{status:8s} {trial}  (not done: left out)")
     for entry in got.zoo:
         print(f"{'in zoo' if entry.same else 'zoo':8s} {_shown(entry.path)} ({entry.model_bytes:,} bytes of model)")
+    for trial in got.zoo_kept:
+        print(f"in zoo   {trial} (its models are not in the run directory; the zoo's entry is kept)")
+    for trial, why in got.zoo_refused:
+        print(f"qcsane sweep collect: warning: {trial} not added to the zoo: {why}", file=sys.stderr)
     if args.carry:
         from qcsane.sweep.carry import carry
 
@@ -170,7 +176,7 @@ def _collect(spec: Spec, dest: str, args: argparse.Namespace) -> int:
         f"{len(got.new)} new, {len(got.updated)} updated, {len(got.same)} unchanged files in {dest}; "
         f"{len(got.not_done)} trials not done"
     )
-    return NOT_FINISHED if got.not_done else 0
+    return NOT_FINISHED if got.not_done or got.zoo_refused else 0
 
 
 def _finished(status: dict[str, Any]) -> int:

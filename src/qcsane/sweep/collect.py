@@ -11,7 +11,8 @@ Each file is written durably (:func:`qcsane.files.atomic_write_bytes`) and only 
 or differs, so collecting again after more trials finish copies only theirs; a file whose
 copy in DEST differs is replaced (the run directory is the record) and reported as updated,
 and nothing in DEST is ever deleted. With ``zoo``, each done trial's best model is also added to
-that trained-agent folder (:mod:`qcsane.rundir.zoo`), an entry that holds it already left as it is.
+that trained-agent folder (:mod:`qcsane.rundir.zoo`), an entry that holds it already left as it is;
+a trial the zoo refuses (another model in its entry) is named with the reason, and the rest go on.
 """
 
 from __future__ import annotations
@@ -19,10 +20,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from qcsane.errors import StudyError
 from qcsane.files import atomic_write_bytes, is_tmp
 from qcsane.rundir import zoo as zoo_folder
-from qcsane.rundir.layout import SNAPSHOTS, is_checkpoint
-from qcsane.sweep.spec import Spec
+from qcsane.rundir.layout import MODEL_BEST, SNAPSHOTS, is_checkpoint
+from qcsane.sweep.spec import Spec, Trial
 from qcsane.sweep.trial import trial_status
 
 KEPT = (".json", ".csv", ".jsonl", ".png")
@@ -40,6 +42,12 @@ class Collected:
     same: list[str] = field(default_factory=list)
     not_done: list[tuple[str, str]] = field(default_factory=list)
     zoo: list[zoo_folder.Added] = field(default_factory=list)
+    zoo_kept: list[str] = field(default_factory=list)
+    """Trials whose models are not in their run directory (its small files alone came back, e.g. from a
+    repository) and whose zoo entry exists: left as they are."""
+    zoo_refused: list[tuple[str, str]] = field(default_factory=list)
+    """Trials whose model the zoo would not take, and why (another model in its entry, no model): one trial's
+    problem is reported, never the end of the collection."""
 
 
 def small_files(run_dir: Path) -> list[Path]:
@@ -81,5 +89,16 @@ def collect(spec: Spec, dest: str | Path, zoo: str | Path | None = None) -> Coll
             target.parent.mkdir(parents=True, exist_ok=True)
             atomic_write_bytes(target, data)
         if zoo is not None:
-            done.zoo.append(zoo_folder.add(run_dir, zoo, variant=trial.variant))
+            _to_zoo(done, trial, run_dir, Path(zoo))
     return done
+
+
+def _to_zoo(done: Collected, trial: Trial, run_dir: Path, zoo: Path) -> None:
+    entry = zoo_folder.entry_path(zoo, trial.env, trial.variant, int(trial.config["seed"]))
+    if not (run_dir / MODEL_BEST).exists() and zoo_folder.is_entry(entry):
+        done.zoo_kept.append(trial.dir)
+        return
+    try:
+        done.zoo.append(zoo_folder.add(run_dir, zoo, variant=trial.variant))
+    except StudyError as exc:
+        done.zoo_refused.append((trial.dir, str(exc)))
