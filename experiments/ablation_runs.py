@@ -13,7 +13,7 @@ import json
 import math
 import sys
 
-from qcsane.studies.aggregate import HELDOUT, PUBLISHED, Run, find_runs
+from qcsane.studies.analysis.aggregate import HELDOUT, PUBLISHED, Run, find_runs
 
 HEADER = (
     "| variant | seed | held-out return, final | best epoch | evaluate (best model, 10 ep.) "

@@ -15,7 +15,7 @@ import time
 import torch
 
 from qcsane.model import Model
-from qcsane.studies import attacks
+from qcsane.studies.attacks import methods as attacks
 
 MODEL = "runs/halfcheetah/HalfCheetah-v5/qc-sane/seed0/model_best.pt"
 

@@ -20,8 +20,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from qcsane.studies.attack_report import strongest_by_eps
-from qcsane.studies.attack_study import finished
+from qcsane.studies.analysis.attack_report import strongest_by_eps
+from qcsane.studies.attacks.protocol import finished
 
 ORDER = ("clean", "random", "mad", "rs", "spsa", "critic", "sarsa")
 """The rows' order: no attack, then the policy's own objective (mad, then its gradient-free twins), then Q's."""

@@ -16,7 +16,7 @@ import torch
 
 from qcsane import QCSANE
 from qcsane.evaluation import run_episodes_sequential
-from qcsane.studies import robustness as rb
+from qcsane.studies.paper import robustness as rb
 
 
 def main(run: str, count: int = 20) -> None:

@@ -133,3 +133,28 @@ def test_no_module_reads_a_name_through_the_package_root() -> None:
     top = ast.parse((ROOT / "__init__.py").read_text()).body  # what importing the package runs (not TYPE_CHECKING)
     eager = {n.module for n in top if isinstance(n, ast.ImportFrom) and (n.module or "").startswith("qcsane")}
     assert eager == {"qcsane.version"} and imports()["qcsane.version"] == set()
+
+
+STUDY_LAYERS = ("defaults", "figures", "attacks", "paper", "analysis")
+"""studies/ by job, bottom up: every study's defaults; presentation primitives (tables, plots, video); the
+attacks (methods, searches, robust Sarsa, a model's grid); the paper's studies of a model; many runs at once
+(aggregation, statistics, the report)."""
+
+
+def test_studies_is_split_by_job_and_its_folders_import_only_downwards() -> None:
+    studies = ROOT / "studies"
+    folders = sorted(p.name for p in studies.iterdir() if (p / "__init__.py").is_file())
+    assert folders == sorted(STUDY_LAYERS[1:]) and sorted(p.stem for p in studies.glob("*.py")) == [
+        "__init__",
+        "defaults",
+    ]
+    upward = []
+    for module, targets in imports().items():
+        if module.startswith("qcsane.studies.") and module.count(".") >= 2:
+            mine = module.split(".")[2]
+            for target in targets:
+                if target.startswith("qcsane.studies.") and target.count(".") >= 2:
+                    theirs = target.split(".")[2]
+                    if STUDY_LAYERS.index(theirs) > STUDY_LAYERS.index(mine):
+                        upward.append(f"{module} -> {target}")
+    assert upward == []

@@ -13,9 +13,9 @@ from qcsane.cli import main
 from qcsane.errors import StudyError
 from qcsane.evaluation import Episode, run_episodes
 from qcsane.seeds import SeedStream, derive_seed
-from qcsane.studies.attack_study import strongest
-from qcsane.studies.attacks import AttackSettings, attack_cell, perturb
-from qcsane.studies.shifts import SHIFTS, shift_cell, shift_grid, shifted
+from qcsane.studies.attacks.methods import AttackSettings, attack_cell, perturb
+from qcsane.studies.attacks.protocol import strongest
+from qcsane.studies.paper.shifts import SHIFTS, shift_cell, shift_grid, shifted
 
 W = torch.tensor([[0.5, -2.0, 1.0, -0.25]], dtype=torch.float64)  # one action, four observation dimensions
 
@@ -223,7 +223,7 @@ def test_a_gradient_that_is_zero_everywhere_is_reported_and_random_search_beats_
     assert pgd_stats["states"] == 16 and pgd_stats["zero_gradient"] == 16  # every gradient was exactly zero
     assert "zero_gradient" not in rs_stats and rs_stats["changed"] > 12
     assert settings.passes("mad") == 10 and settings.passes("rs") == 20 and settings.passes("spsa") == 200
-    from qcsane.studies.attack_study import masking
+    from qcsane.studies.attacks.protocol import masking
 
     cells = [
         {"method": "mad", "eps": 0.2, "mean_return": 90.0, "passes_per_action": 10, "zero_gradient_fraction": 1.0},
@@ -262,7 +262,7 @@ def test_restarts_never_do_worse_than_one_start() -> None:
 
 
 def test_eps_relative_to_the_environments_standard_radius() -> None:
-    from qcsane.studies.attack_study import resolve_eps
+    from qcsane.studies.attacks.protocol import resolve_eps
 
     assert resolve_eps(["standard", "0.5x", 0.2, "0.3"], "HalfCheetah-v5") == pytest.approx([0.15, 0.075, 0.2, 0.3])
     assert resolve_eps(["standard"], "Hopper-v5") == [0.075] and resolve_eps(["2x"], "Walker2d-v5") == [0.1]
@@ -275,7 +275,7 @@ def test_eps_relative_to_the_environments_standard_radius() -> None:
 def test_the_field_protocol_sets_the_defaults_and_a_flag_wins() -> None:
     from qcsane.cli import build_parser
     from qcsane.cli.attack import attack_params
-    from qcsane.studies.attack_study import sarsa_scan, settings_of
+    from qcsane.studies.attacks.protocol import sarsa_scan, settings_of
 
     args = build_parser().parse_args(["attack", "run", "--protocol", "field", "--episodes", "50"])
     p = attack_params(args)
@@ -338,7 +338,7 @@ def test_a_sweep_runs_attacks_and_shifts_after_training(tmp_path, tiny_spec) -> 
     assert [(c["method"], c["eps"]) for c in attack["cells"]] == [("clean", 0.0), ("random", 0.05), ("mad", 0.05)]
     shift = json.loads((run / "shift.json").read_text())
     assert [(c["shift"], c["factor"]) for c in shift["cells"]] == [("clean", 1.0), ("mass", 0.5), ("action_noise", 0.2)]
-    from qcsane.studies.report import build_report
+    from qcsane.studies.analysis.report import build_report
 
     match = ["--match", "0", "--episodes", "1"]
     assert main(["attack", str(run), *match, "--method", "random", "--eps", "0.05", "--json"]) == 0
@@ -369,7 +369,7 @@ def test_a_sweep_runs_attacks_and_shifts_after_training(tmp_path, tiny_spec) -> 
 
 
 def test_the_matched_snapshot_is_the_one_nearest_the_target(tmp_path) -> None:
-    from qcsane.studies.matched import nearest_snapshot
+    from qcsane.rundir.matched import nearest_snapshot
 
     (tmp_path / "models").mkdir()
     lines = ["step,eval_return_heldout", "100,10.0", "200,50.0", "300,90.0", "400,"]
@@ -386,7 +386,7 @@ def test_the_matched_snapshot_is_the_one_nearest_the_target(tmp_path) -> None:
 
 @pytest.mark.slow
 def test_a_shift_rerun_computes_only_the_missing_cells(tmp_path, capsys, tiny_agent, monkeypatch) -> None:
-    import qcsane.studies.shifts as shifts
+    import qcsane.studies.paper.shifts as shifts
 
     agent = tiny_agent("sac", max_ep_len=20)
     agent.save(tmp_path / "m.pt")

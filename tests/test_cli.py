@@ -217,7 +217,7 @@ def test_video_of_the_selected_agent(tmp_path) -> None:
         pytest.skip(f"MuJoCo cannot render here: {exc}")
     from qcsane import QCSANE, Config
     from qcsane.evaluation import evaluate_agents, evaluation_episodes
-    from qcsane.studies.video import ActionRecorder, record_video
+    from qcsane.studies.figures.video import ActionRecorder, record_video
 
     agent = QCSANE("InvertedPendulum-v5", Config.preset("sac", hidden_sizes=(8, 8), max_ep_len=20), device="cpu")
     recorder = ActionRecorder(agent.selected * 2)
@@ -322,7 +322,7 @@ def test_the_compile_cache_is_where_the_docs_say_and_importing_qcsane_sets_nothi
     code = (
         "import os, torch, qcsane\n"
         "from qcsane import QCSANE, Config, Model, Runtime\n"
-        "import qcsane.cli, qcsane.sweep, qcsane.studies.report, qcsane.deploy.nir_export\n"
+        "import qcsane.cli, qcsane.sweep, qcsane.studies.analysis.report, qcsane.deploy.nir_export\n"
         "print('set on import:', 'TORCHINDUCTOR_CACHE_DIR' in os.environ)\n"
         "from qcsane.fast.kernels import Kernel\n"
         "Kernel(lambda x: (x * 2).sin())(True, torch.ones(3))\n"

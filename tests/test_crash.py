@@ -289,25 +289,26 @@ def test_a_torn_last_line_of_the_partial_grid_is_repaired(tmp_path) -> None:
 @pytest.mark.slow
 def test_robustness_settings_and_summary_are_one_unit(tmp_path, tiny_agent, monkeypatch) -> None:
     """A crash after a new grid's summary but before its record leaves the old grid whole, and the cache knows."""
-    from qcsane.studies import robustness as rb
+    from qcsane.studies.paper import robustness as rb
+    from qcsane.studies.paper import robustness_run as rrun
 
     run = tmp_path / "run"
     tiny_agent(epochs=1).learn(run_dir=run, tensorboard=False)
     first = rb.grid_params(sigmas=(0.5,), seeds=1, episodes=1, dims="0")
-    summary = rb.run_robustness(run, first, workers=1, show_progress=False)["summary"]
+    summary = rrun.run_robustness(run, first, workers=1, show_progress=False)["summary"]
     second = rb.grid_params(sigmas=(0.9,), seeds=1, episodes=1, dims="0")
-    real = rb.atomic_write_json
+    real = rrun.atomic_write_json
 
     def crash_before_the_record(path, obj):
         if Path(path).name == "robustness.json":
             raise SystemExit("crash")
         return real(path, obj)
 
-    monkeypatch.setattr(rb, "atomic_write_json", crash_before_the_record)
+    monkeypatch.setattr(rrun, "atomic_write_json", crash_before_the_record)
     with pytest.raises(SystemExit):
-        rb.run_robustness(run, second, workers=1, show_progress=False)
+        rrun.run_robustness(run, second, workers=1, show_progress=False)
     assert rb.read_summary(run) == summary  # the committed grid, not the new CSV beside it
-    assert rb.cached_or_run(run, first, 1, tmp_path / "elsewhere") == summary
+    assert rrun.cached_or_run(run, first, 1, tmp_path / "elsewhere") == summary
     assert not (tmp_path / "elsewhere").exists()  # the run's own grid: nothing computed
     assert {r["sigma"] for r in rb.read_csv(run / "robustness_summary.csv")} == {"0.0", "0.9"}  # the torn state
 

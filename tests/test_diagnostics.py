@@ -82,7 +82,7 @@ def test_heldout_episodes_and_diagnostics_leave_training_unchanged(tiny_agent, m
     full = Trainer(tiny_agent(epochs=2, seed=3), tensorboard=False)
     full.run()
     monkeypatch.setattr(diagnostics, "epoch_diagnostics", lambda *a, **k: {})
-    monkeypatch.setattr("qcsane.train.loop.heldout_test_episodes", lambda agent, n, seed, epoch: [])
+    monkeypatch.setattr("qcsane.train.epoch.heldout_test_episodes", lambda agent, n, seed, epoch: [])
     with pytest.warns(RuntimeWarning):  # the mean of no held-out episode
         bare = Trainer(tiny_agent(epochs=2, seed=3), tensorboard=False)
         bare.run()

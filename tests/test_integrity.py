@@ -218,7 +218,7 @@ def test_updates_are_recorded_and_an_untrained_model_is_refused_unless_asked(tmp
 
 def test_reproduce_retrains_a_run_and_names_the_first_difference(tmp_path, capsys) -> None:
     from qcsane.files import read_csv, write_csv
-    from qcsane.studies.reproduce import RESULT
+    from qcsane.studies.analysis.reproduce import RESULT
 
     run = tmp_path / "run"
     assert main([*TRAIN, "--out", str(run)]) == 0
@@ -240,7 +240,7 @@ def test_reproduce_retrains_a_run_and_names_the_first_difference(tmp_path, capsy
     assert "not reproduced at" in out and "first at step 200, loss_q" in out and "loss_q 1.0e-03" in out
     result = json.loads((run / RESULT).read_text())
     assert not result["bit_for_bit"] and result["first_difference"]["now"] == float(recorded)
-    from qcsane.studies.report import build_report
+    from qcsane.studies.analysis.report import build_report
 
     report = build_report(tmp_path).read_text()  # the verdict stands beside the run's commit
     assert "1 of 1 checked at " in report and "0 bit for bit, 1 differ (largest relative: loss_q 1.0e-03) |" in report

@@ -58,7 +58,7 @@ def test_reproduce_says_the_hardware_differs_and_gives_a_verdict_when_nothing_co
     result = json.loads((run / "reproduce.json").read_text())
     assert result["kernels_differ"] and result["run_hardware"]["isa"]["aten"] != result["hardware"]["isa"]["aten"]
     assert result["seed_spread"]["seeds"] == 2 and "sample std of the column over the run's 2 seeds" in out
-    from qcsane.studies.reproduce import summary
+    from qcsane.studies.analysis.reproduce import summary
 
     assert "1 on other hardware (not expected bit for bit)" in summary([run])
     # a metrics.csv that shares no column with the retrain: a verdict, not max() of an empty sequence

@@ -11,9 +11,9 @@ import pytest
 from qcsane import Config
 from qcsane.cli import main
 from qcsane.files import read_csv, write_csv
-from qcsane.studies import aggregate
-from qcsane.studies.agents import RANDOM, visited_states
-from qcsane.studies.report import build_report, latest_commands
+from qcsane.studies.analysis import aggregate
+from qcsane.studies.analysis.agents import RANDOM, visited_states
+from qcsane.studies.analysis.report import build_report, latest_commands
 
 PNG = b"\x89PNG"
 FINAL = {"qc-sane": [1.0, 2.0, 3.0, 100.0], "sac": [10.0, 20.0]}
@@ -170,7 +170,7 @@ def test_the_permutation_p_is_exact_and_bounds_what_a_probability_of_one_says() 
 
 
 def test_curve_caption_claims_a_band_only_where_one_is_drawn(tmp_path) -> None:
-    from qcsane.studies.plots import curve_panels
+    from qcsane.studies.figures.plots import curve_panels
 
     root = tmp_path / "s"
     for seed in range(3):
@@ -312,7 +312,7 @@ def test_holm_and_the_sample_std() -> None:
 
 
 def test_primary_comparisons_are_holm_corrected_and_the_rest_marked_exploratory(sweep, capsys) -> None:
-    from qcsane.studies.attack_study import standard_eps
+    from qcsane.studies.attacks.protocol import standard_eps
 
     eps = standard_eps("Hopper-v5")
     for variant, kept in (("qc-sane", [0.9, 0.8, 0.7, 0.6]), ("sac", [0.5, 0.4])):

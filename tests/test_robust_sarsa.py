@@ -10,7 +10,7 @@ import torch
 
 from qcsane.cli import main
 from qcsane.errors import StudyError
-from qcsane.studies.robust_sarsa import SarsaSettings, fit, transitions, worst_action_gap
+from qcsane.studies.attacks.robust_sarsa import SarsaSettings, fit, transitions, worst_action_gap
 
 GAMMA = 0.9
 

@@ -14,7 +14,8 @@ from qcsane.cli import main
 from qcsane.envs import space_spec
 from qcsane.evaluation import run_episodes, run_episodes_sequential
 from qcsane.files import read_csv
-from qcsane.studies import robustness as rb
+from qcsane.studies.paper import robustness as rb
+from qcsane.studies.paper import robustness_run as rrun
 
 ENV = "InvertedPendulum-v5"
 SMALL = dict(hidden_sizes=(16, 16), steps_per_epoch=120, epochs=1, start_steps=60, update_after=60, update_every=30)
@@ -49,8 +50,8 @@ def test_batched_grid_equals_sequential_cells_and_sigma_zero_is_clean(runs) -> N
 def test_parallel_workers_give_the_same_returns(runs) -> None:
     agent = QCSANE.load(runs["q3"] / "model_best.pt")
     episodes = [rb.cell_episode(c, agent.selected, "raw") for c in rb.grid_cells([0, 1], [0.5], 2, 2)]
-    single, _ = rb.run_grid(runs["q3"] / "model_best.pt", episodes, workers=1)
-    multi, _ = rb.run_grid(runs["q3"] / "model_best.pt", episodes, workers=2, chunks_per_worker=2)
+    single, _ = rrun.run_grid(runs["q3"] / "model_best.pt", episodes, workers=1)
+    multi, _ = rrun.run_grid(runs["q3"] / "model_best.pt", episodes, workers=2, chunks_per_worker=2)
     np.testing.assert_array_equal(single, multi)
 
 
@@ -126,8 +127,8 @@ def test_sensor_noise_is_rebuilt_from_the_env_spec() -> None:
 def test_robustness_grid_is_incremental(runs, tmp_path, monkeypatch) -> None:
     """An interrupted grid keeps its finished chunks; the rerun runs only the rest, same results."""
     params = rb.grid_params(sigmas=(0.5, 0.2), seeds=2, episodes=3, dims="0,1")
-    whole = rb.run_robustness(runs["q3"], params, out=tmp_path / "whole", workers=1, show_progress=False)
-    real_run_episodes = rb.run_episodes
+    whole = rrun.run_robustness(runs["q3"], params, out=tmp_path / "whole", workers=1, show_progress=False)
+    real_run_episodes = rrun.run_episodes
     calls: list[int] = []
     cut = [True]
 
@@ -138,16 +139,16 @@ def test_robustness_grid_is_incremental(runs, tmp_path, monkeypatch) -> None:
             raise KeyboardInterrupt
         return real_run_episodes(agent, env, episodes, max_ep_len, envs)
 
-    monkeypatch.setattr(rb, "CHUNK_EPISODES", 10)
-    monkeypatch.setattr(rb, "run_episodes", interrupted)
+    monkeypatch.setattr(rrun, "CHUNK_EPISODES", 10)
+    monkeypatch.setattr(rrun, "run_episodes", interrupted)
     with pytest.raises(KeyboardInterrupt):
-        rb.run_robustness(runs["q3"], params, out=tmp_path / "cut", workers=1, show_progress=False)
-    partial = (tmp_path / "cut" / rb.PARTIAL).read_text().splitlines()
+        rrun.run_robustness(runs["q3"], params, out=tmp_path / "cut", workers=1, show_progress=False)
+    partial = (tmp_path / "cut" / rrun.PARTIAL).read_text().splitlines()
     assert len(partial) == 1 + calls[0] and not (tmp_path / "cut" / "robustness.json").exists()
     calls.clear()
-    again = rb.run_robustness(runs["q3"], params, out=tmp_path / "cut", workers=1, show_progress=False)
+    again = rrun.run_robustness(runs["q3"], params, out=tmp_path / "cut", workers=1, show_progress=False)
     assert sum(calls) == whole["meta"]["episodes"] - (len(partial) - 1)  # only the missing episodes
-    assert again["summary"] == whole["summary"] and not (tmp_path / "cut" / rb.PARTIAL).exists()
+    assert again["summary"] == whole["summary"] and not (tmp_path / "cut" / rrun.PARTIAL).exists()
     assert read_csv(tmp_path / "cut" / "robustness.csv") == read_csv(tmp_path / "whole" / "robustness.csv")
 
 
@@ -188,7 +189,7 @@ def test_compare_keeps_most_is_the_share_of_the_clean_return(tmp_path) -> None:
     """A run with a high return under noise but a much higher clean one keeps less: the share decides."""
     from qcsane.files import file_sha256, write_csv
     from qcsane.model import Model
-    from qcsane.studies.compare import compare
+    from qcsane.studies.paper.compare import compare
 
     params = rb.grid_params(sigmas=(0.5,), seeds=1, episodes=1, dims="0")
     model = Model(space_spec(gym.make("Hopper-v5"), "Hopper-v5"), Config(hidden_sizes=(8,), n_agents=1))

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Any
 from qcsane.cli.common import CLIError, add_untrained_flag, check_trained
 
 if TYPE_CHECKING:
-    from qcsane.studies.subject import Subject
+    from qcsane.studies.attacks.subject import Subject
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -102,9 +102,9 @@ def _add_output_flags(p: argparse.ArgumentParser, name: str) -> None:
 
 def _load(args: argparse.Namespace) -> Subject:
     """The model (its best, or with --match the nearest snapshot), the agent and the output folder."""
+    from qcsane.rundir.matched import MATCHED, nearest_snapshot
     from qcsane.rundir.zoo import resolve_model
-    from qcsane.studies.matched import MATCHED, nearest_snapshot
-    from qcsane.studies.subject import Subject
+    from qcsane.studies.attacks.subject import Subject
 
     context: dict[str, Any] = {}
     if args.match is None:
@@ -134,8 +134,8 @@ def attack_params(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def cmd_attack(args: argparse.Namespace) -> int:
-    from qcsane.studies.attack_study import resolve_eps, run_attack, sarsa_scan, settings_of
-    from qcsane.studies.attacks import check_attack
+    from qcsane.studies.attacks.methods import check_attack
+    from qcsane.studies.attacks.protocol import resolve_eps, run_attack, sarsa_scan, settings_of
 
     params = attack_params(args)
     settings = settings_of(params)
@@ -147,7 +147,7 @@ def cmd_attack(args: argparse.Namespace) -> int:
         print(json.dumps(result))
         return 0
     rows = result["cells"]
-    from qcsane.studies.tables import count
+    from qcsane.studies.figures.tables import count
 
     head = f"{subject.model.env_id}, agent {subject.agent}, {count(params['episodes'], 'episode')} per cell"
     print(f"{head} on the reset seeds of `qcsane evaluate --seed {params['seed']}` (the clean row is its return)")
@@ -186,7 +186,7 @@ def cmd_attack(args: argparse.Namespace) -> int:
 
 
 def cmd_shift(args: argparse.Namespace) -> int:
-    from qcsane.studies.shifts import KINDS, run_shift, shift_label
+    from qcsane.studies.paper.shifts import KINDS, run_shift, shift_label
 
     shifts = {name: getattr(args, name) for name in KINDS if getattr(args, name)}
     if not shifts:
@@ -197,7 +197,7 @@ def cmd_shift(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(result))
         return 0
-    from qcsane.studies.tables import count
+    from qcsane.studies.figures.tables import count
 
     print(
         f"{subject.model.env_id}, agent {subject.agent}, {count(args.episodes, 'episode')} per cell on the reset "

@@ -136,7 +136,7 @@ def command_line(args: argparse.Namespace) -> str:
 
 def record_command(folder: str | Path, args: argparse.Namespace) -> None:
     """Append this command line to ``folder/commands.log`` (what ``qcsane report`` lists)."""
-    from qcsane.studies.report import COMMANDS
+    from qcsane.studies.analysis.report import COMMANDS
 
     path = Path(folder)
     path.mkdir(parents=True, exist_ok=True)

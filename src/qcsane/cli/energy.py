@@ -43,7 +43,7 @@ def cmd_energy(args: argparse.Namespace) -> int:
     from qcsane.files import atomic_write_json
     from qcsane.model import Model
     from qcsane.rundir.zoo import resolve_model
-    from qcsane.studies.plots import firing_rate_bars, spike_raster
+    from qcsane.studies.figures.plots import firing_rate_bars, spike_raster
 
     if args.e_ac <= 0 or args.e_mac <= 0 or args.e_read < 0:
         raise CLIError("--e-ac and --e-mac must be positive, --e-read at least 0")

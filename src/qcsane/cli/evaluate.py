@@ -58,7 +58,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     n = model.config.n_agents
     recorder = None
     if args.video:
-        from qcsane.studies.video import ActionRecorder
+        from qcsane.studies.figures.video import ActionRecorder
 
         recorder = ActionRecorder(model.selected * args.episodes)  # the selected agent's first episode
     returns, lengths = evaluate_agents(model, env_id, args.episodes, args.seed, observer=recorder)
@@ -69,7 +69,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             f"over {args.episodes} episodes, mean length {lengths[i].mean():.0f}"
         )
     if recorder is not None:
-        from qcsane.studies.video import record_video
+        from qcsane.studies.figures.video import record_video
 
         seed = evaluation_episodes(1, 1, args.seed)[0].seed
         ret = record_video(env_id, recorder.actions, args.video, seed, model.config.max_ep_len)

@@ -56,10 +56,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from qcsane.studies.aggregate import metric_column
-    from qcsane.studies.pairs import parse_pair
-    from qcsane.studies.primary import parse_primary
-    from qcsane.studies.report import build_report
+    from qcsane.studies.analysis.aggregate import metric_column
+    from qcsane.studies.analysis.pairs import parse_pair
+    from qcsane.studies.analysis.primary import parse_primary
+    from qcsane.studies.analysis.report import build_report
 
     pairs = [parse_pair(p) for p in args.pair or []]
     primary = [parse_primary(p) for p in args.primary or []]
@@ -75,8 +75,8 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 def cmd_curves(args: argparse.Namespace) -> int:
     from qcsane.files import write_csv
-    from qcsane.studies.aggregate import curves, find_runs, metric_column, metric_label
-    from qcsane.studies.plots import curve_panels
+    from qcsane.studies.analysis.aggregate import curves, find_runs, metric_column, metric_label
+    from qcsane.studies.figures.plots import curve_panels
 
     if not args.out.endswith(".png"):
         raise CLIError(f"--out must name a .png file, got {args.out}")
@@ -91,7 +91,7 @@ def cmd_curves(args: argparse.Namespace) -> int:
 
 
 def cmd_agents(args: argparse.Namespace) -> int:
-    from qcsane.studies.agents import plot_agents
+    from qcsane.studies.analysis.agents import plot_agents
 
     if args.points < 10:
         raise CLIError("--points must be at least 10")

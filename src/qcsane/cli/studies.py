@@ -36,7 +36,7 @@ def add_grid_flags(p: argparse.ArgumentParser) -> None:
 
 
 def params_from_args(args: argparse.Namespace) -> dict[str, Any]:
-    from qcsane.studies.robustness import grid_params
+    from qcsane.studies.paper.robustness import grid_params
 
     return grid_params(
         sigmas=args.sigmas,
@@ -72,7 +72,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_robustness(args: argparse.Namespace) -> int:
-    from qcsane.studies.robustness import run_robustness
+    from qcsane.studies.paper.robustness_run import run_robustness
 
     params = params_from_args(args)
     out = Path(args.out) if args.out else None
@@ -89,7 +89,7 @@ def cmd_robustness(args: argparse.Namespace) -> int:
 
 
 def cmd_sensitivity(args: argparse.Namespace) -> int:
-    from qcsane.studies.sensitivity import sensitivity
+    from qcsane.studies.paper.sensitivity import sensitivity
 
     field = sensitivity(args.runs, Path(args.out), params_from_args(args), args.parameter, args.workers)
     print(f"sensitivity to {field}: wrote sensitivity.md/.tex/.csv and sensitivity_std_heatmap.png to {args.out}")
@@ -97,7 +97,7 @@ def cmd_sensitivity(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from qcsane.studies.compare import compare
+    from qcsane.studies.paper.compare import compare
 
     compare(args.runs, Path(args.out), params_from_args(args), args.labels, args.workers)
     print(f"wrote compare_heatmap.png and compare_table.md to {args.out}")

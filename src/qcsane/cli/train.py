@@ -154,7 +154,7 @@ def recorded_portable(args: argparse.Namespace) -> bool:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from qcsane.studies.reproduce import reproduce, verdict
+    from qcsane.studies.analysis.reproduce import reproduce, verdict
 
     if args.epochs < 1:
         raise CLIError("--epochs must be at least 1")

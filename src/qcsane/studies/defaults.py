@@ -75,13 +75,13 @@ iterate can cross the ball and come back within the steps given."""
 STANDARD_EPS = {"HalfCheetah": 0.15, "Hopper": 0.075, "Walker2d": 0.05, "Humanoid": 0.075}
 """The l_inf radius (normalised units) each MuJoCo task is attacked at in SA-PPO / SA-DDPG and ATLA."""
 METHODS = ("random", "mad", "critic", "rs", "spsa", "sarsa")  # append only: the index keys the attacker's seed
-"""The attacks (:mod:`qcsane.studies.attacks`)."""
+"""The attacks (:mod:`qcsane.studies.attacks.methods`)."""
 OBJECTIVES = ("mad", "critic", "sarsa")
 """What a gradient or search attack maximises."""
 GRADIENT_FREE = {"rs", "spsa"}
 """The attacks that never follow the model's gradient."""
 SHIFTS = {"mass": ("body_mass", None), "friction": ("geom_friction", None), "gain": ("actuator_gear", 0)}
-"""Shift name -> (MuJoCo model field, column or None for the whole field) (:mod:`qcsane.studies.shifts`)."""
+"""Shift name -> (MuJoCo model field, column or None for the whole field) (:mod:`qcsane.studies.paper.shifts`)."""
 ACTION_NOISE = "action_noise"
 KINDS = (*SHIFTS, ACTION_NOISE)
 """Every shift a grid takes: the MuJoCo fields, then actuator noise."""

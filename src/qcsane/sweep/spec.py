@@ -242,7 +242,7 @@ def _check_counts(name: str, params: dict[str, Any]) -> None:
 
 
 def _check_studies(spec: Spec) -> None:
-    from qcsane.studies.robustness import grid_cells
+    from qcsane.studies.paper.robustness import grid_cells
 
     for name, params in spec.studies.items():
         _check_counts(name, params)
@@ -255,8 +255,8 @@ def _check_studies(spec: Spec) -> None:
             raise SpecError(f"studies.robustness: {exc}") from None
     if "attack" in spec.studies:
         from qcsane.errors import StudyError
-        from qcsane.studies.attack_study import resolve_eps, sarsa_scan, settings_of
-        from qcsane.studies.attacks import check_attack
+        from qcsane.studies.attacks.methods import check_attack
+        from qcsane.studies.attacks.protocol import resolve_eps, sarsa_scan, settings_of
 
         p = spec.studies["attack"]
         try:

@@ -37,7 +37,7 @@ from qcsane.signals import StopFlag
 from qcsane.sweep.spec import Spec, Trial
 
 if TYPE_CHECKING:
-    from qcsane.studies.subject import Subject
+    from qcsane.studies.attacks.subject import Subject
 
 STATE = "trial.json"
 STATUSES = ("done", "running", "failed", "pending")
@@ -303,26 +303,27 @@ def _evaluate(run_dir: Path, params: dict[str, Any]) -> None:
 
 
 def _robustness(run_dir: Path, params: dict[str, Any]) -> None:
-    from qcsane.studies.robustness import grid_params, run_robustness
+    from qcsane.studies.paper.robustness import grid_params
+    from qcsane.studies.paper.robustness_run import run_robustness
 
     run_robustness(run_dir, grid_params(**params), workers=1, show_progress=False)
 
 
 def _subject(run_dir: Path, params: dict[str, Any]) -> Subject:
     """The run's model_{best,last}.pt, its selected agent, results into the run directory."""
-    from qcsane.studies.subject import Subject
+    from qcsane.studies.attacks.subject import Subject
 
     return Subject.load(run_dir / f"model_{params['model']}.pt", run_dir)
 
 
 def _attack(run_dir: Path, params: dict[str, Any]) -> None:
-    from qcsane.studies.attack_study import run_attack
+    from qcsane.studies.attacks.protocol import run_attack
 
     run_attack(_subject(run_dir, params), params)
 
 
 def _shift(run_dir: Path, params: dict[str, Any]) -> None:
-    from qcsane.studies.shifts import run_shift
+    from qcsane.studies.paper.shifts import run_shift
 
     run_shift(_subject(run_dir, params), params)
 

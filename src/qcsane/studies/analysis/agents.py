@@ -66,7 +66,7 @@ def embed(states: np.ndarray, method: str = "tsne", seed: int = 0) -> np.ndarray
 
 def plot_agents(run: str | Path, out: str | Path, method: str = "tsne", max_points: int = 3000, seed: int = 0) -> dict:
     """Write the embedding of (a random subset of) the visited states; returns counts per acting agent."""
-    from qcsane.studies.plots import _pyplot
+    from qcsane.studies.figures.plots import _pyplot
 
     states, steps, acting, config = visited_states(run)
     rng = np.random.default_rng(seed)

@@ -9,10 +9,11 @@ import numpy as np
 
 from qcsane.errors import StudyError
 from qcsane.files import atomic_write_bytes
-from qcsane.studies.plots import heatmaps
-from qcsane.studies.robustness import CLEAN, cached_or_run, heatmap_matrix, kept
-from qcsane.studies.sensitivity import run_configs
-from qcsane.studies.tables import count, markdown_table
+from qcsane.studies.figures.plots import heatmaps
+from qcsane.studies.figures.tables import count, markdown_table
+from qcsane.studies.paper.robustness import CLEAN, heatmap_matrix, kept
+from qcsane.studies.paper.robustness_run import cached_or_run
+from qcsane.studies.paper.sensitivity import run_configs
 
 
 def compare(
@@ -27,7 +28,7 @@ def compare(
     Returns are those of the robustness grid itself: its clean episodes and every noisy cell
     start from reset seeds of their own stream, which no agent was selected on (held out by
     construction). Per dimension the table gives each run's mean return under noise (over the
-    sigmas) and the share of its clean return kept (:func:`qcsane.studies.robustness.kept`,
+    sigmas) and the share of its clean return kept (:func:`qcsane.studies.paper.robustness.kept`,
     as ``qcsane report``); "keeps most" names the run with the largest share.
     """
     infos = run_configs(runs)  # same environment, real run directories

@@ -1,5 +1,5 @@
 """Gaussian noise in one observation dimension: the robustness study's corruption (Fig. 5), and the same
-noise as a Gymnasium wrapper for users' own evaluations (re-exported by :mod:`qcsane.studies.robustness`)."""
+noise as a Gymnasium wrapper for users' own evaluations (re-exported by :mod:`qcsane.studies.paper.robustness`)."""
 
 from __future__ import annotations
 

@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 
 from qcsane.errors import StudyError
-from qcsane.studies.aggregate import PERMUTATION_STATISTIC, Run, grouped, holm, improvement, p_text
-from qcsane.studies.tables import markdown_table
+from qcsane.studies.analysis.aggregate import PERMUTATION_STATISTIC, Run, grouped, holm, improvement, p_text
+from qcsane.studies.figures.tables import markdown_table
 
 QUANTITIES = ("final", "kept")
 ALPHA = 0.05
@@ -52,8 +52,8 @@ def parse_primary(text: str) -> Comparison:
 
 def _values(members: list[Run], metric: str, quantity: str) -> np.ndarray:
     """Per seed's run: its final ``metric``, or the share of its clean return kept at the standard eps."""
-    from qcsane.studies.attack_report import clean_return, strongest_by_eps
-    from qcsane.studies.attack_study import finished, standard_eps
+    from qcsane.studies.analysis.attack_report import clean_return, strongest_by_eps
+    from qcsane.studies.attacks.protocol import finished, standard_eps
 
     if quantity == "final":
         return np.array([float(m.rows[-1][metric]) for m in members])

@@ -12,9 +12,10 @@ from qcsane.config import Config
 from qcsane.errors import StudyError
 from qcsane.files import atomic_write_bytes, write_csv
 from qcsane.rundir.layout import CONFIG
-from qcsane.studies.plots import heatmaps
-from qcsane.studies.robustness import CLEAN, cached_or_run
-from qcsane.studies.tables import latex_table, markdown_table, mean_std
+from qcsane.studies.figures.plots import heatmaps
+from qcsane.studies.figures.tables import latex_table, markdown_table, mean_std
+from qcsane.studies.paper.robustness import CLEAN
+from qcsane.studies.paper.robustness_run import cached_or_run
 
 
 def run_configs(runs: list[str | Path]) -> list[dict[str, Any]]:

@@ -1,7 +1,7 @@
 """The attack study of one model: its settings, the field's protocol, the strongest attack and the masking check.
 
-:mod:`qcsane.studies.attacks` holds the attacks themselves; this module runs a grid of them on
-a :class:`~qcsane.studies.subject.Subject` (``qcsane attack`` and the sweep's
+:mod:`qcsane.studies.attacks.methods` holds the attacks themselves; this module runs a grid of them on
+a :class:`~qcsane.studies.attacks.subject.Subject` (``qcsane attack`` and the sweep's
 ``studies.attack``) and says what the grid shows:
 
 * **eps** in normalised units, numbers or relative to the environment's standard radius:
@@ -9,7 +9,7 @@ a :class:`~qcsane.studies.subject.Subject` (``qcsane attack`` and the sweep's
   MuJoCo configs: HalfCheetah 0.15, Hopper 0.075, Walker2d 0.05, Humanoid 0.075), ``0.5x`` half of it;
 * **robust Sarsa scanned**: ``sarsa_eps`` and ``sarsa_reg`` may be lists; every pair is
   fitted and attacked (its authors' advice: keep the strongest), each fit with its
-  convergence check (:func:`qcsane.studies.robust_sarsa.robust_sarsa_critic`);
+  convergence check (:func:`qcsane.studies.attacks.robust_sarsa.robust_sarsa_critic`);
 * **strongest**: per eps, the lowest mean return over every attack of the grid, and per
   objective the stronger of its gradient and gradient-free attacks (:func:`strongest`);
 * **gradient masking** (:func:`masking`): per eps, the share of attacked states where the
@@ -28,7 +28,7 @@ from typing import Any
 
 from qcsane.errors import StudyError
 from qcsane.files import atomic_write_json, earlier_cells, file_sha256
-from qcsane.studies.attacks import (
+from qcsane.studies.attacks.methods import (
     GRADIENT_FREE,
     OBJECTIVES,
     AttackSettings,
@@ -36,10 +36,10 @@ from qcsane.studies.attacks import (
     check_attack,
     method_of,
 )
+from qcsane.studies.attacks.robust_sarsa import SarsaSettings
+from qcsane.studies.attacks.subject import Subject
 from qcsane.studies.defaults import STANDARD_EPS
-from qcsane.studies.robust_sarsa import SarsaSettings
-from qcsane.studies.subject import Subject
-from qcsane.studies.tables import count
+from qcsane.studies.figures.tables import count
 
 
 def standard_eps(env_id: str) -> float:
@@ -189,7 +189,7 @@ def settings_record(settings: AttackSettings, episodes: int, seed: int, agent: i
 
 CELL_SETTINGS = ("spsa_samples",)
 """Settings of one method's cells alone: grids that differ only in these share their other cells (the grid
-keeps a cell only at the budget per action the rerun would give it, :func:`qcsane.studies.attacks.attack_grid`).
+keeps a cell only at the budget per action the rerun would give it, :func:`qcsane.studies.attacks.methods.attack_grid`).
 A grid recorded before a setting existed matches a rerun whatever its value."""
 
 
@@ -210,7 +210,7 @@ def run_attack(subject: Subject, params: dict[str, Any]) -> dict:
     interrupted grid keeps what it computed; a rerun on the same model file (by its SHA-256) with
     the same settings computes only the missing cells. ``subject.context`` is written beside.
     """
-    from qcsane.studies.plots import return_lines
+    from qcsane.studies.figures.plots import return_lines
 
     model, agent, context = subject.model, subject.agent, subject.context
     settings = settings_of(params)

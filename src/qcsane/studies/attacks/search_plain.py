@@ -1,5 +1,5 @@
 """The attacks' searches one candidate per pass of the network: the form to read against the definitions
-in :mod:`qcsane.studies.attacks`, the oracle :mod:`qcsane.studies.search`'s batched forms are tested
+in :mod:`qcsane.studies.attacks.methods`, the oracle :mod:`qcsane.studies.attacks.search`'s batched forms are tested
 against, and their benchmark's baseline (``QCSANE_ATTACK_SEARCH=plain``). Same signatures as there.
 """
 
@@ -8,8 +8,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from qcsane.studies.attacks.search import Gradient, Objective, RowNoise, flip_coordinates, keep_better, project
 from qcsane.studies.defaults import STEP_FACTOR
-from qcsane.studies.search import Gradient, Objective, RowNoise, flip_coordinates, keep_better, project
 
 
 def pgd(

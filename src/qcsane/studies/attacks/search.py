@@ -1,13 +1,13 @@
 """The attacks' searches in the ball, batched: every candidate of a step in one pass of the network.
 
-Each function here is its one-candidate-per-pass form in :mod:`qcsane.studies.search_plain`
+Each function here is its one-candidate-per-pass form in :mod:`qcsane.studies.attacks.search_plain`
 (the form to read against the attacks' definitions) evaluated wider, not changed: the same
 random draws in the same order from each row's generator, the same arithmetic on each
 candidate, and the same choice among equal values (the first in the plain form's order wins).
 A network's pass costs about the same for 20 rows as for 1 on a CPU (overhead, not
 arithmetic), so PGD's restarts, SPSA's probes and random search's vertices each go through
 the network together. ``QCSANE_ATTACK_SEARCH=plain`` runs the plain forms
-(:func:`qcsane.studies.attacks.perturb`); tests/test_attacks.py holds the two equal.
+(:func:`qcsane.studies.attacks.methods.perturb`); tests/test_attacks.py holds the two equal.
 
 An objective takes k copies of the batch of B states stacked copy-major ([k * B, obs]: rows
 r * B .. r * B + B - 1 are copy r) and returns [k * B].
@@ -92,7 +92,7 @@ def pgd(
     stats: dict[str, float] | None = None,
 ) -> Tensor:
     """Projected signed ascent from ``restarts`` random points of the ball, all restarts at once; the best
-    iterate per row over all of them, delta = 0 included (:func:`qcsane.studies.search_plain.pgd`).
+    iterate per row over all of them, delta = 0 included (:func:`qcsane.studies.attacks.search_plain.pgd`).
 
     ``stats["zero_gradient"]`` counts the rows whose every gradient was exactly zero: the attack had
     no signal there (a spiking net whose perturbations flip no spike), so it is a random point.
@@ -120,7 +120,7 @@ def pgd(
 
 def spsa_grad(objective: Objective, z: Tensor, eps: float, samples: int, noise: RowNoise) -> Gradient:
     """SPSA's estimate of the objective's gradient at delta [B, obs]: ``samples`` pairs of Rademacher probes of
-    size eps / 4, all 2 * samples points in one pass (:func:`qcsane.studies.search_plain.spsa_grad`)."""
+    size eps / 4, all 2 * samples points in one pass (:func:`qcsane.studies.attacks.search_plain.spsa_grad`)."""
     c = eps / 4
 
     def grad(delta: Tensor) -> Tensor:
@@ -140,7 +140,7 @@ def spsa_grad(objective: Objective, z: Tensor, eps: float, samples: int, noise: 
 def random_search(objective: Objective, z: Tensor, eps: float, samples: int, noise: RowNoise) -> Tensor:
     """The best of ``samples`` candidates without a gradient: first random vertices eps * sign(u) of the ball
     (all in one pass), then, from the best so far, one coordinate at a time flipped (kept where it raises
-    the objective; each flip depends on the last) (:func:`qcsane.studies.search_plain.random_search`)."""
+    the objective; each flip depends on the last) (:func:`qcsane.studies.attacks.search_plain.random_search`)."""
     n = len(z)
     with torch.no_grad():
         best, best_value = torch.zeros_like(z), objective(z)

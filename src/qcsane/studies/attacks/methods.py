@@ -14,7 +14,7 @@ Methods (``METHODS``), each a search for delta in the ball that maximises an obj
 * ``critic``: the critic-guided attack (Pattanaik et al. 2018): lower the agent's own
   critics' value at the true state of the action chosen on the perturbed one,
   -min_j mean_k Q_j^k(z, pi(z + delta)), by the same projected gradient ascent;
-* ``sarsa``: robust Sarsa (:mod:`qcsane.studies.robust_sarsa`): the critic attack on the
+* ``sarsa``: robust Sarsa (:mod:`qcsane.studies.attacks.robust_sarsa`): the critic attack on the
   deterministic policy's own action value, learned from its clean episodes with a robustness
   regulariser, instead of the training critics (which value the stochastic policy);
 * ``rs``: random search on an objective (``objective``: mad, critic or sarsa): the best of
@@ -30,11 +30,11 @@ gradient-free twin on the same objective (rs, spsa) and :func:`strongest` report
 objective and eps, the lower return of the two. Cost per action: mad, critic and sarsa
 ``steps`` forward and backward passes (sarsa after its fit, once per grid); rs ``samples``
 forward passes; spsa ``steps * 2 * spsa_samples`` forward passes (:meth:`AttackSettings.passes`).
-The searches themselves are in :mod:`qcsane.studies.search` (each step's candidates in one pass)
-and :mod:`qcsane.studies.search_plain` (one candidate per pass: the same attack, to read).
+The searches themselves are in :mod:`qcsane.studies.attacks.search` (each step's candidates in one pass)
+and :mod:`qcsane.studies.attacks.search_plain` (one candidate per pass: the same attack, to read).
 Each cell records the share of attacked states whose action the attack changed and, for the
 gradient attacks, the share where every gradient was exactly zero (the study's masking check,
-:mod:`qcsane.studies.attack_study`, which also runs grids on a model and picks the strongest).
+:mod:`qcsane.studies.attacks.protocol`, which also runs grids on a model and picks the strongest).
 """
 
 from __future__ import annotations
@@ -55,10 +55,10 @@ from qcsane.evaluation import Episode, run_episodes
 from qcsane.files import git_commit
 from qcsane.model import Model, Policy, Value
 from qcsane.seeds import SeedStream, derive_seed
-from qcsane.studies import search, search_plain
+from qcsane.studies.attacks import search, search_plain
+from qcsane.studies.attacks.robust_sarsa import DEFAULT_SARSA, SarsaSettings, robust_sarsa_critic
+from qcsane.studies.attacks.search import Objective, RowNoise, autograd, tile
 from qcsane.studies.defaults import ATTACK, GRADIENT_FREE, METHODS, OBJECTIVES
-from qcsane.studies.robust_sarsa import DEFAULT_SARSA, SarsaSettings, robust_sarsa_critic
-from qcsane.studies.search import Objective, RowNoise, autograd, tile
 
 Critic = Value  # (z, action) -> value [B]; z [B, obs] -> action [B, act] is a Policy
 
@@ -128,7 +128,7 @@ def make_objective(name: str, policy: Policy, critic: Critic | None, z: Tensor, 
 
 def search_forms() -> ModuleType:
     """The searches :func:`perturb` runs: batched (the default) or ``QCSANE_ATTACK_SEARCH=plain``, one
-    candidate per pass (:mod:`qcsane.studies.search_plain`); the two give the same attack."""
+    candidate per pass (:mod:`qcsane.studies.attacks.search_plain`); the two give the same attack."""
     name = os.environ.get("QCSANE_ATTACK_SEARCH", "batched")
     if name not in ("batched", "plain"):
         raise StudyError(f"QCSANE_ATTACK_SEARCH must be batched or plain, got {name!r}")
@@ -150,7 +150,7 @@ def perturb(
     ``rng``: one generator per row (a batch of episodes, each its own stream: each row is attacked as it
     would be alone) or one for all. ``stats`` (optional) accumulates ``states``, ``changed`` (rows whose
     deterministic action the attack changed) and, for the gradient attacks, ``zero_gradient``
-    (see :func:`qcsane.studies.search.pgd`).
+    (see :func:`qcsane.studies.attacks.search.pgd`).
     """
     base = method_of(method)
     if base not in METHODS:

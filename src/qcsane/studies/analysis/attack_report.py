@@ -14,12 +14,12 @@ from typing import Any
 
 import numpy as np
 
-from qcsane.studies.aggregate import Run, grouped, improvement, sample_std
-from qcsane.studies.attack_study import finished, masking
-from qcsane.studies.attacks import GRADIENT_FREE, METHODS, method_of
-from qcsane.studies.matched import MATCHED
-from qcsane.studies.shifts import shift_label
-from qcsane.studies.tables import markdown_table
+from qcsane.rundir.matched import MATCHED
+from qcsane.studies.analysis.aggregate import Run, grouped, improvement, sample_std
+from qcsane.studies.attacks.methods import GRADIENT_FREE, METHODS, method_of
+from qcsane.studies.attacks.protocol import finished, masking
+from qcsane.studies.figures.tables import markdown_table
+from qcsane.studies.paper.shifts import shift_label
 
 Grids = dict[tuple[str, str], list[dict[str, Any]]]
 """Per (env, variant), the attack grids (``attack.json``) of its runs."""
@@ -27,7 +27,7 @@ Grids = dict[tuple[str, str], list[dict[str, Any]]]
 
 def _grids(runs: list[Run], name: str) -> tuple[Grids, list[str]]:
     """Per (env, variant), the ``name`` files (attack grids) of its runs that hold a whole grid; variants without
-    any left out. Also the files of unfinished grids (:func:`qcsane.studies.attack_study.finished`), left out and
+    any left out. Also the files of unfinished grids (:func:`qcsane.studies.attacks.protocol.finished`), left out and
     named: their strongest attack would be that of the cells an interrupted grid reached. :func:`attack_section`
     reads each kind of grid once, here, and hands it to every table."""
     found: Grids = {}
@@ -64,7 +64,7 @@ def strongest_by_eps(cells: list[dict[str, Any]]) -> dict[float, dict[str, Any]]
 def attack_section(runs: list[Run], folder: Path, baseline: str | None = None) -> str:
     """Markdown for the runs that have an ``attack.json`` ('' if none), and for their matched snapshots; with
     ``baseline`` (a variant), each other variant compared with it seed against seed (:func:`comparison`)."""
-    from qcsane.studies.plots import return_lines
+    from qcsane.studies.figures.plots import return_lines
 
     (grids, unfinished), (matched_grids, unfinished_matched) = (
         _grids(runs, "attack.json"),
@@ -200,7 +200,7 @@ def cell_commits(results: list[dict[str, Any]]) -> str:
 
 
 def masking_section(grids: Grids) -> str:
-    """Per variant and eps, the gradient-masking check of :func:`qcsane.studies.attack_study.masking`
+    """Per variant and eps, the gradient-masking check of :func:`qcsane.studies.attacks.protocol.masking`
     over the seeds ('' when no run's grid recorded it)."""
     rows = []
     for (env, group), results in grids.items():

@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, Any
 from qcsane import hardware, rundir
 from qcsane.errors import ConfigError, StudyError
 from qcsane.files import atomic_write_json, git_commit, read_csv
-from qcsane.studies.aggregate import parse_number
+from qcsane.studies.analysis.aggregate import parse_number
 
 if TYPE_CHECKING:
     from qcsane.config import Config
@@ -140,7 +140,7 @@ def reproduce(
 def seed_spread(run: Path, first: dict[str, Any] | None) -> dict[str, Any] | None:
     """Where the retrain first differs: the sample std over the run's sibling seeds (``../seed<N>``) of that column
     at that step, and the difference in units of it (None without a difference or fewer than two seeds)."""
-    from qcsane.studies.aggregate import sample_std
+    from qcsane.studies.analysis.aggregate import sample_std
 
     if first is None:
         return None

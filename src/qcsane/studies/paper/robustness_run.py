@@ -1,17 +1,10 @@
-"""The robustness study (Fig. 5): Gaussian noise in one observation dimension at a time.
+"""Running a robustness grid (:mod:`qcsane.studies.paper.robustness`): a pool of worker processes, the
+incremental cache of finished episodes, the run lock and the commit record; its execution.
 
-Every cell (dimension, sigma) is evaluated over seeds x episodes of deterministic
-episodes; all of them, and the clean baseline, run as one batch of environments with one
-policy forward per step, split over worker processes (one per core). The grid is
-incremental: finished chunks of episodes are appended to ``robustness_partial.jsonl`` as
-they finish (fsynced; a line a crash cut short is removed before the next append), so an
-interrupted grid (Ctrl-C, a crash, a sweep's retry) reruns only the missing episodes; the
-partial file is removed once the grid's files are written.
-
-A grid runs under the output folder's run lock (one writer: a second ``qcsane robustness``
-or a sweep's study on the same run is refused), and ``robustness.json``, written last, is
-the grid's commit record: its settings and its summary in one file, so a crash between
-files never pairs a new summary with old settings (readers take the summary from it).
+The episodes run as one batch of environments per chunk, chunks over worker processes (one per core).
+Finished chunks are appended to ``robustness_partial.jsonl`` as they finish (fsynced; a line a crash cut
+short is removed before the next append), so an interrupted grid reruns only the missing episodes; the
+partial file is removed once the grid's files are written, ``robustness.json`` last (the commit record).
 """
 
 from __future__ import annotations
@@ -20,83 +13,20 @@ import json
 import multiprocessing as mp
 import os
 import time
-from collections import defaultdict
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from qcsane.errors import ModelError, StudyError
+from qcsane.errors import ModelError
 from qcsane.evaluation import Episode, run_episodes
-from qcsane.files import (
-    append_lines,
-    atomic_write_bytes,
-    atomic_write_json,
-    file_sha256,
-    read_csv,
-    repair_lines,
-    write_csv,
-)
+from qcsane.files import append_lines, atomic_write_bytes, atomic_write_json, file_sha256, repair_lines, write_csv
 from qcsane.model import Model
 from qcsane.rundir.zoo import resolve_model
-from qcsane.seeds import SeedStream, derive_seed
-from qcsane.studies import defaults
-from qcsane.studies.noise import GaussianSensorNoise
-from qcsane.studies.noise import SensorNoise as SensorNoise  # its documented home is this module
-from qcsane.studies.plots import heatmaps
-from qcsane.studies.tables import count, markdown_table, mean_std
+from qcsane.studies.paper.robustness import cell_episode, grid_cells, parse_dims, read_meta, read_summary, summarize
+from qcsane.studies.paper.robustness_figures import write_figures
 
-CLEAN = -1  # the "dimension" of the clean baseline rows
-
-
-@dataclass(frozen=True)
-class Cell:
-    """One episode of the grid: where the noise goes and which seeds."""
-
-    dim: int
-    sigma: float
-    seed: int
-    episode: int
-
-
-def parse_dims(spec: str, obs_dim: int) -> list[int]:
-    """'all' or a comma list like '0,3,5'; refuses dimensions outside the observation."""
-    if spec == "all":
-        return list(range(obs_dim))
-    try:
-        dims = [int(x) for x in spec.split(",") if x.strip() != ""]
-    except ValueError as exc:
-        raise StudyError(f"dims must be 'all' or comma-separated integers, got {spec!r}") from exc
-    bad = [d for d in dims if not 0 <= d < obs_dim]
-    if bad or not dims:
-        raise StudyError(f"unknown observation dimension(s) {bad or spec}: the model has dimensions 0..{obs_dim - 1}")
-    return dims
-
-
-def grid_cells(dims: Sequence[int], sigmas: Sequence[float], seeds: int, episodes: int) -> list[Cell]:
-    """The clean baseline (dim = -1, sigma = 0) followed by every (dim, sigma) cell."""
-    if any(s < 0 for s in sigmas):
-        raise StudyError(f"sigmas must be >= 0, got {list(sigmas)}")
-    if seeds < 1 or episodes < 1:
-        raise StudyError("seeds and episodes must be at least 1")
-    cells = [Cell(CLEAN, 0.0, s, e) for s in range(seeds) for e in range(episodes)]
-    cells += [Cell(d, float(sig), s, e) for d in dims for sig in sigmas for s in range(seeds) for e in range(episodes)]
-    return cells
-
-
-def cell_episode(cell: Cell, agent: int, noise_space: str) -> Episode:
-    """Reset seed from (seed, episode) alone, so every cell sees the same starts as the baseline."""
-    corruption = None if cell.dim == CLEAN else GaussianSensorNoise(cell.dim, cell.sigma)
-    noise_seed = derive_seed(
-        cell.seed, SeedStream.ROBUSTNESS_NOISE, cell.episode, cell.dim + 1, round(cell.sigma * 1e6)
-    )
-    reset_seed = derive_seed(cell.seed, SeedStream.ROBUSTNESS_RESET, cell.episode)
-    return Episode(agent, reset_seed, corruption, noise_seed, noise_space)
-
-
-# ---------------------------------------------------------------------------- running
 _WORKER: dict[str, Any] = {}
 
 
@@ -158,59 +88,6 @@ def _collect(spans, results, returns, lengths, progress, on_chunk) -> None:
             progress(b - a)
 
 
-def summarize(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """(agent, dim, sigma) -> mean and std of the episode returns."""
-    groups: dict[tuple[int, int, float], list[float]] = defaultdict(list)
-    for r in rows:
-        groups[(int(r["agent"]), int(r["dim"]), float(r["sigma"]))].append(float(r["return"]))
-    return [
-        {"agent": a, "dim": d, "sigma": s, "mean": float(np.mean(v)), "std": float(np.std(v)), "n": len(v)}
-        for (a, d, s), v in sorted(groups.items())
-    ]
-
-
-def robustness_table(summary: list[dict[str, Any]], sigmas: Sequence[float], agent: int) -> str:
-    """The paper's layout: one row per dimension, one '(mean, std)' cell per sigma."""
-    cells = {(r["dim"], r["sigma"]): r for r in summary if r["agent"] == agent}
-    rows: list[list[Any]] = []
-    clean = cells.get((CLEAN, 0.0))
-    if clean:
-        rows.append(["clean", *(mean_std(clean["mean"], clean["std"]) for _ in sigmas)])
-    for d in sorted({k[0] for k in cells if k[0] != CLEAN}):
-        rows.append([d, *(mean_std(cells[(d, s)]["mean"], cells[(d, s)]["std"]) for s in sigmas)])
-    return markdown_table(["dim", *(f"sigma={s:g}" for s in sigmas)], rows)
-
-
-def kept(noisy: Any, clean: Any) -> float:
-    """The share of the clean return kept under noise: mean of noisy / clean (NaN if a clean return is <= 0).
-
-    The one definition behind "kept" in ``qcsane report`` and ``qcsane compare``; a share is
-    undefined where the clean return is not positive.
-    """
-    noisy, clean = np.asarray(noisy, dtype=float), np.asarray(clean, dtype=float)
-    if (clean <= 0).any():
-        return float("nan")
-    return float(np.mean(noisy / clean))
-
-
-def heatmap_matrix(summary: list[dict[str, Any]], sigmas: Sequence[float], agent: int) -> tuple[list[int], np.ndarray]:
-    """Dimensions and a [dims, sigmas] matrix of mean returns for one agent."""
-    cells = {(r["dim"], r["sigma"]): r["mean"] for r in summary if r["agent"] == agent}
-    dims = sorted({k[0] for k in cells if k[0] != CLEAN})
-    return dims, np.array([[cells[(d, float(s))] for s in sigmas] for d in dims])
-
-
-# ---------------------------------------------------------------------------- the study
-def grid_params(**settings: Any) -> dict[str, Any]:
-    """The settings of one robustness grid (what a cached grid is recognised by): the defaults, updated."""
-    unknown = sorted(set(settings) - set(defaults.ROBUSTNESS))
-    if unknown:
-        raise StudyError(f"unknown robustness setting(s) {', '.join(unknown)}; known: {', '.join(defaults.ROBUSTNESS)}")
-    out = {**defaults.ROBUSTNESS, **{k: v for k, v in settings.items() if v is not None}}
-    out["sigmas"] = [float(s) for s in out["sigmas"]]
-    return out
-
-
 def run_robustness(
     target: str | Path,
     params: dict[str, Any],
@@ -257,22 +134,7 @@ def _run_locked(
     summary = summarize(rows)
     write_csv(out / "robustness.csv", rows)
     write_csv(out / "robustness_summary.csv", summary)
-    sigmas = params["sigmas"]
-    clean = {r["agent"]: r["mean"] for r in summary if r["dim"] == CLEAN}
-    panels = [
-        (
-            f"{model.env_id} agent {m}" + (" (selected)" if m == model.selected else "") + f", clean {clean[m]:.0f}",
-            *heatmap_matrix(summary, sigmas, m),
-        )
-        for m in members
-    ]
-    title = f"{model.env_id}: return with Gaussian noise on one state dimension"
-    title += f" ({count(params['seeds'], 'seed')} x {count(params['episodes'], 'episode')} per cell)"
-    heatmaps(panels, sigmas, out / "robustness_heatmap.png", noise_space=params["noise_space"], title=title)
-    table = "".join(
-        f"### agent {m}\n\n" * (len(members) > 1) + robustness_table(summary, sigmas, m) + "\n" for m in members
-    )
-    atomic_write_bytes(out / "robustness_table.md", table.encode())
+    write_figures(out, model.env_id, model.selected, members, summary, params)
     meta = {
         "params": params,
         "model": str(model_path),
@@ -346,28 +208,6 @@ def _with_progress(model_path: Path, episodes: list[Episode], workers: int | Non
     ) as bar:
         task = bar.add_task("episodes", total=len(episodes))
         return run_grid(model_path, episodes, workers, progress=lambda k: bar.advance(task, k), on_chunk=on_chunk)
-
-
-def read_meta(folder: str | Path) -> dict[str, Any] | None:
-    """A folder's committed grid (``robustness.json``: settings, model, summary), or None."""
-    try:
-        return dict(json.loads((Path(folder) / "robustness.json").read_text()))
-    except (OSError, ValueError):
-        return None
-
-
-def read_summary(folder: str | Path) -> list[dict[str, Any]]:
-    """The committed summary of a folder's grid, typed as :func:`summarize` returns it.
-
-    From ``robustness.json``, which holds it with its settings; grids written by older
-    versions have it in ``robustness_summary.csv`` alone.
-    """
-    meta = read_meta(folder)
-    if meta is not None and "summary" in meta:
-        rows = meta["summary"]
-    else:
-        rows = read_csv(Path(folder) / "robustness_summary.csv")
-    return [{k: (float(v) if k in ("sigma", "mean", "std") else int(v)) for k, v in r.items()} for r in rows]
 
 
 def cached_or_run(run: str | Path, params: dict[str, Any], workers: int | None, out: Path) -> list[dict[str, Any]]:

@@ -22,7 +22,7 @@ import numpy as np
 
 from qcsane.errors import StudyError
 from qcsane.files import atomic_write_bytes, write_csv
-from qcsane.studies.aggregate import (
+from qcsane.studies.analysis.aggregate import (
     HELDOUT,
     MIN_CI_RUNS,
     MIN_IQM_INTERVAL_RUNS,
@@ -40,12 +40,12 @@ from qcsane.studies.aggregate import (
     sample_std,
     summary,
 )
-from qcsane.studies.pairs import pairs_section
-from qcsane.studies.plots import curve_panels, heatmaps
-from qcsane.studies.primary import Comparison, primary_section
-from qcsane.studies.reproduce import summary as reproduction
-from qcsane.studies.robustness import CLEAN, heatmap_matrix, kept, read_summary
-from qcsane.studies.tables import markdown_table
+from qcsane.studies.analysis.pairs import pairs_section
+from qcsane.studies.analysis.primary import Comparison, primary_section
+from qcsane.studies.analysis.reproduce import summary as reproduction
+from qcsane.studies.figures.plots import curve_panels, heatmaps
+from qcsane.studies.figures.tables import markdown_table
+from qcsane.studies.paper.robustness import CLEAN, heatmap_matrix, kept, read_summary
 from qcsane.version import __version__
 
 COMMANDS = "commands.log"
@@ -226,7 +226,7 @@ def robustness_section(runs: list[Run], out: Path) -> str:
 
 def sensitivity_section(runs: list[Run], out: Path) -> str:
     """Tables II/III: for each (env, seed), runs that differ only in quantiles or n_agents."""
-    from qcsane.studies.sensitivity import sensitivity
+    from qcsane.studies.paper.sensitivity import sensitivity
 
     text = ""
     for field in ("quantiles", "n_agents"):
@@ -281,8 +281,8 @@ def build_report(
     ``metric`` is the column the variants are compared on (default: the held-out test return);
     ``baseline`` and ``target`` add the probability of improvement and the steps to a return
     (:func:`returns_table`); ``pairs`` ((A, B) variants) the seed-by-seed comparisons of
-    :mod:`qcsane.studies.pairs`; ``primary`` the comparisons fixed before the runs, Holm-corrected
-    (:mod:`qcsane.studies.primary`). ``command`` (this report's own command line) is listed after the
+    :mod:`qcsane.studies.analysis.pairs`; ``primary`` the comparisons fixed before the runs, Holm-corrected
+    (:mod:`qcsane.studies.analysis.primary`). ``command`` (this report's own command line) is listed after the
     sweep's ``commands.log``.
     """
     root = Path(sweep_dir)
@@ -340,7 +340,7 @@ def build_report(
     robust = robustness_section(runs, folder)
     if robust:
         parts += ["## Robustness (Gaussian noise in one state dimension at a time)\n", robust]
-    from qcsane.studies.attack_report import attack_section, shift_section
+    from qcsane.studies.analysis.attack_report import attack_section, shift_section
 
     attacks = attack_section(runs, folder, baseline)
     if attacks:

@@ -27,9 +27,9 @@ from qcsane.evaluation import Episode, run_episodes
 from qcsane.files import atomic_write_json, earlier_cells, file_sha256, git_commit
 from qcsane.model import Model
 from qcsane.seeds import SeedStream, derive_seed
+from qcsane.studies.attacks.subject import Subject
 from qcsane.studies.defaults import ACTION_NOISE, KINDS, SHIFTS
-from qcsane.studies.subject import Subject
-from qcsane.studies.tables import count
+from qcsane.studies.figures.tables import count
 
 
 def mujoco_model(env: gym.Env, env_id: str = "") -> Any:
@@ -159,7 +159,7 @@ def run_shift(subject: Subject, params: dict[str, Any]) -> dict:
     """``qcsane shift`` and the sweep's ``studies.shift``: the grid into ``subject.out``'s ``shift.json`` and
     ``shift.png`` (``subject.context`` written beside). The file is rewritten after every cell;
     a rerun on the same model file (by its SHA-256), agent, episodes and seed computes only the missing cells."""
-    from qcsane.studies.plots import return_lines
+    from qcsane.studies.figures.plots import return_lines
 
     model, model_path, agent = subject.model, subject.path, subject.agent
     shifts = {name: [float(f) for f in params[name]] for name in KINDS if params.get(name)}

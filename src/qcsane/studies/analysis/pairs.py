@@ -4,7 +4,7 @@ A pair of variants that differ in one thing isolates it: the critic loss is ``qc
 ``popsan-quantile:popsan`` (quantile against MSE, in two architectures). Per pair and environment the
 section gives the final ``metric`` of A minus that of B for each seed both have at the same step, how many of those
 seeds A ends higher, and the paired permutation p of a zero mean difference
-(:func:`~qcsane.studies.aggregate.sign_flip_p`), beside the unpaired P(A > B) with its permutation p.
+(:func:`~qcsane.studies.analysis.aggregate.sign_flip_p`), beside the unpaired P(A > B) with its permutation p.
 With several pairs, a last row takes every (pair, seed) difference together: the question "does this
 factor move the return, whatever the architecture", each difference counted as one exchangeable pair.
 """
@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from qcsane.errors import StudyError
-from qcsane.studies.aggregate import (
+from qcsane.studies.analysis.aggregate import (
     PERMUTATION_STATISTIC,
     SIGN_FLIP_STATISTIC,
     Run,
@@ -25,7 +25,7 @@ from qcsane.studies.aggregate import (
     p_text,
     sign_flip_p,
 )
-from qcsane.studies.tables import markdown_table
+from qcsane.studies.figures.tables import markdown_table
 
 HEADER = [
     "env",
