@@ -249,7 +249,7 @@ def _is(value: Any, kind: type) -> bool:
 
 
 def epochs_for(total_steps: int, steps_per_epoch: int) -> int:
-    """Epochs that cover ``total_steps`` (the last one may be cut short)."""
+    """Epochs that cover ``total_steps`` (the last one may be partial: a run stops where its budget ends, untested)."""
     return max(1, -(-total_steps // steps_per_epoch))
 
 

@@ -41,7 +41,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--resume", metavar="DIR", help="continue the run in DIR from its last checkpoint, with its settings"
     )
     p.add_argument("--overwrite", action="store_true", help="delete an existing run directory first")
-    p.add_argument("--total-steps", type=int, help="environment steps (sets epochs; the run stops there)")
+    p.add_argument(
+        "--total-steps",
+        type=int,
+        help="the run's length in environment steps from its step 0 (sets epochs; it stops there; tests at epoch ends)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress display")
     p.add_argument("--no-tensorboard", action="store_true", help="do not write TensorBoard events")
     p.add_argument("--snapshots", action="store_true", help="keep every epoch's model in RUN/models/")
