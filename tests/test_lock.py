@@ -148,13 +148,13 @@ def test_two_processes_never_hold_one_lock_at_the_same_time(tmp_path) -> None:
 
 def test_a_holder_that_lost_its_lease_writes_nothing_more(tmp_path, tiny_agent, monkeypatch) -> None:
     """The takeover of issue 30: after its lease went to another host, nothing of the run directory changes."""
-    from qcsane.train import loop
+    from qcsane.train import diagnostics
 
     agent = tiny_agent("sac", epochs=3)
     run = tmp_path / "run"
     trainer = Trainer(agent, run_dir=run)
     before: dict[str, tuple[int, int]] = {}
-    real = loop.diagnostics.epoch_diagnostics
+    real = diagnostics.epoch_diagnostics
 
     def take_over_in_epoch_two(model, buffer, trajectories, epoch):  # another host resumes this run meanwhile
         if epoch == 1:
@@ -162,7 +162,7 @@ def test_a_holder_that_lost_its_lease_writes_nothing_more(tmp_path, tiny_agent, 
             before.update({str(p.relative_to(run)): (p.stat().st_size, p.stat().st_mtime_ns) for p in _files(run)})
         return real(model, buffer, trajectories, epoch)
 
-    monkeypatch.setattr(loop.diagnostics, "epoch_diagnostics", take_over_in_epoch_two)
+    monkeypatch.setattr(diagnostics, "epoch_diagnostics", take_over_in_epoch_two)
     with pytest.raises(Exception, match="lost the lock .* to pid 4242 on elsewhere.*stopping without writing"):
         trainer.run()
     after = {str(p.relative_to(run)): (p.stat().st_size, p.stat().st_mtime_ns) for p in _files(run)}
