@@ -282,15 +282,11 @@ class Model:
         """The selected agent's actions for normalised obs [B, obs] by the policy's fast path (training, predict)."""
         return self.policy(obs, deterministic)
 
-    def predict(
-        self,
-        observation: np.ndarray,
-        state: Any = None,
-        episode_start: np.ndarray | None = None,
-        deterministic: bool = False,
-    ) -> tuple[np.ndarray, Any]:
-        """Stable-Baselines3's predict: raw observation(s) -> (action(s) in the environment's units, state)."""
-        return self.policy.predict(observation, state, episode_start, deterministic)
+    @property
+    def predict(self) -> Callable[..., tuple[np.ndarray, Any]]:
+        """Stable-Baselines3's ``predict(observation, state=None, episode_start=None, deterministic=False)``: raw
+        observation(s) -> (action(s) in the environment's units, state); :meth:`qcsane.acting.Acting.predict`."""
+        return self.policy.predict
 
     def differentiable(self, agent: int | None = None) -> tuple[Policy, Value]:
         """One agent's deterministic policy and the critics' value, as differentiable functions of the input.
