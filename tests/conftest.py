@@ -19,6 +19,9 @@ from qcsane.envs import SpaceSpec
 from qcsane.runtime import Runtime
 
 torch.set_num_threads(1)
+# and one in every process a test starts (the CLI, sweep workers, Ray tasks, examples): their tiny networks
+# gain nothing from a second thread, and two threads beside a busy core ran 30x slower (docs' quickstart)
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 # Ray in the tests serves this machine alone: every server on 127.0.0.1, no usage statistics. Ray reads
 # these when it is imported, so they are set before any test imports it.
 os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")

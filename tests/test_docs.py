@@ -120,8 +120,7 @@ def test_every_python_block_is_run_or_says_why_not() -> None:
 @pytest.mark.slow
 @pytest.mark.parametrize("where,code", examples(), ids=[w for w, _ in examples()])
 def test_the_pages_python_examples_run(where, code, tmp_path) -> None:
-    # one torch thread, as every test process here (conftest.py): two threads beside a busy core run 30x slower
-    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "OMP_NUM_THREADS": "1"}
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}  # one thread: conftest.py
     done = subprocess.run(
         [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=600, env=env
     )
