@@ -173,8 +173,7 @@ def test_bench_json_has_the_documented_keys(capsys) -> None:
         "--inner",
         "1",
         "--backends",
-        "stacked",
-        "compiled",
+        "stacked",  # compiled backends' speed is no key of its own; their math: test_kernels, test_precision
         "--precision",
         "fp32",
         "bf16",
@@ -198,7 +197,7 @@ def test_bench_json_has_the_documented_keys(capsys) -> None:
     ):
         assert key in result, key
     assert result["gflop_per_update"] > 0 and result["precision"] == ["fp32", "bf16"]
-    variants = {"stacked/fp32", "stacked/bf16", "compiled/fp32", "compiled/bf16"}
+    variants = {"stacked/fp32", "stacked/bf16"}  # backend x precision
     assert set(result["variants_ms_per_update"]) == set(result["speedup"]) == variants
     assert all(v > 0 for v in result["speedup"].values())
 

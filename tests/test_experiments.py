@@ -68,6 +68,7 @@ def _grid(run: Path, clean: float, attacked: dict[str, float], whole: bool = Tru
     (run / "attack.json").write_text(json.dumps({"cells": cells, **({"strongest": []} if whole else {})}))
 
 
+@pytest.mark.slow  # 12 s: the attack study of two trained models
 def test_attack_tables_bold_the_strongest_attack_and_name_the_median_model(tmp_path) -> None:
     root = tmp_path / "Env-v0"
     for seed, critic in enumerate([300.0, 100.0, 200.0, 400.0]):

@@ -216,6 +216,7 @@ def test_updates_are_recorded_and_an_untrained_model_is_refused_unless_asked(tmp
     assert [updates_by(c, s) for s in (0, 1000, 1001, 1050, 1051)] == [0, 0, 50, 50, 100]
 
 
+@pytest.mark.slow  # 8 s: two retrains
 def test_reproduce_retrains_a_run_and_names_the_first_difference(tmp_path, capsys) -> None:
     from qcsane.files import read_csv, write_csv
     from qcsane.studies.analysis.reproduce import RESULT

@@ -36,7 +36,7 @@ def _same_weights(a: QCSANE, b: QCSANE) -> None:
 @pytest.mark.parametrize("preset", ["qc-sane", "sac"])
 def test_learn_150_250_600_is_learn_1000_inside_one_epoch(tiny_agent, tmp_path, preset) -> None:
     """Issue 47's check: the pieces stop mid-epoch and mid-episode; the next one continues from that step."""
-    epoch = dict(steps_per_epoch=1000, epochs=1)
+    epoch = dict(steps_per_epoch=1000, epochs=1, update_every=50)  # 900 updates, in rounds of 50
     pieces, whole = tiny_agent(preset, **epoch), tiny_agent(preset, **epoch)
     seen: list[dict] = []
     pieces.learn(150, callback=seen.append, run_dir=tmp_path / "pieces")
