@@ -169,9 +169,9 @@ def _equal(a, b) -> bool:
 
 @pytest.mark.slow
 def test_model_state_is_one_enumeration_saved_and_restored_part_by_part(tiny_agent) -> None:
-    """model_state and load_model_state read one table (model.STATE): a part written and not read back, or a key
+    """model_state and load_model_state read one table (model_file.STATE): a part written and not read back, or a key
     written outside the table, fails here. Every part of the second model differs before the load."""
-    from qcsane.model import STATE
+    from qcsane.model_file import STATE
     from qcsane.rundir.zoo import TRAINING_ONLY
 
     trained, fresh = tiny_agent("qc-sane", alpha_auto=True), tiny_agent("qc-sane", alpha_auto=True, seed=1)

@@ -10,9 +10,10 @@ import torch
 
 from qcsane import QCSANE, Config
 from qcsane.cli import main
-from qcsane.deploy.energy import EnergyConstants, count_operations, energy_report, mlp_macs, totals
+from qcsane.deploy.energy import EnergyConstants, count_operations, energy_report, totals
 from qcsane.errors import StudyError
 from qcsane.nn.actors import SpikingActor
+from qcsane.synapses import mlp_macs
 
 
 def known_actor() -> SpikingActor:

@@ -187,8 +187,8 @@ def test_updates_are_recorded_and_an_untrained_model_is_refused_unless_asked(tmp
     """Issue: deployment round three. The first epoch has no update (update_after beyond it): its model is not
     the best one, whatever its return; export and the studies refuse a model with no update by default."""
     from qcsane.config import Config
-    from qcsane.model import Model, updates_by
-    from qcsane.model_file import read_model
+    from qcsane.model import Model
+    from qcsane.model_file import read_model, updates_by
 
     agent = tiny_agent("sac", epochs=2, update_after=160)  # epoch 1 (150 steps) has no update
     agent.learn(run_dir=tmp_path / "run")

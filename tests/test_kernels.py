@@ -90,7 +90,9 @@ def test_layerwise_mean_path_gradients_match_the_stepwise_reference(compiled) ->
     obs = torch.randn(3, 8, 5, dtype=torch.float64)
     upstream = torch.randn(3, 8, 20, dtype=torch.float64)
     (fast.output_rates(obs) * upstream).sum().backward()
-    assert 0.05 < float(fast.last_firing_rates[0]) < 0.95, "the test needs neurons that fire and ones that don't"
+    assert 0.05 < float(fast.population_rates[:, 1].mean()) < 0.95, (
+        "the test needs neurons that fire and ones that don't"
+    )
     for m, agent in enumerate(agents):
         (agent.output_rates(obs[m]) * upstream[m]).sum().backward()
         for name, p in agent.named_parameters():

@@ -136,6 +136,7 @@ def test_extends_and_smoke_forms(tmp_path) -> None:
         "halfcheetah",
         "halfcheetah-100k",
         "reacher",
+        "sparse-halfcheetah",
     ],
 )
 def test_the_paper_specs_parse_with_the_paper_budgets(name) -> None:
@@ -165,6 +166,15 @@ def test_the_paper_specs_parse_with_the_paper_budgets(name) -> None:
     if name == "reacher":  # the paper's Reacher (11 state dimensions) at Table I's schedule
         assert len(trials) == 3 * 4 and {t.env for t in trials} == {"Reacher-v4"}
         assert all(t.total_steps == 50_000 and t.config["steps_per_epoch"] == 10_000 for t in trials)
+    if name == "sparse-halfcheetah":  # halfcheetah.yaml's schedule and budget, the penalty's scan
+        parent = {t.dir: t.config for t in load_spec(EXPERIMENTS / "halfcheetah.yaml").trials()}
+        assert len(trials) == 2 * 2 * 3 and sorted({t.config["firing_weight"] for t in trials}) == [1.0, 10.0, 100.0]
+        assert all(t.total_steps == 50_000 and t.config["firing_penalty"] == "sops" for t in trials)
+        first = [f"HalfCheetah-v5/qc-sane/firing_weight={w}/seed0" for w in (1, 10, 100)]
+        assert [t.dir for t in trials[:3]] == first  # seed-major: seed 0's six trials first
+        off = {"firing_penalty": "off", "firing_weight": 1.0, "firing_target": 0.0}
+        same = [{**t.config, **off} == parent[f"HalfCheetah-v5/{t.variant}/seed{t.config['seed']}"] for t in trials]
+        assert all(same), "the scan differs from the unregularised runs in the penalty alone"
     if name == "ablation-tqc":
         assert {t.config["critic_loss"] for t in trials} == {"tqc"} and len(trials) == 3 * 4
         assert sorted({t.config["drop_per_net"] for t in trials}) == [0, 2]

@@ -18,6 +18,7 @@ __all__ = ["Config", "ConfigError", "PRESETS", "CHOICES", "field_docs"]
 ACTORS = ("spiking", "mlp")
 ACTIVATIONS = ("selu", "relu")
 CRITIC_LOSSES = ("quantile", "quantile_per_head", "tqc", "mse")
+FIRING_PENALTIES = ("off", "rate", "sops")
 
 
 @dataclass
@@ -79,6 +80,13 @@ class Config:
     """Activation of every non-spiking hidden layer: 'selu' (normalised, QC_SANE) or 'relu'."""
     n_agents: int = 3
     """Number n of agents in the actor ensemble."""
+    # --- sparse firing (beyond the paper; off by default) ---
+    firing_penalty: str = "off"
+    """Penalty on the actor's spikes in its loss: 'off' (the paper), 'rate' or 'sops' (losses.firing_penalty)."""
+    firing_weight: float = 1.0
+    """Weight lambda of the firing penalty in every agent's actor loss (when firing_penalty is not 'off')."""
+    firing_target: float = 0.0
+    """Level the penalty leaves free: a rate per neuron per time step ('rate'), SOPs per MLP MAC ('sops')."""
     # --- critics ---
     n_critics: int = 2
     """Number m of critics (and target critics)."""
@@ -168,6 +176,17 @@ class Config:
             raise ConfigError(
                 f"drop_per_net must be smaller than tqc_quantiles ({self.tqc_quantiles}), got {self.drop_per_net}"
             )
+        if self.firing_penalty != "off":
+            if self.actor != "spiking":
+                raise ConfigError(
+                    f"firing_penalty {self.firing_penalty!r} needs a spiking actor (actor is {self.actor!r})"
+                )
+            if not self.firing_weight > 0:
+                raise ConfigError(f"firing_weight must be > 0 when firing_penalty is on, got {self.firing_weight}")
+        if self.firing_target < 0 or (self.firing_penalty == "rate" and self.firing_target >= 1):
+            bounds = "in [0, 1)" if self.firing_penalty == "rate" else ">= 0"
+            form, target = self.firing_penalty, self.firing_target
+            raise ConfigError(f"firing_target must be {bounds} for firing_penalty {form!r}, got {target}")
         if self.batch_size > self.replay_size:
             raise ConfigError(f"batch_size ({self.batch_size}) must not exceed replay_size ({self.replay_size})")
 
@@ -227,6 +246,7 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "actor": ACTORS,
     "activation": ACTIVATIONS,
     "critic_loss": CRITIC_LOSSES,
+    "firing_penalty": FIRING_PENALTIES,
 }
 """The enumerated fields and their allowed values."""
 

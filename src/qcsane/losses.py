@@ -111,3 +111,24 @@ def alpha_loss(log_alpha: Tensor, logp: Tensor, target_entropy: float) -> Tensor
     below the target and shrinks above it. One alpha serves the whole ensemble.
     """
     return -(log_alpha * (logp + target_entropy)).mean()
+
+
+def firing_penalty(rates: Tensor, form: str, weight: float, target: float, sops_weights: Tensor | None) -> Tensor:
+    """Sum over agents of each agent's firing penalty (sparse firing, beyond the paper), from rates [n, P].
+
+    ``rates`` are every population's spikes per neuron per time step on the update's batch (encoder,
+    hidden layers, output; :attr:`qcsane.nn.actors.SpikingActor.population_rates`), with gradient.
+
+    * ``rate``: lambda mean_p (r_p - target)_+, each population's rate above the target;
+    * ``sops``: lambda (sum_p w_p r_p - target)_+, the synaptic events per action as a multiple of the
+      same-size MLP's MACs above the target (w_p: :func:`qcsane.synapses.sops_per_mac`), the count
+      that decides the energy once each event costs a weight read.
+
+    A hinge: at or below the target neither the penalty nor its gradient is anything but zero.
+    """
+    if form == "rate":
+        return weight * (rates - target).clamp_min(0.0).mean(-1).sum()
+    if form == "sops":
+        assert sops_weights is not None
+        return weight * ((rates * sops_weights).sum(-1) - target).clamp_min(0.0).sum()
+    raise ValueError(f"unknown firing penalty {form!r}")

@@ -14,7 +14,6 @@ from __future__ import annotations
 import io
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -31,12 +30,13 @@ from qcsane.envs import EnvLike, SpaceSpec
 from qcsane.errors import ModelError, StudyError
 from qcsane.fast.mode import plain_scope
 from qcsane.files import Fence, atomic_write_bytes, sealed
-from qcsane.model_file import MODEL_FORMAT, read_model
+from qcsane.model_file import MODEL_FORMAT, STATE, read_model
 from qcsane.neurons import neuron_model
 from qcsane.nn.actors import Actor, MLPActor, SpikingActor
 from qcsane.nn.critics import CriticEnsemble
 from qcsane.rundir.zoo import TRAINING_ONLY
 from qcsane.runtime import Runtime
+from qcsane.synapses import sops_per_mac
 
 M = TypeVar("M", bound="Model")
 Policy = Callable[[Tensor], Tensor]
@@ -63,6 +63,7 @@ def build_actor(config: Config, spec: SpaceSpec) -> Actor:
             config.encoder_std,
             config.activation,
             neuron_model(config.neuron),
+            rate_grad=config.firing_penalty != "off",
         )
     return MLPActor(config.n_agents, spec.obs_dim, spec.act_dim, limit, config.hidden_sizes, config.activation)
 
@@ -101,6 +102,7 @@ class Model:
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.critic_target.requires_grad_(False)
         self.kappa = torch.tensor(c.quantiles, device=self.device)
+        self.sops_weights = self._sops_weights(torch.float32)
         self.normalizer = RunningNormalizer(s.obs_dim, c.norm_update_every, c.obs_clip)
         # SAC's automatic entropy tuning (alpha_auto): log(alpha) is learned; else alpha is the constant c.alpha
         self.log_alpha: Tensor | None = None
@@ -177,11 +179,16 @@ class Model:
         for net in (self.actor, self.critic, self.critic_target):
             net.to(dtype)
         self.kappa = torch.tensor(self.config.quantiles, device=self.device, dtype=dtype)  # not float32-rounded
+        self.sops_weights = self._sops_weights(dtype)
         if self.log_alpha is not None:
             self.log_alpha = self.log_alpha.detach().to(dtype).requires_grad_(True)
         self._build_optimizers()
         self.policy.reset()
         return self
+
+    def _sops_weights(self, dtype: torch.dtype) -> Tensor | None:  # per population; None: no spikes
+        weights = sops_per_mac(self.spec.obs_dim, self.spec.act_dim, self.config)
+        return torch.tensor(weights, device=self.device, dtype=dtype) if self.config.actor == "spiking" else None
 
     @property
     def dtype(self) -> torch.dtype:
@@ -239,8 +246,14 @@ class Model:
         q_pi = self.critic(obs.repeat(n, 1), pi_act.reshape(n * B, -1), frozen=True).view(c.n_critics, n, B, -1)
         values = losses.actor_values(q_pi, c.critic_loss)
         loss_pi = losses.actor_loss(values, logp, alpha)
+        rates = self.actor.population_rates  # this pass's, [n, populations]; with gradient under a firing penalty
+        counts, slots = self.actor.spike_counts, self.actor.spike_slots
+        penalty = None
+        if c.firing_penalty != "off" and rates is not None:
+            form, weight, target = c.firing_penalty, c.firing_weight, c.firing_target
+            penalty = losses.firing_penalty(rates, form, weight, target, self.sops_weights)
         self.actor_opt.zero_grad(set_to_none=True)
-        torch.autograd.backward(loss_pi, inputs=self.actor_params)
+        torch.autograd.backward(loss_pi if penalty is None else loss_pi + penalty, inputs=self.actor_params)
         self.actor_opt.step()
         if self.log_alpha is not None and self.alpha_opt is not None:
             loss_alpha = losses.alpha_loss(self.log_alpha, logp.detach(), self.target_entropy)
@@ -257,8 +270,15 @@ class Model:
             "q": heads.detach().mean(),
             "logp": logp.detach().mean(),
         }
-        for i, rate in enumerate(getattr(self.actor, "last_firing_rates", [])):
-            stats[f"firing_rate_layer{i}"] = rate
+        if rates is not None and counts is not None and self.sops_weights is not None:
+            # every agent's spikes over all its slots: the mean of the spikes themselves, to the last bit
+            per_population = [total / (n * slot) for total, slot in zip(counts.detach().sum(0), slots)]
+            stats["firing_rate_encoder"] = per_population[0]
+            for i in range(1, len(per_population)):  # the LIF layers: hidden ones, then the output
+                stats[f"firing_rate_layer{i - 1}"] = per_population[i]
+            stats["sops_per_mac"] = (rates.detach().to(self.sops_weights.dtype) @ self.sops_weights).mean()
+            if penalty is not None:
+                stats["firing_penalty"] = penalty.detach() / n
         return stats
 
     def select(self, returns: Any) -> int:
@@ -362,58 +382,3 @@ class Model:
         model = cls(spec, config, where, runtime)
         model.load_model_state(state)
         return model
-
-
-@dataclass(frozen=True)
-class Part:
-    """One part of a model's saved state: how it is read from a model and put back into one."""
-
-    name: str
-    get: Callable[[Model], Any]
-    put: Callable[[Model, Any], None]
-
-
-def _put_log_alpha(model: Model, value: Any) -> None:
-    if model.log_alpha is not None:
-        with torch.no_grad():
-            model.log_alpha.copy_(value)
-
-
-def _put_optimizer(name: str) -> Callable[[Model, Any], None]:
-    def put(model: Model, value: Any) -> None:
-        opt = getattr(model, name)
-        if opt is not None:
-            opt.load_state_dict(value)
-
-    return put
-
-
-def _put_updates(model: Model, value: Any) -> None:  # after steps_trained: a file from before updates were recorded
-    model.updates = value if value is not None else updates_by(model.config, model.steps_trained)
-
-
-STATE: tuple[Part, ...] = (
-    Part("selected", lambda m: m.selected, lambda m, v: setattr(m, "selected", int(v))),
-    Part("actor", lambda m: m.actor.state_dict(), lambda m, v: m.actor.load_state_dict(v)),
-    Part("critic", lambda m: m.critic.state_dict(), lambda m, v: m.critic.load_state_dict(v)),
-    Part("critic_target", lambda m: m.critic_target.state_dict(), lambda m, v: m.critic_target.load_state_dict(v)),
-    Part("actor_opt", lambda m: m.actor_opt.state_dict(), _put_optimizer("actor_opt")),
-    Part("critic_opt", lambda m: m.critic_opt.state_dict(), _put_optimizer("critic_opt")),
-    Part("normalizer", lambda m: m.normalizer.state_dict(), lambda m, v: m.normalizer.load_state_dict(v)),
-    Part("log_alpha", lambda m: None if m.log_alpha is None else m.log_alpha.detach().clone(), _put_log_alpha),
-    Part("alpha_opt", lambda m: None if m.alpha_opt is None else m.alpha_opt.state_dict(), _put_optimizer("alpha_opt")),
-    Part("steps_trained", lambda m: m.steps_trained, lambda m, v: setattr(m, "steps_trained", v)),
-    Part("updates", lambda m: m.updates, _put_updates),
-)
-"""A model's state, enumerated once: :meth:`Model.model_state` writes these parts and
-:meth:`Model.load_model_state` reads them back, in this order."""
-
-
-def updates_by(config: Config, steps: int | None) -> int | None:
-    """The gradient updates Algorithm 1 has made by step ``steps``: ``update_every`` at each step t < steps
-    with t >= update_after and t a multiple of update_every (what files from before ``updates`` say)."""
-    if steps is None:
-        return None
-    every = config.update_every
-    rounds = (steps - 1) // every - (-(-config.update_after // every)) + 1 if steps > 0 else 0
-    return max(0, rounds) * every

@@ -39,11 +39,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_energy(args: argparse.Namespace) -> int:
-    from qcsane.deploy.energy import energy_report, population_names, record_observations
+    from qcsane.deploy.energy import energy_report, record_observations
     from qcsane.files import atomic_write_json
     from qcsane.model import Model
     from qcsane.rundir.zoo import resolve_model
     from qcsane.studies.figures.plots import firing_rate_bars, spike_raster
+    from qcsane.synapses import population_names
 
     if args.e_ac <= 0 or args.e_mac <= 0 or args.e_read < 0:
         raise CLIError("--e-ac and --e-mac must be positive, --e-read at least 0")

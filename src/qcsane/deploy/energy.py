@@ -47,10 +47,7 @@ from qcsane.errors import StudyError
 from qcsane.model import Model
 from qcsane.neurons import neuron_model
 from qcsane.seeds import SeedStream, derive_seed
-
-
-def population_names(n_hidden: int) -> list[str]:
-    return ["encoder", *(f"hidden{i}" for i in range(n_hidden)), "output"]
+from qcsane.synapses import fan_outs, mlp_macs, population_names
 
 
 def count_operations(trains: list[np.ndarray], fan_outs: list[int]) -> list[dict[str, Any]]:
@@ -71,12 +68,6 @@ def count_operations(trains: list[np.ndarray], fan_outs: list[int]) -> list[dict
             }
         )
     return rows
-
-
-def mlp_macs(obs_dim: int, hidden_sizes: tuple[int, ...] | list[int], act_dim: int) -> float:
-    """MACs of one action of the same-size MLP actor's mean path (one per weight)."""
-    sizes = [obs_dim, *hidden_sizes, act_dim]
-    return float(sum(a * b for a, b in zip(sizes[:-1], sizes[1:])))
 
 
 def totals(
@@ -176,14 +167,13 @@ def energy_report(
         raise StudyError("episodes must be at least 1")
     agents = [model.selected] if agents is None else agents
     c, s = model.config, model.spec
-    sizes = [*c.hidden_sizes, s.act_dim * c.decoder_pop_dim]
-    fan_outs = [*sizes, 1]  # each population feeds the next; the output population feeds the decoder
+    outs = fan_outs(s.act_dim, c)
     host_macs = float(s.obs_dim * c.encoder_pop_dim)
     per_agent = []
     for agent in agents:
         obs, returns = record_observations(model, env if env is not None else model.env_id, agent, episodes, seed)
         trains = model.actor.numpy_policy(agent).spike_trains(obs)
-        layers = count_operations(trains, fan_outs)
+        layers = count_operations(trains, outs)
         mlp = mlp_macs(s.obs_dim, c.hidden_sizes, s.act_dim)
         leaks = neuron_model(c.neuron).leak_ops_per_step
         per_agent.append(

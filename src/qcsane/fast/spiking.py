@@ -136,10 +136,10 @@ def _layerwise(
     mode: Mode,
     keep: bool,
 ) -> tuple[Tensor, Tensor, list[Tensor]]:
-    """Output rates, each layer's mean firing rate, and (``keep``) what the backward needs."""
+    """Output rates, every population's spike count per member [n, P], and (``keep``) what the backward needs."""
     x = encoder_forward(mode.compiled, obs, mean, std, spike_ts, c, mode.operand_dtype)
     saved = [x] if keep else []
-    rates = []
+    counts = [_count(x)]
     for weight, bias in layers:
         # the input of every step at once: one batched product over all T * B rows
         n, T, B, K = x.shape
@@ -149,36 +149,46 @@ def _layerwise(
             saved += [volts, x]  # the spikes are the next layer's input
         else:
             x = lif_spikes(mode.compiled, syn, bias, c, mode.operand_dtype)
-        rates.append(_mean32(x))
-    return _mean32(x, 1), torch.stack(rates), saved[:-1]  # the output spikes are not needed again
+        counts.append(_count(x))
+    return _mean32(x, 1), torch.stack(counts, -1), saved[:-1]  # the output spikes are not needed again
 
 
 def _mean32(x: Tensor, *dims: int) -> Tensor:
-    """Mean in float32: spikes may be bf16 (exact), their means would not be."""
+    """Mean over ``dims`` in float32: spikes may be bf16 (exact), their means would not be."""
     if x.dtype == torch.float32 or x.dtype == torch.float64:
-        return x.mean(dims) if dims else x.mean()
-    return x.mean(dims, dtype=torch.float32) if dims else x.mean(dtype=torch.float32)
+        return x.mean(dims)
+    return x.mean(dims, dtype=torch.float32)
+
+
+def _count(trains: Tensor) -> Tensor:
+    """Spikes of each member [n] in trains [n, T, B, N], in float32 at least: a sum of zeros and ones, exact (below
+    2^24 spikes), so a mean made from counts is the mean of the spikes to the last bit, however it is grouped."""
+    low = trains.dtype not in (torch.float32, torch.float64)
+    return trains.sum((1, 2, 3), dtype=torch.float32) if low else trains.sum((1, 2, 3))
 
 
 class _LayerwiseMeanPath(torch.autograd.Function):
     """Encoder and spiking MLP over all T steps, layer by layer; the backward written out.
 
     Per layer the backward is the adjoint LIF recurrence (one kernel) and two batched
-    products; the encoder's is its own kernel.
+    products; the encoder's is its own kernel. With ``rate_grad`` the populations' spike counts
+    are differentiable too (a firing penalty's): a count is the sum of its spikes, so each
+    spike's gradient gains its count's, and the recurrence carries it back.
     """
 
     @staticmethod
-    def forward(ctx, obs, mean, std, spike_ts: int, c: NeuronConstants, mode: Mode, *params):  # type: ignore[override]
+    def forward(ctx, obs, mean, std, spike_ts: int, c: NeuronConstants, mode: Mode, rate_grad: bool, *params):  # type: ignore[override]
         layers = list(zip(params[0::2], params[1::2]))
         out, rates, saved = _layerwise(obs, mean, std, layers, spike_ts, c, mode, keep=True)
         ctx.save_for_backward(obs, mean, std, *params, *saved)
-        ctx.setup = (len(layers), c, mode)
-        ctx.mark_non_differentiable(rates)
+        ctx.setup = (len(layers), c, mode, rate_grad)
+        if not rate_grad:
+            ctx.mark_non_differentiable(rates)
         return out, rates
 
     @staticmethod
-    def backward(ctx, grad_out: Tensor, _grad_rates: Tensor):  # type: ignore[override]
-        n_layers, c, mode = ctx.setup
+    def backward(ctx, grad_out: Tensor, grad_counts: Tensor):  # type: ignore[override]
+        n_layers, c, mode, rate_grad = ctx.setup
         obs, mean, std, *rest = ctx.saved_tensors
         params, saved = rest[: 2 * n_layers], rest[2 * n_layers :]
         T = saved[0].shape[1]
@@ -188,21 +198,26 @@ class _LayerwiseMeanPath(torch.autograd.Function):
         for i in reversed(range(n_layers)):
             weight, x, volts = params[2 * i], saved[2 * i], saved[2 * i + 1]
             n, T, B, K = x.shape
+            if rate_grad:  # population i + 1 is this layer's output
+                grad = grad + grad_counts[:, i + 1].view(-1, 1, 1, 1).to(grad.dtype)
             weights = encoder_step_weights(T, c.encoder_threshold) if i == 0 else None
             d_syn, d_bias, *weighted = lif_backward(
                 mode.compiled, grad.contiguous(), volts, c, weights, mode.operand_dtype
             )
             rows = d_syn.view(n, T * B, -1)
             # a weight's gradient only where asked for: an attack differentiates in the observation alone
-            needs_w, needs_b = ctx.needs_input_grad[6 + 2 * i : 8 + 2 * i]
+            needs_w, needs_b = ctx.needs_input_grad[7 + 2 * i : 9 + 2 * i]
             d_weight = mode.bmm(rows.transpose(1, 2), x.reshape(n, T * B, K)).to(weight.dtype) if needs_w else None
             grads = [d_weight, d_bias if needs_b else None, *grads]
             if i > 0:
                 grad = mode.bmm(rows, weight).view(n, T, B, K)
         # the encoder only needs sum_t w_t dx_t = (sum_t w_t dI_t) W: one product over B rows, not T * B
         d_act = mode.bmm(weighted[0], params[0])
+        if rate_grad:  # every encoder spike's count gradient, through the same weights w_t
+            w = sum(encoder_step_weights(T, c.encoder_threshold))
+            d_act = d_act + grad_counts[:, 0].view(-1, 1, 1).to(d_act.dtype) * w
         d_mean, d_std, d_obs = encoder_backward(mode.compiled, d_act, obs, mean, std)
-        return d_obs if ctx.needs_input_grad[0] else None, d_mean, d_std, None, None, None, *grads
+        return d_obs if ctx.needs_input_grad[0] else None, d_mean, d_std, None, None, None, None, *grads
 
 
 def layerwise_mean_path(
@@ -213,17 +228,18 @@ def layerwise_mean_path(
     spike_ts: int,
     c: NeuronConstants = NEURONS,
     mode: Mode = EAGER,
+    rate_grad: bool = False,
 ) -> tuple[Tensor, Tensor]:
     """PopSAN's encoder and spiking MLP evaluated layer by layer.
 
     obs [n, B, obs_dim]; mean, std [n, obs_dim, pop]; layers [(weight [n, out, in], bias [n, out])].
-    Returns the output population's firing rates [n, B, out] and each layer's mean firing
-    rate [len(layers)] (no gradient). ``mode`` says how kernels and products execute. Differentiable
-    in the parameters and in ``obs``.
+    Returns the output population's firing rates [n, B, out] and every population's spike count
+    (encoder, each layer) per member [n, 1 + len(layers)], with gradient only when ``rate_grad``.
+    ``mode`` says how kernels and products execute. Differentiable in the parameters and in ``obs``.
     """
     params = [t for layer in layers for t in layer]
     if torch.is_grad_enabled() and any(t.requires_grad for t in (obs, mean, std, *params)):
-        return _LayerwiseMeanPath.apply(obs, mean, std, spike_ts, c, mode, *params)
+        return _LayerwiseMeanPath.apply(obs, mean, std, spike_ts, c, mode, rate_grad, *params)
     out, rates, _ = _layerwise(obs, mean, std, layers, spike_ts, c, mode, keep=False)
     return out, rates
 
@@ -236,19 +252,24 @@ def autograd_mean_path(
     spike_ts: int,
     neuron: Neuron,
     mode: Mode = EAGER,
+    rate_grad: bool = False,
 ) -> tuple[Tensor, Tensor]:
     """The function of :func:`layerwise_mean_path` for any neuron model, written as plain time steps under autograd.
 
     The gradient is autograd's through the neuron's own step and :func:`qcsane.neurons.fire`'s
     surrogate; for the published LIF it is the fused path's (``tests/test_neurons.py``).
     """
+
+    def count(trains: Tensor) -> Tensor:
+        return _count(trains if rate_grad else trains.detach())
+
     act = receptive_fields(obs, mean, std)
     volt, trains = torch.zeros_like(act), []
     for _ in range(spike_ts):
         volt, fired = encoder_step(volt, act, neuron)
         trains.append(fired)
     x = torch.stack(trains, 1)
-    rates = []
+    counts = [count(x)]
     for weight, bias in layers:
         n, T, B, K = x.shape
         syn = mode.bmm(x.reshape(n, T * B, K), weight.transpose(1, 2)).view(n, T, B, -1)
@@ -258,8 +279,8 @@ def autograd_mean_path(
             state, fired = neuron.step(state, drive[:, t])
             trains.append(fired)
         x = torch.stack(trains, 1)
-        rates.append(_mean32(x.detach()))
-    return _mean32(x, 1), torch.stack(rates)
+        counts.append(count(x))
+    return _mean32(x, 1), torch.stack(counts, -1)
 
 
 def fused(neuron: Neuron) -> TypeGuard[NeuronConstants]:

@@ -29,6 +29,19 @@ class Actor(Stacked, Executes):
 
     act_limit: float | Tensor
     activation: str
+    spike_counts: Tensor | None
+    """The last pass's spikes of each member and population [members, populations] (None: no spikes)."""
+    spike_slots: list[int]
+    """Per population, the spikes a member's last pass could have made (time steps x batch x neurons)."""
+
+    @property
+    def population_rates(self) -> Tensor | None:
+        """The last pass's firing rates [members, populations]: spikes per neuron per time step over its batch."""
+        if self.spike_counts is None:
+            return None
+        return self.spike_counts / torch.tensor(
+            self.spike_slots, dtype=self.spike_counts.dtype, device=self.spike_counts.device
+        )
 
     def set_act_limit(self, act_limit: float | Tensor) -> None:
         """A scalar bound, or one per action dimension (kept as a buffer so it follows .to())."""
@@ -114,9 +127,12 @@ class SpikingActor(Actor):
         encoder_std: float = math.sqrt(0.15),
         activation: str = "selu",
         neurons: Neuron = NEURONS,
+        rate_grad: bool = False,
     ) -> None:
         super().__init__()
         self.members, self.obs_dim, self.act_dim = members, obs_dim, act_dim
+        self.rate_grad = rate_grad
+        """Whether the populations' rates carry gradient (a firing penalty trains on them)."""
         self.set_act_limit(act_limit)
         self.decoder_pop_dim, self.spike_ts, self.neurons = decoder_pop_dim, spike_ts, neurons
         self.activation = activation
@@ -131,7 +147,8 @@ class SpikingActor(Actor):
         self.decoder_weight = nn.Parameter(torch.empty(members, act_dim, decoder_pop_dim).uniform_(-bound, bound))
         self.decoder_bias = nn.Parameter(torch.empty(members, act_dim).uniform_(-bound, bound))
         self.log_std_net = StackedMLP(members, [obs_dim, *hidden_sizes, act_dim], activation)
-        self.last_firing_rates: list[Tensor] = []
+        self.spike_counts: Tensor | None = None  # populations: encoder, hidden layers, output
+        self.spike_slots: list[int] = []
 
     @property
     def snn_layers(self) -> list[StackedLinear]:
@@ -147,10 +164,11 @@ class SpikingActor(Actor):
         mean, std = self._receptive_fields(member)
         c, mode = self.neurons, self.mode.active()
         if fused(c):  # the one switch between the fused LIF and any neuron model on autograd
-            out, layer_rates = layerwise_mean_path(obs, mean, std, layers, self.spike_ts, c, mode)
+            out, self.spike_counts = layerwise_mean_path(obs, mean, std, layers, self.spike_ts, c, mode, self.rate_grad)
         else:
-            out, layer_rates = autograd_mean_path(obs, mean, std, layers, self.spike_ts, c, mode)
-        self.last_firing_rates = list(layer_rates.unbind(0))
+            out, self.spike_counts = autograd_mean_path(obs, mean, std, layers, self.spike_ts, c, mode, self.rate_grad)
+        slots = self.spike_ts * obs.shape[1]
+        self.spike_slots = [slots * n for n in (mean.shape[1] * mean.shape[2], *(b.shape[-1] for _, b in layers))]
         return out
 
     def mean_and_log_std(self, obs: Tensor, member: Member = None) -> tuple[Tensor, Tensor]:
@@ -211,7 +229,8 @@ class MLPActor(Actor):
         self.trunk = StackedMLP(members, [obs_dim, *hidden_sizes], activation, final_activation=True)
         self.mu_head = StackedLinear(members, hidden_sizes[-1], act_dim)
         self.log_std_head = StackedLinear(members, hidden_sizes[-1], act_dim)
-        self.last_firing_rates: list[Tensor] = []
+        self.spike_counts: Tensor | None = None  # no spikes
+        self.spike_slots: list[int] = []
 
     def mean_and_log_std(self, obs: Tensor, member: Member = None) -> tuple[Tensor, Tensor]:
         h = self.trunk(obs, member)

@@ -120,7 +120,7 @@ class PopSANAgent(nn.Module):
         layers = [cast(nn.Linear, layer) for layer in self.snn.values()]
         cur = [torch.zeros(B, lay.out_features).type_as(obs) for lay in layers]
         volt, spike = [c.clone() for c in cur], [c.clone() for c in cur]
-        total = torch.zeros(B, layers[-1].out_features).type_as(obs)
+        counts = [c.clone() for c in cur]  # every layer's spikes, summed over time (its last: the output's)
         for t in range(self.spike_ts):
             x = spikes[t]
             for i, layer in enumerate(layers):
@@ -128,8 +128,10 @@ class PopSANAgent(nn.Module):
                 volt[i] = volt[i] * VOLTAGE_DECAY * (1.0 - spike[i]) + cur[i]
                 spike[i] = PseudoSpikeRect.apply(volt[i])
                 x = spike[i]
-            total = total + x
-        return total / self.spike_ts
+                counts[i] = counts[i] + x
+        # spikes per neuron per time step of every population over the batch, with gradient (a firing penalty's)
+        self.population_rates = torch.stack([torch.stack(spikes).mean(), *(n.mean() / self.spike_ts for n in counts)])
+        return counts[-1] / self.spike_ts
 
     def mean_and_log_std(self, obs: Tensor) -> tuple[Tensor, Tensor]:
         rates = self.output_rates(obs).view(-1, self.act_dim, self.pop_out)
@@ -277,6 +279,18 @@ class ReferenceQCSANE:
             return torch.stack([h.mean(-1) for h in heads]).mean(0)
         return torch.min(torch.stack([h.mean(-1) for h in heads]), 0).values
 
+    def firing_penalty(self, rates: Tensor) -> Tensor:
+        """Sparse firing (beyond the paper): lambda x (rates above the target, or SOPs per MLP MAC above it)."""
+        c, obs, act = self.config, self.obs_dim, self.act_dim
+        if c.firing_penalty == "rate":
+            return c.firing_weight * torch.clamp(rates - c.firing_target, min=0).mean()
+        neurons = [obs * c.encoder_pop_dim, *c.hidden_sizes, act * c.decoder_pop_dim]
+        synapses = [*c.hidden_sizes, act * c.decoder_pop_dim, 1]  # per neuron; an output neuron's: its decoder weight
+        mlp = [obs, *c.hidden_sizes, act]
+        macs = sum(i * o for i, o in zip(mlp[:-1], mlp[1:]))
+        sops = sum(c.spike_ts * k * f * r for k, f, r in zip(neurons, synapses, rates))
+        return c.firing_weight * torch.clamp(sops / macs - c.firing_target, min=0)
+
     # ---- Algorithm 1's update
     def update(self, b: dict[str, Tensor], noise: dict[str, Tensor]) -> dict[str, Tensor]:
         c = self.config
@@ -296,10 +310,12 @@ class ReferenceQCSANE:
         for i, agent in enumerate(self.agents):
             a, logp = agent(obs, noise["pi"][i])
             loss_pi = (alpha * logp - self.actor_value([q(obs, a) for q in self.critics])).mean()
+            losses_pi.append(loss_pi.detach())
+            if c.firing_penalty != "off":
+                loss_pi = loss_pi + self.firing_penalty(cast(Tensor, agent.population_rates))
             self.pi_opts[i].zero_grad()
             loss_pi.backward()
             self.pi_opts[i].step()
-            losses_pi.append(loss_pi.detach())
             logps.append(logp.detach())
         for p in self.q_params:
             p.requires_grad_(True)
