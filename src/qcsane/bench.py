@@ -23,6 +23,7 @@ import torch
 
 from qcsane.config import Config
 from qcsane.envs import SpaceSpec
+from qcsane.hardware import cpu
 from qcsane.model import Model
 from qcsane.parity import to_reference
 from qcsane.runtime import BACKENDS, CPU_FLAGS, Runtime, cpu_flags
@@ -133,14 +134,7 @@ def cpu_name() -> str:
     """The CPU's model name, its core count and its relevant flags (AVX2, AVX-512, AVX-512 BF16, AMX)."""
     import os
 
-    try:
-        info = open("/proc/cpuinfo").read()
-    except OSError:
-        import platform
-
-        return platform.processor() or "unknown CPU"
-    name = next((line.split(":", 1)[1].strip() for line in info.splitlines() if line.startswith("model name")), "?")
-    flags = cpu_flags()
+    name, flags = cpu()[0], cpu_flags()
     bf16 = "" if any("bf16" in f for f in flags) else "; no bf16 units"
     return f"{name} ({os.cpu_count()} cores; {' '.join(flags) or 'none of ' + ' '.join(CPU_FLAGS)}{bf16})"
 

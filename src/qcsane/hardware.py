@@ -25,7 +25,8 @@ FLAGS = ("avx2", "fma", "avx512f", "avx512_vnni", "avx512_bf16", "amx_tile", "am
 
 
 @functools.cache
-def _cpuinfo() -> tuple[str, frozenset[str]]:
+def cpu() -> tuple[str, frozenset[str]]:
+    """The CPU's model name and every flag it has (Linux's /proc/cpuinfo; elsewhere the platform's name, no flags)."""
     try:
         text = Path("/proc/cpuinfo").read_text()
     except OSError:
@@ -56,7 +57,7 @@ def identity(compiled: bool = False) -> dict[str, Any]:
     """This process's hardware identity; ``compiled``: also Inductor's vector ISA (importing Inductor costs seconds)."""
     import torch
 
-    model, flags = _cpuinfo()
+    model, flags = cpu()
     isa: dict[str, Any] = {
         "aten": torch.backends.cpu.get_cpu_capability(),
         "onednn": _onednn_isa(flags),

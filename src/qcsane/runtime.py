@@ -35,6 +35,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from qcsane.errors import ConfigError
+from qcsane.hardware import cpu
 
 if TYPE_CHECKING:
     import torch
@@ -118,12 +119,8 @@ CPU_FLAGS = ("avx2", "avx512f", "avx512_bf16", "amx_bf16")
 
 
 def cpu_flags() -> list[str]:
-    """Which of :data:`CPU_FLAGS` this CPU has (Linux's /proc/cpuinfo; empty elsewhere)."""
-    try:
-        info = open("/proc/cpuinfo").read()
-    except OSError:
-        return []
-    flags = next((line.split(":", 1)[1].split() for line in info.splitlines() if line.startswith("flags")), [])
+    """Which of :data:`CPU_FLAGS` this CPU has (:func:`qcsane.hardware.cpu`; none where it reads no flags)."""
+    flags = cpu()[1]
     return [f for f in CPU_FLAGS if f in flags]
 
 

@@ -70,10 +70,10 @@ class RunLogger:
         self.rows = list(rows)
         self._purge_step = step + 1
         if self.run_dir is not None:
-            self._check()
-            if self.rows:
+            if self.rows:  # fenced: the guard is asked right before the file replaces the old one
                 write_csv(self.run_dir / METRICS, self.rows, self._check)
             else:
+                self._check()
                 (self.run_dir / METRICS).unlink(missing_ok=True)
 
     def sync(self) -> None:
@@ -171,10 +171,8 @@ class RunLogger:
             writer.add_scalar(tag, value, step)
 
     def epoch(self, row: dict[str, Any]) -> None:
-        if self.run_dir is not None:
-            self._check()
         self.rows.append(row)
-        if self.run_dir is not None:
+        if self.run_dir is not None:  # fenced: the guard is asked right before the file replaces the old one
             write_csv(self.run_dir / METRICS, self.rows, self._check)
         writer = self._tb()
         if writer is not None:
