@@ -3,9 +3,10 @@
 return of each variant at each epoch with the published metric in brackets, then the best model's
 deterministic evaluation (the selected agent, and the other agents beside it).
 
-Usage: python experiments/seed_tables.py ENV_DIR SEED [VARIANT ...]
+Usage: python experiments/seed_tables.py [--decimals=N] ENV_DIR SEED [VARIANT ...]
   e.g. python experiments/seed_tables.py docs/results/halfcheetah/HalfCheetah-v5 1 qc-sane qc-sane-mse popsan
 Variants default to every folder of ENV_DIR that has the seed; a variant without that seed is left out.
+Returns are printed to one decimal, or N (Reacher's returns are a few units: docs/results/reacher.md uses 2).
 """
 
 import json
@@ -14,9 +15,11 @@ from pathlib import Path
 
 from qcsane.files import read_csv
 
+DECIMALS = 1
+
 
 def cell(value: float) -> str:
-    return f"{value:,.1f}"
+    return f"{value:,.{DECIMALS}f}"
 
 
 def evaluation(run: Path) -> str:
@@ -34,10 +37,14 @@ def evaluation(run: Path) -> str:
 
 
 def main() -> None:
-    if len(sys.argv) < 3:
+    global DECIMALS
+    argv = sys.argv[1:]
+    if argv and argv[0].startswith("--decimals="):
+        DECIMALS = int(argv.pop(0).split("=", 1)[1])
+    if len(argv) < 2:
         sys.exit(__doc__)
-    root, seed = Path(sys.argv[1]), int(sys.argv[2])
-    variants = sys.argv[3:] or sorted(p.name for p in root.iterdir() if p.is_dir())
+    root, seed = Path(argv[0]), int(argv[1])
+    variants = argv[2:] or sorted(p.name for p in root.iterdir() if p.is_dir())
     runs = {v: root / v / f"seed{seed}" for v in variants if (root / v / f"seed{seed}" / "metrics.csv").exists()}
     if not runs:
         sys.exit(f"no run of seed {seed} under {root}")

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from qcsane.cli import main
+from qcsane.files import read_csv
 from tests.test_cli import TRAIN
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -93,3 +94,20 @@ def test_attack_tables_bold_the_strongest_attack_and_name_the_median_model(tmp_p
     for argv in (("cells", str(root), "one", "a"), ("strongest", str(tmp_path), "a")):  # not a seed, no grids
         refused = _script("attack_tables.py", *argv)
         assert refused.returncode == 1 and "Traceback" not in refused.stderr and refused.stderr.strip()
+
+
+def test_the_seed_tables_print_the_held_out_and_published_returns_of_the_files() -> None:
+    """docs/results/reacher.md's tables: every cell is its run's metrics.csv value, at the decimals asked for."""
+    env_dir = ROOT / "docs" / "results" / "reacher" / "Reacher-v4"
+    done = _script("seed_tables.py", "--decimals=2", str(env_dir), "0", "qc-sane", "sac")
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.splitlines()
+    assert lines[0] == "| step | qc-sane | sac |" and len(lines) == 2 + 5 + 1
+    rows = {v: read_csv(env_dir / v / "seed0" / "metrics.csv") for v in ("qc-sane", "sac")}
+    for k, line in enumerate(lines[2:7]):
+        cells = [
+            f"{float(rows[v][k]['eval_return_heldout']):,.2f} ({float(rows[v][k]['eval_return_selected']):,.2f})"
+            for v in ("qc-sane", "sac")
+        ]
+        assert line == f"| {int(rows['sac'][k]['step']):,} | " + " | ".join(cells) + " |"
+    assert _script("seed_tables.py", str(env_dir), "9").returncode != 0  # no run of that seed
