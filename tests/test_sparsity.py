@@ -123,10 +123,12 @@ def parameter_step(walker_spec, batch, runtime: Runtime, dtype: torch.dtype = to
 
 
 @pytest.mark.slow
-def test_the_whole_update_compiled_takes_the_penalised_step_of_the_stacked_one(walker_spec, batch) -> None:
-    """compiled-update: the update, its compiled kernels and the counts' backward under torch.compile, float64."""
+@pytest.mark.parametrize("backend", ["compiled", "compiled-update"])
+def test_the_compiled_backends_take_the_penalised_step_of_the_stacked_one(walker_spec, batch, backend) -> None:
+    """compiled: compiled kernels around the counts' eager backward; compiled-update: all of it under
+    torch.compile. float64, the stacked backend's step."""
     stacked = parameter_step(walker_spec, batch, Runtime("cpu", "stacked"), **PENALTIES[1])
-    compiled = parameter_step(walker_spec, batch, Runtime("cpu", "compiled-update"), **PENALTIES[1])
+    compiled = parameter_step(walker_spec, batch, Runtime("cpu", backend), **PENALTIES[1])
     torch.testing.assert_close(compiled, stacked, rtol=1e-7, atol=1e-9)
     assert not compile_failed()
 
