@@ -111,3 +111,23 @@ def test_the_seed_tables_print_the_held_out_and_published_returns_of_the_files()
         ]
         assert line == f"| {int(rows['sac'][k]['step']):,} | " + " | ".join(cells) + " |"
     assert _script("seed_tables.py", str(env_dir), "9").returncode != 0  # no run of that seed
+
+
+def test_the_energy_table_prints_each_runs_figures_and_the_median_over_seeds(tmp_path) -> None:
+    def report(rate: float, sops: float, ratio: float, with_reads: float, ret: float) -> dict:
+        layers = [{"name": n, "firing_rate": rate} for n in ("encoder", "hidden0", "output")]
+        totals = {"sops_per_action": sops, "mlp_macs_per_action": 100.0, "ratio": ratio}
+        totals["ratios_with_memory"] = {"mlp_with_neurons": with_reads}
+        return {"layers": layers, "totals": totals, "episodes": {"returns": [ret, ret + 2]}}
+
+    runs = [(0.1, 50.0, 3.0, 1.5, -5.0), (0.3, 150.0, 1.0, 0.5, -7.0), (0.2, 90.0, 2.0, 1.0, -1.0)]
+    for seed, args in enumerate(runs):
+        (tmp_path / "popsan" / f"seed{seed}").mkdir(parents=True)
+        (tmp_path / "popsan" / f"seed{seed}" / "energy.json").write_text(json.dumps(report(*args)))
+    done = _script("energy_table.py", str(tmp_path), "popsan", "qc-sane")
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.splitlines()
+    assert lines[0].startswith("| run | rate encoder | rate hidden0 | rate output | SOPs / MLP MAC |")
+    assert lines[2] == "| popsan seed0 | 0.100 | 0.100 | 0.100 | 0.500 | 3.000 | 1.500 | -4.000 |"
+    assert lines[-1] == "| **popsan, median of 3** | 0.200 | 0.200 | 0.200 | 0.900 | 2.000 | 1.000 | -4.000 |"
+    assert _script("energy_table.py", str(tmp_path), "sac").returncode != 0  # nothing to print
