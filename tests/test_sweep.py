@@ -137,6 +137,7 @@ def test_extends_and_smoke_forms(tmp_path) -> None:
         "halfcheetah-100k",
         "reacher",
         "sparse-halfcheetah",
+        "sparse-levers-halfcheetah",
     ],
 )
 def test_the_paper_specs_parse_with_the_paper_budgets(name) -> None:
@@ -175,6 +176,12 @@ def test_the_paper_specs_parse_with_the_paper_budgets(name) -> None:
         off = {"firing_penalty": "off", "firing_weight": 1.0, "firing_target": 0.0}
         same = [{**t.config, **off} == parent[f"HalfCheetah-v5/{t.variant}/seed{t.config['seed']}"] for t in trials]
         assert all(same), "the scan differs from the unregularised runs in the penalty alone"
+    if name == "sparse-levers-halfcheetah":  # fewer time steps, nothing else changed
+        parent = {t.dir: t.config for t in load_spec(EXPERIMENTS / "halfcheetah.yaml").trials()}
+        assert len(trials) == 2 * 2 * 2 and {t.config["firing_penalty"] for t in trials} == {"off"}
+        assert all(
+            {**t.config, "spike_ts": 5} == parent[f"HalfCheetah-v5/{t.variant}/seed{t.config['seed']}"] for t in trials
+        )
     if name == "ablation-tqc":
         assert {t.config["critic_loss"] for t in trials} == {"tqc"} and len(trials) == 3 * 4
         assert sorted({t.config["drop_per_net"] for t in trials}) == [0, 2]
