@@ -149,6 +149,7 @@ def test_probability_of_improvement_and_steps_to_a_target(sweep) -> None:
         build_report(sweep, baseline="nope")
 
 
+@pytest.mark.slow  # 5 s: the brute-force counts over every sign assignment
 def test_the_permutation_p_is_exact_and_bounds_what_a_probability_of_one_says() -> None:
     # 4 against 4, fully separated: P = 1, and of the 70 relabellings 2 are as extreme (this one and its mirror)
     assert aggregate.permutation_p(np.arange(4.0) + 10, np.arange(4.0)) == pytest.approx(2 / 70)
