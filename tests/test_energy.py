@@ -119,4 +119,5 @@ def test_energy_command_writes_the_documented_json(tmp_path, capsys, tiny, cpu) 
     assert set(written["totals"]["ratios"]) == {"snn_dense", "snn_dense_with_neurons", "mlp", "mlp_with_neurons"}
     assert set(written["layers"][0]) >= {"name", "neurons", "firing_rate", "sops_per_action", "dense_macs_per_step"}
     assert {"constants", "episodes"} <= set(written)
+    assert written["steps_trained"] == 150 and written["updates"] > 0  # one epoch of the tiny schedule
     assert (tmp_path / "run" / "energy_firing_rates.png").exists()

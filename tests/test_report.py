@@ -352,3 +352,35 @@ def test_the_report_names_the_cpu_kinds_a_comparison_mixes(sweep) -> None:
     text = build_report(sweep).read_text()
     assert "| abc1234; 2 CPU kinds: AMD EPYC (avx2) / AMD EPYC (avx2, avx512f) |" in text
     assert "| abc1234 |" in text  # qc-sane's runs recorded no hardware: nothing claimed of them
+
+
+def test_a_report_at_a_step_takes_each_runs_test_round_there_and_names_the_runs_without_one(tmp_path, capsys) -> None:
+    root = tmp_path / "sweep"
+    # a 300-step study: qc-sane seeds 0-1 done; sac seed 0 done, sac seed 1 still before step 200
+    for seed, returns in enumerate([[1.0, 10.0, 50.0], [2.0, 20.0, 60.0]]):
+        fake_run(root / "Hopper-v5" / "qc-sane" / f"seed{seed}", "qc-sane", seed, returns)
+    fake_run(root / "Hopper-v5" / "sac" / "seed0", "sac", 0, [3.0, 30.0, 5.0])
+    fake_run(root / "Hopper-v5" / "sac" / "seed1", "sac", 1, [4.0])
+    (root / "Hopper-v5" / "sac" / "seed0" / "evaluate.json").write_text(
+        json.dumps({"mean": [999.0], "selected": 0, "params": {"episodes": 3}})
+    )
+    at, missing = aggregate.as_of(aggregate.find_runs(root), 200)
+    assert [r.rows[-1]["eval_return_heldout"] for r in at] == [10.0, 20.0, 30.0]
+    assert [r.path.name for r in missing] == ["seed1"] and missing[0].group == "sac"
+    assert main(["report", str(root), "--step", "200", "--primary", "qc-sane:sac", "--out", str(tmp_path / "a")]) == 0
+    text = (tmp_path / "a" / "report.md").read_text()
+    assert "**As of step 200**" in text and "Hopper-v5/sac/seed1 (last step 100)" in text
+    rows = {r["variant"]: r for r in read_csv(tmp_path / "a" / "returns.csv")}
+    assert float(rows["qc-sane"]["final_mean"]) == 15.0 and float(rows["sac"]["final_mean"]) == 30.0
+    assert rows["sac"]["seeds"] == "1" and rows["sac"]["steps"] == "200"
+    assert "999" not in text  # the evaluate study is of the final model, not the one at step 200
+    first = read_csv(tmp_path / "a" / "primary.csv")[0]
+    assert float(first["poi"]) == 0.0  # 10 and 20 against 30 at step 200; at the end 50 and 60 beat 5
+    assert main(["report", str(root), "--out", str(tmp_path / "b"), "--primary", "qc-sane:sac"]) == 0
+    assert float(read_csv(tmp_path / "b" / "primary.csv")[0]["poi"]) == 1.0
+    assert "As of step" not in (tmp_path / "b" / "report.md").read_text()
+    assert main(["report", str(root), "--step", "200", "--primary", "qc-sane:sac:kept"]) == 2
+    assert "has no value at --step" in capsys.readouterr().err
+    assert main(["report", str(root), "--step", "250"]) == 2
+    assert "has a test round at step 250" in capsys.readouterr().err
+    assert main(["report", str(root), "--step", "0"]) == 2

@@ -34,6 +34,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         "share of clean return kept under the strongest attack at the standard eps; Holm-corrected across them, "
         "every other p of the report exploratory",
     )
+    p.add_argument(
+        "--step",
+        type=int,
+        help="report the runs as of this step (e.g. 50000 of a 100,000-step study): each run's test round there is "
+        "its final; runs without one are left out and named, and so are the studies of the final models",
+    )
     p.set_defaults(func=cmd_report)
 
     plot = sub.add_parser("plot", help="figures: learning curves of a sweep, or a run's states by acting agent")
@@ -63,8 +69,18 @@ def cmd_report(args: argparse.Namespace) -> int:
 
     pairs = [parse_pair(p) for p in args.pair or []]
     primary = [parse_primary(p) for p in args.primary or []]
+    if args.step is not None and args.step < 1:
+        raise CLIError(f"--step must be a positive step, got {args.step}")
     path = build_report(
-        args.sweep, args.out, command_line(args), metric_column(args.metric), args.baseline, args.target, pairs, primary
+        args.sweep,
+        args.out,
+        command_line(args),
+        metric_column(args.metric),
+        args.baseline,
+        args.target,
+        pairs,
+        primary,
+        args.step,
     )
     record_command(args.sweep, args)
     figures = sorted(p.name for p in path.parent.glob("*.png") if p.name != "curves.png")

@@ -188,6 +188,9 @@ def energy_report(
     first = next((entry for entry in per_agent if entry["agent"] == model.selected), per_agent[0])
     return {
         "env_id": model.env_id,
+        # which snapshot was measured: a study's off baseline is an earlier snapshot of a longer run
+        "steps_trained": model.steps_trained,
+        "updates": model.updates,
         "selected": model.selected,
         "agent": first["agent"],
         "spike_ts": c.spike_ts,

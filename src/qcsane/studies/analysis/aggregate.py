@@ -30,7 +30,7 @@ import json
 import math
 import re
 from collections import defaultdict
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -107,6 +107,20 @@ def find_runs(root: str | Path) -> list[Run]:
     if not runs:
         raise StudyError(f"no runs (config.json with metrics.csv) under {root}")
     return runs
+
+
+def as_of(runs: list[Run], step: int) -> tuple[list[Run], list[Run]]:
+    """Each run as it stood at ``step``: its rows up to that step, so that every "final" of a report is the
+    test round at ``step`` (the 50,000-step result of a 100,000-step study); apart, the runs with no test round
+    at ``step`` (not there yet, or testing at other steps), which a report at ``step`` leaves out."""
+    at, missing = [], []
+    for run in runs:
+        rows = tuple(r for r in run.rows if int(r["step"]) <= step)
+        if rows and int(rows[-1]["step"]) == step:
+            at.append(replace(run, rows=rows))
+        else:
+            missing.append(run)
+    return at, missing
 
 
 def _commits(folder: Path, info: dict[str, Any]) -> tuple[str, ...]:

@@ -30,6 +30,7 @@ from qcsane.studies.analysis.aggregate import (
     PERMUTATION_STATISTIC,
     PUBLISHED,
     Run,
+    as_of,
     curves,
     find_runs,
     first_step_reaching,
@@ -99,13 +100,18 @@ def _steps_to(members: list[Run], metric: str, target: float) -> str:
 
 
 def returns_table(
-    runs: list[Run], metric: str = HELDOUT, baseline: str | None = None, target: float | None = None
+    runs: list[Run],
+    metric: str = HELDOUT,
+    baseline: str | None = None,
+    target: float | None = None,
+    final_models: bool = True,
 ) -> tuple[str, list[dict[str, Any]]]:
     """Markdown and CSV rows of the final and best ``metric`` per (env, variant), over seeds.
 
     With ``baseline`` (a variant): each variant's probability of improvement over it, P(final
     of a run of the variant > final of a run of the baseline). With ``target``: the first step
-    each seed's ``metric`` reached it. The published metric stands beside a held-out one.
+    each seed's ``metric`` reached it. The published metric stands beside a held-out one. Without
+    ``final_models`` (the runs as of an earlier step) the evaluate column, a study of the final model, says "—".
     """
     require_metric(runs, metric)
     groups = grouped(runs)
@@ -143,7 +149,7 @@ def returns_table(
             else f"; {len(kinds)} CPU kind{'s' if len(kinds) > 1 else ''}: " + " / ".join(kinds)
         )
         out["reproduced"] = reproduction([m.path for m in members])
-        row += [_evaluated(members), f"{minutes:.1f}", commits, out["reproduced"]]
+        row += [_evaluated(members) if final_models else "—", f"{minutes:.1f}", commits, out["reproduced"]]
         rows.append(row)
         csv_rows.append(out)
     header = ["env", "variant", "n (seeds)", "steps", "final (mean ± sample std)", "final: mean [95% CI]"]
@@ -275,6 +281,7 @@ def build_report(
     target: float | None = None,
     pairs: list[tuple[str, str]] | None = None,
     primary: list[Comparison] | None = None,
+    step: int | None = None,
 ) -> Path:
     """Write ``report.md`` (and its figures and CSVs) for the runs under ``sweep_dir``; returns its path.
 
@@ -283,13 +290,28 @@ def build_report(
     (:func:`returns_table`); ``pairs`` ((A, B) variants) the seed-by-seed comparisons of
     :mod:`qcsane.studies.analysis.pairs`; ``primary`` the comparisons fixed before the runs, Holm-corrected
     (:mod:`qcsane.studies.analysis.primary`). ``command`` (this report's own command line) is listed after the
-    sweep's ``commands.log``.
+    sweep's ``commands.log``. With ``step``, the runs as of that step (:func:`~qcsane.studies.analysis.aggregate.
+    as_of`): every final is the test round at ``step``, runs without one are left out and named, and the studies of
+    the final models (evaluate, robustness, attacks, shifts, ``:kept`` comparisons) are left out.
     """
     root = Path(sweep_dir)
     runs = find_runs(root)
+    scope = ""
+    if step is not None:
+        if any(c.quantity != "final" for c in primary or []):
+            raise StudyError("a :kept comparison is of the final models' attacks: it has no value at --step")
+        runs, missing = as_of(runs, step)
+        if not runs:
+            raise StudyError(f"no run under {root} has a test round at step {step}")
+        left = ", ".join(f"{r.path.relative_to(root)} (last step {int(r.rows[-1]['step'])})" for r in missing)
+        scope = (
+            f"**As of step {step}**: each run's test rounds up to step {step}, so every final below is the round at "
+            f"that step; the studies of the final models (evaluate, robustness, attacks, shifts) are left out. "
+            + (f"Left out, with no test round at step {step}: {left}.\n" if missing else "Every run is there.\n")
+        )
     folder = Path(out) if out is not None else root
     folder.mkdir(parents=True, exist_ok=True)
-    table, csv_rows = returns_table(runs, metric, baseline, target)
+    table, csv_rows = returns_table(runs, metric, baseline, target, final_models=step is None)
     write_csv(folder / "returns.csv", csv_rows)
     first, first_rows = primary_section(runs, metric, primary) if primary else ("", [])
     if first_rows:
@@ -310,6 +332,7 @@ def build_report(
     parts = [
         f"# Report: {root.resolve().name}\n",
         f"{len(runs)} runs under `{root}`; qcsane {__version__}; written {time.strftime('%Y-%m-%d %H:%M')}.\n",
+        *([scope] if scope else []),
         "## Test returns\n",
         f"Compared on: **{label}** (`{metric}`). {other}"
         "Final: at the end of the last epoch; best: the best epoch; mean ± the sample std (ddof 1) over seeds, the 95% "
@@ -337,15 +360,16 @@ def build_report(
         "\n## Learning curves\n",
         f"![curves](curves.png)\n\n{label}: {drawn}. Data: `curves.csv`.\n",
     ]
-    robust = robustness_section(runs, folder)
+    final_studies = step is None
+    robust = robustness_section(runs, folder) if final_studies else ""
     if robust:
         parts += ["## Robustness (Gaussian noise in one state dimension at a time)\n", robust]
     from qcsane.studies.analysis.attack_report import attack_section, shift_section
 
-    attacks = attack_section(runs, folder, baseline)
+    attacks = attack_section(runs, folder, baseline) if final_studies else ""
     if attacks:
         parts += ["## Adversarial observations\n", attacks]
-    shifts = shift_section(runs)
+    shifts = shift_section(runs) if final_studies else ""
     if shifts:
         parts += ["## Dynamics shifts\n", shifts]
     sens = sensitivity_section(runs, folder)
