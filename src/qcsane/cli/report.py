@@ -53,6 +53,23 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     c.add_argument("--out", required=True, help="PNG to write; its data is written beside it (fig.png: fig.csv)")
     c.set_defaults(func=cmd_curves)
+    e = kinds.add_parser(
+        "pareto",
+        help="return kept against the energy ratio to the same-size MLP with weight reads, one point per measured "
+        "model (energy.json), and the Pareto front",
+    )
+    e.add_argument(
+        "folders",
+        nargs="+",
+        help="sweep folders whose runs (or their snapshots' subfolders) hold energy.json; the variants' runs at the "
+        "preset's settings are the baseline of the return kept",
+    )
+    e.add_argument("--metric", default="heldout", help="the return: heldout (default), published or a column")
+    e.add_argument("--step", type=int, help="only the models measured at this step (energy.json's steps_trained)")
+    e.add_argument("--goal-ratio", type=float, default=2.0, help="the goal's energy ratio with reads (default 2)")
+    e.add_argument("--goal-kept", type=float, default=0.95, help="the goal's share of return kept (default 0.95)")
+    e.add_argument("--out", required=True, help="PNG to write; its points are written beside it (fig.png: fig.csv)")
+    e.set_defaults(func=cmd_pareto)
     a = kinds.add_parser("agents", help="t-SNE (or PCA) of a run's visited states, coloured by the acting agent")
     a.add_argument("run", help="run directory")
     a.add_argument("--method", choices=["tsne", "pca"], default="tsne", help="embedding (default tsne)")
@@ -103,6 +120,45 @@ def cmd_curves(args: argparse.Namespace) -> int:
     write_csv(out.with_suffix(".csv"), rows)
     record_command(args.sweep, args)
     print(f"wrote {out} ({metric}: {caption}) and {out.with_suffix('.csv')}")
+    return 0
+
+
+def cmd_pareto(args: argparse.Namespace) -> int:
+    from qcsane.files import write_csv
+    from qcsane.studies.analysis.aggregate import metric_column
+    from qcsane.studies.analysis.energy_front import find_points, front, kept
+    from qcsane.studies.figures.plots import pareto_figure
+
+    if not args.out.endswith(".png"):
+        raise CLIError(f"--out must name a .png file, got {args.out}")
+    if args.goal_ratio <= 0 or not 0 < args.goal_kept <= 1:
+        raise CLIError("--goal-ratio must be positive and --goal-kept in (0, 1]")
+    points, other = find_points(args.folders, metric_column(args.metric), args.step)
+    shares = kept(points)
+    on_front = front([p.ratio_reads for p in points], shares)
+    rows = [
+        {
+            "group": p.group,
+            "seed": p.seed,
+            "step": p.step,
+            "sops_per_mac": p.sops_per_mac,
+            "ratio": p.ratio,
+            "ratio_reads": p.ratio_reads,
+            "return": p.ret,
+            "kept": share,
+            "front": on,
+            "energy": str(p.path),
+        }
+        for p, share, on in zip(points, shares, on_front)
+    ]
+    out = Path(args.out)
+    at = f" at step {args.step}" if args.step is not None else ""
+    caption = pareto_figure(
+        rows, out, f"{points[0].env}{at}: {args.metric} return kept against energy", args.goal_ratio, args.goal_kept
+    )
+    write_csv(out.with_suffix(".csv"), rows)
+    skipped = f"; {other} measured at other steps left out" if other else ""
+    print(f"wrote {out} ({caption}{skipped}) and {out.with_suffix('.csv')}")
     return 0
 
 

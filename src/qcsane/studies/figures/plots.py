@@ -225,3 +225,34 @@ def return_lines(
     out = atomic_write(Path(path), lambda fh: fig.savefig(fh, format="png", dpi=130))
     plt.close(fig)
     return out
+
+
+def pareto_figure(rows: list[dict], path: str | Path, title: str, goal_ratio: float, goal_kept: float) -> str:
+    """Return kept against the energy ratio with weight reads, one point per model (``rows``: ``group``,
+    ``ratio_reads``, ``kept``, ``front``), one colour per group; the front joined by a dashed line; the goal's
+    two thresholds and the break-even ratio 1 as thin lines. Returns the caption."""
+    from qcsane.files import atomic_write
+
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 4.4), constrained_layout=True)
+    for i, group in enumerate(dict.fromkeys(r["group"] for r in rows)):
+        mine = [r for r in rows if r["group"] == group]
+        xs, ys = [r["ratio_reads"] for r in mine], [r["kept"] for r in mine]
+        ax.scatter(xs, ys, color=f"C{i % 10}", marker="os^Dv<>p*h"[i // 10 % 10], label=f"{group} (n={len(mine)})")
+    edge = sorted((r["ratio_reads"], r["kept"]) for r in rows if r["front"])
+    ax.plot(*zip(*edge), color="black", ls="--", lw=1, label="Pareto front")
+    ax.axvline(1.0, color="grey", lw=0.8)
+    ax.axvline(goal_ratio, color="tab:red", lw=0.8, ls=":")
+    ax.axhline(goal_kept, color="tab:red", lw=0.8, ls=":")
+    ax.set_xlabel("energy ratio MLP / spiking, with one weight read per event and per MAC")
+    ax.set_ylabel("return kept (of the variant's unregularised median)")
+    ax.set_title(textwrap.fill(title, 70), fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    atomic_write(Path(path), lambda fh: fig.savefig(fh, format="png", dpi=130))
+    plt.close(fig)
+    reached = sum(r["ratio_reads"] >= goal_ratio and r["kept"] >= goal_kept for r in rows)
+    return (
+        f"{len(rows)} models, {sum(r['front'] for r in rows)} on the front; red dotted: the goal "
+        f"({goal_ratio:g}x with reads, {goal_kept:.0%} of the return kept), reached by {reached}; grey: break-even"
+    )
