@@ -13,7 +13,10 @@
 # Primary question (one test, no Holm needed): the chosen setting's median held-out return over 4
 # seeds >= 95% of off's, with its interval; its energy ratio to the MLP both ways. The rest exploratory.
 #   qcsane sweep experiments/sparse-halfcheetah.yaml --workers 2
-#   qcsane energy runs/sparse-halfcheetah/HalfCheetah-v5/<variant>/firing_weight=<w>/seed<N> --episodes 10
+#   qcsane energy runs/sparse-halfcheetah/HalfCheetah-v5/<variant>/firing_weight=<w>/seed<N>/model_last.pt --episodes 10
+# Every model measured is the one at 50,000 steps (model_last.pt here; off's models/model_000050000.pt snapshots),
+# so each energy pairs with the final held-out return the choice rule and the report compare:
+#   qcsane plot pareto docs/results/sparse-halfcheetah docs/results/halfcheetah-100k --step 50000 --out pareto.png
 extends: halfcheetah.yaml
 out: ../runs/sparse-halfcheetah
 base:
