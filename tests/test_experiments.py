@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from qcsane.cli import main
-from qcsane.files import read_csv
+from qcsane.files import read_csv, write_csv
 from tests.test_cli import TRAIN
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -131,3 +131,28 @@ def test_the_energy_table_prints_each_runs_figures_and_the_median_over_seeds(tmp
     assert lines[2] == "| popsan seed0 | 0.100 | 0.100 | 0.100 | 0.500 | 3.000 | 1.500 | -4.000 |"
     assert lines[-1] == "| **popsan, median of 3** | 0.200 | 0.200 | 0.200 | 0.900 | 2.000 | 1.000 | -4.000 |"
     assert _script("energy_table.py", str(tmp_path), "sac").returncode != 0  # nothing to print
+
+
+def test_the_prefix_comparison_says_which_longer_runs_begin_as_the_shorter_ones(tmp_path) -> None:
+    def run(folder: Path, returns: list[float], time_s: float) -> None:
+        folder.mkdir(parents=True)
+        (folder / "config.json").write_text(json.dumps({"hardware": {"cpu": "AMD EPYC", "flags": ["avx2"]}}))
+        rows = [
+            {"step": 10 * (i + 1), "time_s": time_s * (i + 1), "eval_return_heldout": r, "loss_q": r / 7}
+            for i, r in enumerate(returns)
+        ]
+        write_csv(folder / "metrics.csv", rows)
+
+    long, short = tmp_path / "long", tmp_path / "short"
+    run(long / "E" / "a" / "seed0", [1.0, 2.5, 9.0], 3.0)  # the wall clock differs: not compared
+    run(short / "E" / "a" / "seed0", [1.0, 2.5], 5.0)
+    run(long / "E" / "b" / "seed0", [1.0, 2.0, 9.0], 3.0)
+    run(short / "E" / "b" / "seed0", [1.0, 2.5], 3.0)
+    run(short / "E" / "c" / "seed0", [4.0], 3.0)
+    done = _script("prefix_compare.py", str(long), str(short))
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.splitlines()
+    kind = "AMD EPYC (avx2) / AMD EPYC (avx2)"
+    assert lines[2] == f"| E/a/seed0 | 2 | 3 | bit for bit | — | 2.5 (2.5) at 20 | {kind} |"
+    assert lines[3] == f"| E/b/seed0 | 2 | 3 | differs | step 20, eval_return_heldout | 2.0 (2.5) at 20 | {kind} |"
+    assert lines[-1] == "only in the short root: E/c/seed0"
