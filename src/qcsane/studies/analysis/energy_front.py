@@ -14,14 +14,13 @@ from any of the folders given: return kept is the point's return over their medi
 from __future__ import annotations
 
 import json
-import re
 import statistics
 from dataclasses import dataclass
 from pathlib import Path
 
 from qcsane import rundir
 from qcsane.errors import StudyError
-from qcsane.files import read_csv
+from qcsane.studies.analysis.aggregate import Run, find_runs
 
 ENERGY = "energy.json"
 
@@ -51,29 +50,28 @@ class Point:
         return self.group.split("/")[0]
 
 
-def _point(energy: Path, root: Path, metric: str) -> Point:
+def _point(energy: Path, runs: dict[Path, Run], metric: str) -> Point:
     folder = energy.parent
-    run = next((f for f in (folder, folder.parent) if (f / rundir.METRICS).is_file()), None)
+    run = next((runs[f] for f in (folder, folder.parent) if f in runs), None)
     if run is None:
         raise StudyError(f"{energy}: no {rundir.METRICS} in its folder or the one above, so no return to pair with it")
-    parts = run.relative_to(root).parts
-    if len(parts) < 3 or not re.fullmatch(r"seed\d+", parts[-1]):
-        raise StudyError(f"{run} is not in a sweep's layout (env/variant[/field=value...]/seed<N>) under {root}")
+    if run.path.name != f"seed{run.seed}":
+        raise StudyError(f"{run.path} is not in a sweep's layout (env/variant[/field=value...]/seed<N>)")
     report = json.loads(energy.read_text())
     step = report.get("steps_trained")
     if step is None:
         raise StudyError(f"{energy} does not say which step it measured: run qcsane energy on the model again")
-    rows = [r for r in read_csv(run / rundir.METRICS) if int(float(r["step"])) == int(step)]
+    rows = [r for r in run.rows if int(r["step"]) == int(step)]
     if not rows:
-        raise StudyError(f"{run / rundir.METRICS} has no test round at step {step}, the step {energy} measured")
+        raise StudyError(f"{run.path / rundir.METRICS} has no test round at step {step}, the step {energy} measured")
     if metric not in rows[0]:
-        raise StudyError(f"metric {metric!r} is not a column of {run / rundir.METRICS}")
+        raise StudyError(f"metric {metric!r} is not a column of {run.path / rundir.METRICS}")
     totals = report["totals"]
     return Point(
         path=energy,
         env=report["env_id"],
-        group="/".join(parts[1:-1]),
-        seed=int(parts[-1][4:]),
+        group=run.group,
+        seed=run.seed,
         step=int(step),
         sops_per_mac=totals["sops_per_action"] / totals["mlp_macs_per_action"],
         ratio=totals["ratio"],
@@ -89,9 +87,12 @@ def find_points(roots: list[str | Path], metric: str, step: int | None = None) -
     for root in map(Path, roots):
         if not root.is_dir():
             raise StudyError(f"no folder at {root}")
-        found = [_point(f, root, metric) for f in sorted(root.rglob(ENERGY))]
-        if not found:
+        files = sorted(root.rglob(ENERGY))
+        if not files:
             raise StudyError(f"no {ENERGY} under {root}: measure the models with qcsane energy first")
+        # the sweep's runs, read as a report reads them (one definition of the layout and the rows)
+        runs = {r.path: r for r in find_runs(root)} if any(root.rglob(rundir.METRICS)) else {}
+        found = [_point(f, runs, metric) for f in files]
         points += [p for p in found if step is None or p.step == step]
         other_steps += sum(step is not None and p.step != step for p in found)
     if not points:
