@@ -21,9 +21,9 @@ from tests.test_integrity import flip
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory) -> Path:
-    """A tiny three-agent run laid out as a sweep's trial: <env>/<variant>/seed0."""
+    """A tiny three-agent run laid out as a sweep's trial: <env>/<variant>/seed0, its epochs' models kept."""
     run = tmp_path_factory.mktemp("runs") / "InvertedPendulum-v5" / "qc-sane" / "seed0"
-    train = [*TRAIN, "--out", str(run), "--no-progress"]
+    train = [*TRAIN, "--out", str(run), "--no-progress", "--snapshots"]
     train[train.index("popsan")] = "qc-sane"
     assert main(train) == 0
     return run
@@ -82,6 +82,43 @@ def test_an_entry_is_the_runs_model_slim_and_a_fresh_copy_acts_alike(trained, tm
     assert main(["zoo", "add", str(other), "--zoo", str(box), "--variant", "qc-sane", "--replace"]) == 0
     assert json.loads((entry / "entry.json").read_text())["source_sha256"] != record["source_sha256"]
     assert not list(entry.parent.glob(".*")) and main(["zoo", "verify", str(box)]) == 0
+
+
+def test_a_matched_snapshot_is_kept_beside_the_entry_and_its_studies_record_what_matched(
+    trained, tmp_path, capsys
+) -> None:
+    import csv
+
+    from qcsane.files import file_sha256
+    from qcsane.rundir import snapshot
+
+    rows = list(csv.DictReader((trained / "metrics.csv").open()))
+    returns = {int(r["step"]): float(r["eval_return_heldout"]) for r in rows}
+    step = min(returns)  # the first epoch's snapshot, by a target just off its return (not the best model's)
+    box = tmp_path / "zoo"
+    assert main(["zoo", "add", str(trained), "--zoo", str(box), "--match", "1", "--which", "last"]) == 2
+    assert "give one" in capsys.readouterr().err
+    assert main(["zoo", "add", str(trained), "--zoo", str(box), "--match", str(returns[step] + 1e-3)]) == 0
+    entry = box / "InvertedPendulum-v5" / "qc-sane" / "seed0-matched"
+    assert f"added: {entry}" in capsys.readouterr().out
+    record = json.loads((entry / "entry.json").read_text())
+    assert record["model"] == "matched" and record["steps_trained"] == step
+    assert record["matched"] == {"target": returns[step] + 1e-3, "step": step, "eval_return_heldout": returns[step]}
+    assert record["source_sha256"] == file_sha256(snapshot(trained, step))
+    # the run's own entry beside it; replacing that one leaves the matched one whole
+    assert main(["zoo", "add", str(trained), "--zoo", str(box)]) == 0
+    assert main(["zoo", "add", str(trained), "--zoo", str(box), "--which", "last", "--replace"]) == 0
+    capsys.readouterr()
+    assert main(["zoo", "list", str(box)]) == 0
+    listed = capsys.readouterr().out
+    assert f"{entry}: step {step}" in listed and f"matched to {returns[step] + 1e-3:g}" in listed
+    assert "2 entries" in listed and main(["zoo", "verify", str(box)]) == 0
+    # an attack of the entry records what matched, as `attack RUN --match` does
+    out = tmp_path / "matched"
+    attack = ["attack", str(entry), "--eps", "0.05", "--method", "random", "--episodes", "1", "--out", str(out)]
+    assert main(attack) == 0
+    assert json.loads((out / "attack.json").read_text())["matched"] == record["matched"]
+    zoo.verify(box)
 
 
 @pytest.mark.parametrize("name", ["model.pt", "metrics.csv", "config.json", "entry.json"])

@@ -103,12 +103,13 @@ def _add_output_flags(p: argparse.ArgumentParser, name: str) -> None:
 def _load(args: argparse.Namespace) -> Subject:
     """The model (its best, or with --match the nearest snapshot), the agent and the output folder."""
     from qcsane.rundir.matched import MATCHED, nearest_snapshot
-    from qcsane.rundir.zoo import resolve_model
+    from qcsane.rundir.zoo import resolve_model, study_context
     from qcsane.studies.attacks.subject import Subject
 
     context: dict[str, Any] = {}
     if args.match is None:
         model_path, folder = resolve_model(args.target)
+        context = study_context(args.target)  # a matched zoo entry: what matched, as --match records it
     else:
         if not Path(args.target).is_dir():
             raise CLIError(f"--match needs a run directory (its snapshots), got {args.target}")

@@ -25,7 +25,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.add_argument("runs", nargs="+", help="run directories")
     a.add_argument("--zoo", default=DEFAULT_ZOO, help="the trained-agent folder (default %(default)s)")
     a.add_argument("--variant", help="the entry's variant name (default: the run directory's parent folder)")
-    a.add_argument("--which", choices=["best", "last"], default="best", help="which model (default %(default)s)")
+    a.add_argument("--which", choices=["best", "last"], help="which model (default best)")
+    a.add_argument(
+        "--match",
+        type=float,
+        metavar="RETURN",
+        help="instead, the snapshot whose held-out return is nearest RETURN, as the entry seed<N>-matched "
+        "(for comparisons at matched quality once the run's models/ are gone)",
+    )
     a.add_argument("--replace", action="store_true", help="replace an entry that holds another model")
     for name, what in (("list", "list the entries with their bytes and scores"), ("verify", "check every digest")):
         q = act.add_parser(name, help=what)
@@ -40,8 +47,10 @@ def cmd_zoo(args: argparse.Namespace) -> int:
     if args.action == "add":
         if args.variant and len(args.runs) > 1:
             raise CLIError("--variant names one run's entry; give one run directory with it")
+        if args.match is not None and args.which is not None:
+            raise CLIError("--match picks the snapshot nearest a return, --which the best or last model: give one")
         for run in args.runs:
-            added = zoo.add(run, args.zoo, args.variant, args.which, args.replace)
+            added = zoo.add(run, args.zoo, args.variant, args.which or "best", args.replace, args.match)
             what = "already in the zoo" if added.same else "added"
             print(f"{what}: {added.path} ({added.model_bytes:,} bytes of model)")
         return 0
@@ -55,6 +64,9 @@ def cmd_zoo(args: argparse.Namespace) -> int:
         return 0
     for r in rows:
         score = "" if r.get("evaluate_return") is None else f", held-out return {r['evaluate_return']:.1f}"
+        if "matched" in r:
+            m = r["matched"]
+            score += f", matched to {m['target']:g} (held-out return {m['eval_return_heldout']:.1f})"
         print(f"{r['path']}: step {r['steps_trained']}, {r['bytes']:,} bytes, commit {str(r['git_commit'])[:7]}{score}")
     print(f"{len(rows)} entries, {sum(r['bytes'] for r in rows):,} bytes")
     return 0

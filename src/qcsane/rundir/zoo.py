@@ -14,6 +14,11 @@ durable folder (:func:`qcsane.files.atomic_dir`) holding
 Every command that takes a run directory takes an entry (:func:`resolve_model`), and every
 read of an entry checks the manifest first, so a flipped byte is refused naming the file.
 ``<zoo>/index.json`` lists the entries with their bytes (rewritten by :func:`add`).
+
+A run's snapshots (``models/``) do not outlive its machine, so a comparison at matched quality
+(:mod:`qcsane.rundir.matched`) keeps its snapshot too: ``add(..., match=R)`` writes the snapshot
+whose held-out return is nearest ``R`` as the entry ``<zoo>/<env>/<variant>/seed<N>-matched/``,
+whose ``entry.json`` records what matched; a study of that entry records it as ``--match`` does.
 """
 
 from __future__ import annotations
@@ -41,6 +46,7 @@ from qcsane.files import (
     verify_dir,
 )
 from qcsane.rundir.layout import CONFIG, METRICS, MODEL_BEST, MODEL_LAST
+from qcsane.rundir.matched import MATCHED, nearest_snapshot
 
 ENTRY = "entry.json"
 """An entry's record of its origin; its presence (with ``manifest.json``) makes a folder a zoo entry."""
@@ -50,6 +56,9 @@ EVALUATE = "evaluate.json"
 KEPT = (CONFIG, METRICS, EVALUATE)
 """The run's small files an entry keeps beside its model (``evaluate.json`` when the run has one)."""
 WHICH = {"best": MODEL_BEST, "last": MODEL_LAST}
+MATCHED_SUFFIX = f"-{MATCHED}"
+"""A matched snapshot's entry is its run's entry folder name with this suffix: a sibling, so replacing
+either entry never touches the other."""
 TRAINING_ONLY = ("critic_target", "actor_opt", "critic_opt", "alpha_opt")
 """What a slim model leaves out: needed to keep training exactly, not to act, attack or export. Loading one
 (:meth:`qcsane.model.Model.load`) gives target critics equal to the critics and fresh optimisers: training on
@@ -91,8 +100,18 @@ class Added:
     same: bool
 
 
-def entry_path(zoo: Path, env_id: str, variant: str, seed: int) -> Path:
-    return Path(zoo) / env_id / variant / f"seed{seed}"
+def entry_path(zoo: Path, env_id: str, variant: str, seed: int, matched: bool = False) -> Path:
+    return Path(zoo) / env_id / variant / f"seed{seed}{MATCHED_SUFFIX if matched else ''}"
+
+
+def study_context(path: str | Path) -> dict[str, Any]:
+    """What a study of ``path`` records beside its results: for a matched entry what matched (as ``--match``
+    records it), otherwise nothing."""
+    path = Path(path)
+    if not is_entry(path):
+        return {}
+    record = json.loads((path / ENTRY).read_text())
+    return {MATCHED: record[MATCHED]} if MATCHED in record else {}
 
 
 def _run_facts(run_dir: Path) -> dict[str, Any]:
@@ -105,10 +124,16 @@ def _run_facts(run_dir: Path) -> dict[str, Any]:
 
 
 def add(
-    run_dir: str | Path, zoo: str | Path, variant: str | None = None, which: str = "best", replace: bool = False
+    run_dir: str | Path,
+    zoo: str | Path,
+    variant: str | None = None,
+    which: str = "best",
+    replace: bool = False,
+    match: float | None = None,
 ) -> Added:
     """Add the run's model (``which``: best or last) to ``zoo`` as a slim entry; ``variant`` defaults to the
-    run directory's parent folder (a sweep's ``<env>/<variant>/seed<N>`` layout).
+    run directory's parent folder (a sweep's ``<env>/<variant>/seed<N>`` layout). With ``match``, the run's
+    snapshot whose held-out return is nearest it, as the entry ``seed<N>-matched`` (``which`` does not apply).
 
     An entry that holds the same model is left as it is; one that holds another is refused unless
     ``replace``: the new entry is written whole beside it, then the old one is renamed aside and the new one
@@ -117,9 +142,13 @@ def add(
     run_dir, zoo = Path(run_dir), Path(zoo)
     if which not in WHICH:
         raise StudyError(f"which must be one of {', '.join(WHICH)}; got {which!r}")
-    source = run_dir / WHICH[which]
-    if not source.is_file():
-        raise StudyError(f"{run_dir} has no {WHICH[which]} (has it finished an epoch?)")
+    matched: dict[str, Any] | None = None
+    if match is None:
+        source = run_dir / WHICH[which]
+        if not source.is_file():
+            raise StudyError(f"{run_dir} has no {WHICH[which]} (has it finished an epoch?)")
+    else:
+        source, matched = nearest_snapshot(run_dir, match)
     facts = _run_facts(run_dir)
     model, state = slim_model_bytes(source)
     env_id, seed = str(state["spec"]["env_id"]), int(state["config"]["seed"])
@@ -128,17 +157,18 @@ def add(
         "env": env_id,
         "variant": variant,
         "seed": seed,
-        "model": which,
+        "model": which if matched is None else MATCHED,
         "steps_trained": state.get("steps_trained"),
         "updates": state.get("updates"),
         "selected": state["selected"],
         "source_sha256": file_sha256(source),
         "git_commit": facts.get("git_commit"),
         "model_bytes": len(model),
+        **({} if matched is None else {MATCHED: matched}),
     }
     files: dict[str, Any] = {MODEL: _bytes(model), ENTRY: _bytes(json_bytes(record))}
     files.update({name: _bytes((run_dir / name).read_bytes()) for name in KEPT if (run_dir / name).is_file()})
-    path = entry_path(zoo, env_id, variant, seed)
+    path = entry_path(zoo, env_id, variant, seed, matched is not None)
     if is_entry(path):
         verify_dir(path)
         old = json.loads((path / ENTRY).read_text())
