@@ -9,7 +9,8 @@
 # Primary comparisons, fixed here before the runs (Holm across the five; every other p exploratory):
 # the final held-out return at 100,000 steps of QC_SANE against PopSAN, qc-sane-tqc against QC_SANE,
 # against PopSAN and against SAC, and the share of the clean return kept under the strongest attack
-# (field protocol, eps 0.15) of QC_SANE against PopSAN.
+# (field protocol, eps 0.15) of QC_SANE against PopSAN. At matched quality (exploratory): each QC_SANE model
+# against the snapshot of PopSAN's same-seed run nearest its final held-out return (zoo add RUN --match R).
 #   qcsane sweep experiments/halfcheetah-100k.yaml --workers 2
 #   qcsane report runs/halfcheetah-100k --baseline popsan --primary qc-sane:popsan --primary qc-sane-tqc:qc-sane \
 #     --primary qc-sane-tqc:popsan --primary qc-sane-tqc:sac --primary qc-sane:popsan:kept
